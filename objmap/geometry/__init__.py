@@ -1,5 +1,6 @@
 """Geometry: checks, Lie groups, the pinhole camera, weighted Umeyama, ray-AABB. Imports nothing else of objmap."""
 
+from objmap.geometry.aabb import RayAABB, ray_aabb
 from objmap.geometry.camera import (
     BackProject,
     DepthToNormals,
@@ -7,6 +8,7 @@ from objmap.geometry.camera import (
     backproject_depth,
     backproject_pixels,
     dx_project_points,
+    look_at,
     normals_from_depth,
     project_points,
     valid_depth_mask,
@@ -38,6 +40,7 @@ from objmap.geometry.umeyama import DegenerateInputError, Umeyama, umeyama
 
 __all__ = [
     "BackProject",
+    "RayAABB",
     "DegenerateInputError",
     "DepthToNormals",
     "Project",
@@ -53,9 +56,11 @@ __all__ = [
     "compose",
     "dx_project_points",
     "invert_transform",
+    "look_at",
     "make_transform",
     "normals_from_depth",
     "project_points",
+    "ray_aabb",
     "se3_exp",
     "se3_log",
     "sim3_exp",

@@ -22,6 +22,7 @@ __all__ = [
     "project_points",
     "dx_project_points",
     "normals_from_depth",
+    "look_at",
     "BackProject",
     "Project",
     "DepthToNormals",
@@ -151,6 +152,27 @@ def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tens
     ok = (nb.amin(0) > 0) & (norm > 0)
     n = torch.where(ok, n, torch.zeros_like(n))
     return n.permute(0, 2, 3, 1).reshape(lead + (H, W, 3)), ok[:, 0].reshape(lead + (H, W))
+
+
+def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor) -> torch.Tensor:
+    r"""Camera-to-world pose :math:`(*, 4, 4)` of a camera at ``eye`` looking at ``target`` (OpenCV axes).
+
+    The camera's z axis points at the target, its y axis points down (against ``up``), x to the right.
+
+    Args:
+        eye, target, up: :math:`(*, 3)`; ``up`` must not be parallel to ``target - eye``.
+    """
+    check_shape(eye, ["*", "3"], "eye")
+    z = F.normalize(target - eye, dim=-1)
+    x = torch.cross(z, up.expand_as(z), dim=-1)
+    if bool((x.norm(dim=-1) < 1e-8).any()):
+        raise ValueError("up: expected a vector not parallel to the viewing direction target - eye")
+    x = F.normalize(x, dim=-1)
+    y = torch.cross(z, x, dim=-1)
+    T = torch.zeros(eye.shape[:-1] + (4, 4), dtype=eye.dtype, device=eye.device)
+    T[..., :3, 0], T[..., :3, 1], T[..., :3, 2], T[..., :3, 3] = x, y, z, eye
+    T[..., 3, 3] = 1
+    return T
 
 
 class BackProject(nn.Module):
