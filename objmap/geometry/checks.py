@@ -18,6 +18,7 @@ __all__ = [
     "check_same_device_dtype",
     "check_transform",
     "check_intrinsics",
+    "is_concrete",
 ]
 
 
@@ -112,6 +113,16 @@ def check_intrinsics(K: torch.Tensor, name: str = "K") -> None:
     check_finite(K, name)
     if not bool((K[..., 0, 0] > 0).all() and (K[..., 1, 1] > 0).all()):
         raise ValueError(f"{name}: expected positive focal lengths K[0,0] and K[1,1]")
+
+
+def is_concrete(x: torch.Tensor) -> bool:
+    """Whether ``x`` is a plain tensor, not one wrapped by ``torch.func`` (vmap, grad, jacrev).
+
+    Checks that read tensor values (finiteness, positive focal lengths) are data-dependent control flow, which
+    ``torch.func`` transforms cannot trace; callers skip them when this is ``False`` (shape and dtype checks
+    still run).
+    """
+    return not torch._C._functorch.is_functorch_wrapped_tensor(x)
 
 
 def _fmt(shape: Sequence[str | int]) -> str:

@@ -18,7 +18,7 @@ import numbers
 import torch
 from torch import nn
 
-from objmap.geometry.checks import check_floating
+from objmap.geometry.checks import check_floating, is_concrete
 
 __all__ = ["sdf_to_occupancy", "SdfToOccupancy"]
 
@@ -78,7 +78,7 @@ class SdfToOccupancy(nn.Module):
 
 def _check_sigma(sigma: float | torch.Tensor) -> None:
     if isinstance(sigma, torch.Tensor):
-        if torch._C._functorch.is_functorch_wrapped_tensor(sigma):
+        if not is_concrete(sigma):
             return  # reading the value would be data-dependent control flow under torch.func
         if not bool((sigma > 0).all()):
             raise ValueError(f"sigma: expected a positive value, got {sigma}")

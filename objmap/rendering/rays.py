@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import torch
 
-from objmap.geometry.checks import check_floating, check_intrinsics, check_shape, check_transform
+from objmap.geometry.checks import check_floating, check_intrinsics, check_shape, check_transform, is_concrete
 
 __all__ = ["RayBundle", "rays_from_pixels", "transform_rays", "sample_along_rays"]
 
@@ -84,12 +84,12 @@ def rays_from_pixels(
     check_floating(pixels, "pixels")
     check_shape(K, ["*", "3", "3"], "K")
     check_floating(K, "K")
-    if _concrete(K):
+    if is_concrete(K):
         check_intrinsics(K, "K")
     if T_world_cam is not None:
         check_shape(T_world_cam, ["*", "4", "4"], "T_world_cam")
         check_floating(T_world_cam, "T_world_cam")
-        if _concrete(T_world_cam):
+        if is_concrete(T_world_cam):
             check_transform(T_world_cam, "T_world_cam")
 
     u, v = pixels[..., 0], pixels[..., 1]
@@ -191,8 +191,3 @@ def _sample_along_rays(
         offset = torch.full_like(i, 0.5)
     frac = (i + offset) / n_samples  # (S,) or (*, N, S)
     return near.unsqueeze(-1) + (far - near).unsqueeze(-1) * frac
-
-
-def _concrete(x: torch.Tensor) -> bool:
-    """Whether ``x`` is a plain tensor (not wrapped by vmap/grad), so value checks may read its data."""
-    return not torch._C._functorch.is_functorch_wrapped_tensor(x)
