@@ -1,0 +1,100 @@
+"""Every Hydra config composes and instantiates; train.py and infer.py run end to end on tiny settings."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF = str(ROOT / "conf")
+sys.path.insert(0, str(ROOT))
+
+import infer  # noqa: E402
+import train  # noqa: E402
+
+
+def compose_train(overrides):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("train", overrides=overrides)
+
+
+def compose_infer(overrides):
+    with initialize_config_dir(config_dir=CONF, version_base="1.3"):
+        return compose("infer", overrides=overrides)
+
+
+TASKS = sorted(p.stem for p in (ROOT / "conf" / "task").glob("*.yaml"))
+EXPERIMENTS = sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml"))
+
+
+class TestConfigs:
+    @pytest.mark.parametrize("task", TASKS)
+    def test_train_task_composes_and_instantiates(self, task, tmp_path):
+        cfg = compose_train([f"task={task}", f"run_dir={tmp_path}", f"task_name={task}"])
+        model = instantiate(cfg.model)
+        assert sum(p.numel() for p in model.parameters()) > 0
+        assert instantiate(cfg.data) is not None
+        assert instantiate(cfg.trainer, logger=False).max_epochs == cfg.trainer.max_epochs
+
+    @pytest.mark.parametrize("experiment", EXPERIMENTS)
+    def test_experiments_compose(self, experiment, tmp_path):
+        cfg = compose_train([f"experiment={experiment}", f"run_dir={tmp_path}", "task_name=x"])
+        assert cfg.model is not None and cfg.data is not None
+
+    @pytest.mark.parametrize("volume", ["tsdf64", "tsdf128"])
+    def test_infer_composes(self, volume):
+        cfg = compose_infer([f"volume={volume}"])
+        vol = instantiate(cfg.volume)
+        assert vol.resolution == int(volume[4:])
+        assert instantiate(cfg.scene).sdf is not None
+
+    def test_unknown_task_is_a_clear_error(self, tmp_path):
+        with pytest.raises(Exception, match=r"(?s)task.*render_fit"):
+            compose_train(["task=nope", f"run_dir={tmp_path}"])
+
+
+class TestTrain:
+    def test_fast_dev_run(self, tmp_path):
+        cfg = compose_train(
+            ["task=render_fit", f"run_dir={tmp_path}", "task_name=render_fit", "trainer.fast_dev_run=true",
+             "data.rays_per_batch=64", "data.orbit.n_views=2", "model.n_samples=16"]
+        )
+        metrics = train.train(cfg)
+        assert metrics["train/loss"] > 0
+
+    def test_render_fit_learns_and_resumes(self, tmp_path):
+        """A few dozen steps through the renderer must reduce the rendering loss; a checkpoint resumes."""
+        common = [
+            "task=render_fit", "task_name=render_fit", "data.rays_per_batch=256", "data.orbit.n_views=6",
+            "data.val_batches=2", "model.n_samples=24", "model.net.hidden=64", "model.mesh_resolution=32",
+            "trainer.check_val_every_n_epoch=1", "trainer.enable_progress_bar=false",
+        ]
+        first = train.train(compose_train(common + [f"run_dir={tmp_path}/a", "trainer.max_epochs=1",
+                                                    "data.train_batches=2"]))
+        trained = train.train(compose_train(common + [f"run_dir={tmp_path}/b", "trainer.max_epochs=2",
+                                                      "data.train_batches=30"]))
+        assert trained["val/render"] < 0.7 * first["val/render"]
+        assert trained["val/chamfer_l1"] < first["val/chamfer_l1"]
+        ckpt = tmp_path / "b" / "checkpoints" / "last.ckpt"
+        assert ckpt.is_file()
+        resumed = train.train(compose_train(common + [f"run_dir={tmp_path}/c", "trainer.max_epochs=3",
+                                                      "data.train_batches=30", f"ckpt_path={ckpt}"]))
+        assert resumed["val/render"] < 1.5 * trained["val/render"]
+        assert (tmp_path / "b" / "tensorboard").is_dir()
+
+
+class TestInfer:
+    def test_demo_writes_outputs_and_measures_the_mesh(self, tmp_path):
+        cfg = compose_infer(["volume=tsdf64", "orbit.n_views=6"])
+        metrics = infer.run(cfg, tmp_path)
+        for name in ("mesh_tsdf.ply", "mesh_reference.ply", "metrics.json", "timing.json"):
+            assert (tmp_path / name).is_file(), name
+        written = json.loads((tmp_path / "metrics.json").read_text())
+        assert written == pytest.approx(metrics)
+        # Known cameras and exact depth: the fused mesh is within about a voxel of the exact surface.
+        assert metrics["chamfer_l1"] < metrics["voxel_size"]
