@@ -1,0 +1,760 @@
+r"""A ray-cast RGB-D renderer for synthetic dynamic scenes: a textured room, posed objects, point lights.
+
+Each frame builds one combined triangle mesh (room + every object placed by its Sim(3)), with a per-face
+instance id and part, and casts one ray per pixel through Embree (``embreex``, the library behind
+``trimesh.ray.ray_pyembree``, used directly for its occlusion query; trimesh's numpy intersector where it is
+missing). Embree only picks the triangle; the hit itself is recomputed in float64 as the intersection of the
+pixel ray with that triangle's plane, so depth is exact up to the mesh's own faceting. Building the scene
+costs about 1 us per face (Embree's mesh construction), so a frame's BVH is rebuilt rather than cached.
+
+Conventions are the project's: OpenCV camera (x right, y down, z forward), ``K`` the :math:`3 \times 3`
+pinhole matrix with integer pixel coordinates at pixel centres, ``T_world_cam`` camera-to-world, depth the
+camera z in metres with 0 for no return. An object's canonical point :math:`p` lands in the world at
+:math:`T_{world,object}\,(s\,p)`. The room is y-up (floor at ``y = 0``).
+
+Shading (linear, no gamma): every surface is Lambertian with a procedural albedo,
+
+.. math::
+    c = \rho(x) \odot \Big(a + \sum_l \frac{I_l \max(0, n \cdot \omega_l)}{\max(d_l, 0.1)^2}\, v_l\Big),
+
+with ambient :math:`a`, light intensity :math:`I_l` (RGB), direction :math:`\omega_l` and distance
+:math:`d_l` to light :math:`l`, and :math:`v_l \in \{0, 1\}` its visibility (one shadow ray per light when
+``shadows=True``, else 1). The normal is the face normal (or the interpolated vertex normal of an object with
+``smooth=True``), turned towards the camera, so back faces are shaded like front faces. :math:`c` is clipped
+to ``[0, 1]`` and rounded to ``uint8``. The albedo :math:`\rho` of an object is its part colour modulated by
+3D value noise and stripes evaluated at the hit point *in the object's canonical frame*, so the texture moves
+with the object (which the photometric and colour-ICP baselines need); the room's is a function of the world
+point (see :mod:`objmap.data.room`).
+
+Depth noise (:class:`DepthNoise`, off by default) follows a Kinect v1: axial noise of Nguyen et al. (2012),
+disparity quantisation, dropouts at grazing angles and at depth edges, random holes and a working range.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import numbers
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+import trimesh
+
+from objmap.data.frame import Frame
+from objmap.geometry.checks import check_intrinsics, check_shape, check_transform
+
+__all__ = [
+    "PointLight",
+    "random_lights",
+    "SceneObject",
+    "DepthNoise",
+    "RenderOutput",
+    "render",
+    "value_noise",
+    "object_albedo",
+    "default_part_colors",
+    "default_intrinsics",
+]
+
+_NO_RETURN = 0.0
+_MIN_LIGHT_DISTANCE = 0.1  # metres; caps the inverse-square term for a light touching a surface
+_SHADOW_EPS = 1e-3  # metres; shadow rays start this far off the surface, along the camera-facing normal
+
+
+# ----------------------------------------------------------------------------------------------- checks
+def _as_matrix(x: Any, rows: int, name: str) -> np.ndarray:
+    """``x`` (numpy, torch or nested lists) as a float64 numpy matrix, shape-checked with ``name``."""
+    t = x.detach().cpu() if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x, dtype=np.float64))
+    t = t.to(torch.float64)
+    if rows == 3:
+        check_intrinsics(t, name)
+        check_shape(t, [3, 3], name)
+        if not torch.allclose(t[2], torch.tensor([0.0, 0.0, 1.0], dtype=t.dtype)):
+            raise ValueError(f"{name}: expected a pinhole matrix with last row [0, 0, 1], got {t[2].tolist()}")
+    else:
+        check_transform(t, name)
+        check_shape(t, [4, 4], name)
+    return t.numpy().astype(np.float64, copy=True)
+
+
+def _check_rigid(T: np.ndarray, name: str, atol: float = 1e-4) -> None:
+    R = T[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=atol) or np.linalg.det(R) < 0:
+        raise ValueError(
+            f"{name}: expected a rigid transform (orthonormal rotation with det +1; put the scale in `scale`)"
+        )
+
+
+def _check_size(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) <= 0:
+        raise ValueError(f"{name}: expected a positive integer number of pixels, got {value!r}")
+    return int(value)
+
+
+def _vec3(x: Any, name: str) -> np.ndarray:
+    a = np.asarray(x.detach().cpu() if isinstance(x, torch.Tensor) else x, dtype=np.float64).reshape(-1)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: expected 3 finite numbers, got {np.asarray(x).tolist()!r}")
+    return a
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("...i,...i->...", a, b)
+
+
+def _norm(a: np.ndarray) -> np.ndarray:
+    return np.sqrt(np.einsum("...i,...i->...", a, a))
+
+
+def _rotate(points: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """``points @ M.T`` for :math:`(..., 3)` points and a :math:`3 \\times 3` ``M``, without BLAS.
+
+    Elementwise, so it does not start BLAS threads, which fight Embree's worker threads on a small machine
+    (a 76800 x 3 product measured 40 ms that way, against 1 ms like this).
+    """
+    return points[..., 0, None] * M[:, 0] + points[..., 1, None] * M[:, 1] + points[..., 2, None] * M[:, 2]
+
+
+def _generator(rng: np.random.Generator | int | None) -> np.random.Generator:
+    if isinstance(rng, np.random.Generator):
+        return rng
+    return np.random.default_rng(0 if rng is None else int(rng))
+
+
+def default_intrinsics(width: int = 320, height: int = 240, fov_x_deg: float = 60.0) -> np.ndarray:
+    """A pinhole ``K`` :math:`(3, 3)` with square pixels, the given horizontal field of view, centred."""
+    f = 0.5 * width / math.tan(math.radians(fov_x_deg) / 2)
+    return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]], dtype=np.float64)
+
+
+# ---------------------------------------------------------------------------------------------- lights
+@dataclass
+class PointLight:
+    """An isotropic point light.
+
+    Attributes:
+        position: :math:`(3,)` world position in metres.
+        intensity: :math:`(3,)` RGB intensity; a surface facing the light at distance :math:`d` receives
+            ``intensity / d**2`` (so ``intensity = 4`` lights a white wall 2 m away to full white).
+    """
+
+    position: np.ndarray
+    intensity: np.ndarray = field(default_factory=lambda: np.ones(3))
+
+    def __post_init__(self):
+        self.position = _vec3(self.position, "position")
+        self.intensity = _vec3(self.intensity, "intensity")
+        if np.any(self.intensity < 0):
+            raise ValueError(f"intensity: expected non-negative RGB values, got {self.intensity.tolist()}")
+
+
+def random_lights(
+    rng: np.random.Generator | int | None,
+    n: int = 4,
+    bounds: Any = None,
+    intensity_range: tuple[float, float] = (1.0, 3.0),
+    margin: float = 0.3,
+) -> list[PointLight]:
+    """``n`` point lights at random, as the paper's synthetic sequences randomise four point lights.
+
+    Positions are uniform in ``bounds`` shrunk by ``margin``, in its upper half (lights hang above the
+    objects); intensities are ``U(intensity_range)`` times a random warm-to-cool tint (each channel in
+    ``[0.8, 1]``).
+
+    Args:
+        rng: a ``numpy.random.Generator`` or an integer seed (``None`` = seed 0): the same seed, the same lights.
+        n: number of lights, ``>= 1``.
+        bounds: a :class:`~objmap.data.room.Room` (anything with ``.bounds``) or ``(lo (3,), hi (3,))``;
+            ``None`` means the default room, ``x, z in [-3, 3]``, ``y in [0, 3]``.
+        intensity_range: range of the scalar intensity of each light.
+        margin: distance kept from the walls, floor and ceiling, metres.
+    """
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
+        raise ValueError(f"n: expected a positive number of lights, got {n!r}")
+    g = _generator(rng)
+    if bounds is None:
+        lo, hi = np.array([-3.0, 0.0, -3.0]), np.array([3.0, 3.0, 3.0])
+    else:
+        lo, hi = bounds.bounds if hasattr(bounds, "bounds") else bounds
+        lo, hi = _vec3(lo, "bounds[0]"), _vec3(hi, "bounds[1]")
+    lo, hi = lo + margin, hi - margin
+    if np.any(hi <= lo):
+        raise ValueError("bounds: the box is smaller than twice the margin")
+    lo = lo.copy()
+    lo[1] = 0.5 * (lo[1] + hi[1])
+    lights = []
+    for _ in range(int(n)):
+        pos = lo + g.random(3) * (hi - lo)
+        tint = g.uniform(0.8, 1.0, 3)
+        lights.append(PointLight(pos, g.uniform(*intensity_range) * tint / tint.max()))
+    return lights
+
+
+# --------------------------------------------------------------------------------------------- textures
+_LATTICE = 64  # the noise lattice is periodic with this many cells per axis
+
+
+@functools.lru_cache(maxsize=16)
+def _noise_lattice(seed: int) -> np.ndarray:
+    """Random values on a periodic :math:`64^3` lattice (float32, 1 MB), flattened x-major."""
+    return np.random.default_rng([int(seed), 31337]).random(_LATTICE**3, dtype=np.float32)
+
+
+def value_noise(points: np.ndarray, seed: int = 0, frequency: float = 1.0, octaves: int = 3) -> np.ndarray:
+    """Smooth 3D value noise in ``[0, 1]`` (trilinear lattice noise with smoothstep, summed over octaves).
+
+    The lattice holds seeded random values and repeats every 64 cells (every ``64 / frequency`` units for
+    the first octave), far beyond a room or an object at the frequencies used here.
+
+    Args:
+        points: :math:`(N, 3)` coordinates; the lattice spacing of the first octave is ``1 / frequency``.
+        seed: selects the random lattice; the same seed gives the same field.
+        frequency: lattice cells per unit of ``points`` in the first octave (each octave doubles it).
+        octaves: number of octaves, amplitudes halving.
+
+    Returns:
+        :math:`(N,)` float64 in ``[0, 1]``.
+    """
+    table = _noise_lattice(int(seed))
+    m, sy, sx = _LATTICE - 1, _LATTICE, _LATTICE * _LATTICE
+    p = np.asarray(points, dtype=np.float64)
+    total = np.zeros(len(p), np.float32)
+    amp_sum = 0.0
+    for o in range(octaves):
+        q = p * (frequency * 2.0**o) + 17.3 * o  # offset so octaves do not share lattice points
+        i = np.floor(q)
+        f = (q - i).astype(np.float32)
+        i = i.astype(np.int64)
+        w = f * f * (3.0 - 2.0 * f)
+        wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
+        x0, x1 = (i[:, 0] & m) * sx, ((i[:, 0] + 1) & m) * sx
+        y0, y1 = (i[:, 1] & m) * sy, ((i[:, 1] + 1) & m) * sy
+        z0, z1 = i[:, 2] & m, (i[:, 2] + 1) & m
+        corners = []
+        for xy in (x0 + y0, x0 + y1, x1 + y0, x1 + y1):
+            c = table[xy + z0]
+            corners.append(c + (table[xy + z1] - c) * wz)
+        c0 = corners[0] + (corners[1] - corners[0]) * wy
+        c1 = corners[2] + (corners[3] - corners[2]) * wy
+        amp = 0.5**o
+        total += np.float32(amp) * (c0 + (c1 - c0) * wx)
+        amp_sum += amp
+    return (total / amp_sum).astype(np.float64)
+
+
+def default_part_colors(n_parts: int, seed: int) -> np.ndarray:
+    """``n_parts`` random base colours :math:`(P, 3)` in ``[0.15, 0.9]``, a function of ``seed``."""
+    return np.random.default_rng([int(seed), 7919]).uniform(0.15, 0.9, (n_parts, 3))
+
+
+def object_albedo(
+    points_canonical: np.ndarray, part: np.ndarray, part_colors: np.ndarray, seed: int, frequency: float
+) -> np.ndarray:
+    """Albedo :math:`(N, 3)` of an object at canonical points: part colour times a noise-and-stripe pattern.
+
+    The pattern is ``0.6 * value_noise + 0.4 * stripes`` (stripes along a seed-chosen direction), and the
+    albedo is ``part_color * (0.45 + 0.55 * pattern)``, so the texture has contrast at every scale the
+    photometric baselines look at while each part keeps its colour.
+    """
+    g = np.random.default_rng([int(seed), 104729])
+    a = g.normal(size=3)
+    a /= np.linalg.norm(a)
+    phase = g.uniform(0, 2 * math.pi)
+    stripes = 0.5 + 0.5 * np.sin(2 * math.pi * 1.5 * frequency * _dot(points_canonical, a) + phase)
+    pattern = 0.6 * value_noise(points_canonical, seed, frequency, octaves=3) + 0.4 * stripes
+    return part_colors[part] * (0.45 + 0.55 * pattern)[:, None]
+
+
+# --------------------------------------------------------------------------------------------- objects
+@dataclass
+class SceneObject:
+    """An object of the scene: a canonical mesh placed in the world by a Sim(3).
+
+    A canonical point ``p`` lands at ``T_world_object @ (scale * p)``.
+
+    Attributes:
+        mesh: the canonical mesh (any triangle mesh; not modified).
+        T_world_object: :math:`(4, 4)` rigid object-to-world transform (numpy or torch).
+        scale: the Sim(3) scale :math:`s > 0`.
+        instance_id: its id in the instance image, ``>= 1`` (0 is the room/background), unique in a scene.
+        cls: its class name, e.g. ``"chair"``.
+        face_part: :math:`(F,)` int part index per face, or ``None`` for a single part 0.
+        part_colors: :math:`(P, 3)` base RGB per part in ``[0, 1]``, or ``None`` for random colours drawn
+            from ``texture_seed``.
+        texture_seed: seed of the procedural texture (and of the default colours).
+        texture_frequency: noise cells per canonical unit (the texture's scale in the canonical frame).
+        smooth: shade with interpolated vertex normals instead of face normals.
+    """
+
+    mesh: trimesh.Trimesh
+    T_world_object: Any
+    scale: float = 1.0
+    instance_id: int = 1
+    cls: str = "object"
+    face_part: np.ndarray | None = None
+    part_colors: np.ndarray | None = None
+    texture_seed: int = 0
+    texture_frequency: float = 6.0
+    smooth: bool = False
+
+    def __post_init__(self):
+        if not isinstance(self.mesh, trimesh.Trimesh) or len(self.mesh.faces) == 0:
+            raise ValueError("mesh: expected a trimesh.Trimesh with at least one face")
+        self.T_world_object = _as_matrix(self.T_world_object, 4, "T_world_object")
+        _check_rigid(self.T_world_object, "T_world_object")
+        if not (np.isfinite(self.scale) and self.scale > 0):
+            raise ValueError(f"scale: expected a positive Sim(3) scale, got {self.scale!r}")
+        _check_instance_id(self.instance_id, "instance_id")
+        n_faces = len(self.mesh.faces)
+        if self.face_part is None:
+            self.face_part = np.zeros(n_faces, dtype=np.int64)
+        self.face_part = np.asarray(self.face_part).astype(np.int64).reshape(-1)
+        if self.face_part.shape != (n_faces,) or self.face_part.min() < 0:
+            raise ValueError(
+                f"face_part: expected {n_faces} non-negative part indices (one per face), "
+                f"got shape {list(self.face_part.shape)}"
+            )
+        n_parts = int(self.face_part.max()) + 1
+        if self.part_colors is None:
+            self.part_colors = default_part_colors(n_parts, self.texture_seed)
+        self.part_colors = np.asarray(self.part_colors, dtype=np.float64)
+        if self.part_colors.ndim != 2 or self.part_colors.shape[1] != 3 or len(self.part_colors) < n_parts:
+            raise ValueError(
+                f"part_colors: expected shape [P, 3] with P >= {n_parts} parts, got {list(self.part_colors.shape)}"
+            )
+
+    def world_vertices(self) -> np.ndarray:
+        """The mesh's vertices :math:`(V, 3)` placed in the world."""
+        R, t = self.T_world_object[:3, :3], self.T_world_object[:3, 3]
+        return _rotate(self.scale * np.asarray(self.mesh.vertices, dtype=np.float64), R) + t
+
+    def to_canonical(self, points_world: np.ndarray) -> np.ndarray:
+        """World points :math:`(N, 3)` mapped by the inverse Sim(3) into the canonical frame."""
+        R, t = self.T_world_object[:3, :3], self.T_world_object[:3, 3]
+        return _rotate(points_world - t, R.T) / self.scale
+
+
+def _check_instance_id(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < 1:
+        raise ValueError(f"{name}: expected an integer >= 1 (0 is the background/room), got {value!r}")
+    return int(value)
+
+
+# ----------------------------------------------------------------------------------------------- noise
+@dataclass
+class DepthNoise:
+    r"""A Kinect-v1-like depth sensor model, applied to an exact depth map.
+
+    In order (every random draw from the generator passed to :meth:`apply`):
+
+    1. **Grazing dropout**: with :math:`\theta` the angle between the viewing ray and the surface normal, a
+       pixel is dropped with probability rising linearly from 0 at ``grazing_start_deg`` to 1 at
+       ``grazing_end_deg``.
+    2. **Edge dropout**: a pixel next to a depth jump larger than ``edge_jump`` metres (or next to a pixel
+       without return) in its 4-neighbourhood is dropped with probability ``edge_dropout``.
+    3. **Axial noise** (Nguyen, Izadi and Lovell, 3DIMPVT 2012):
+       :math:`\sigma_z(z, \theta) = a + b\,(z - z_0)^2 + \frac{c}{\sqrt{z}}\frac{\theta^2}{(\pi/2 - \theta)^2}`
+       with :math:`a = 0.0012`, :math:`b = 0.0019`, :math:`z_0 = 0.4` m, :math:`c = 0.0001`
+       (the last term only with ``angle_term``); :math:`z \leftarrow z + \sigma_z \epsilon`,
+       :math:`\epsilon \sim N(0, 1)`.
+    4. **Disparity quantisation**: :math:`z \leftarrow bf / (\mathrm{round}(bf / (z q)) q)` with baseline
+       :math:`b`, the sensor's focal length :math:`f` in pixels (580 for the Kinect's IR camera, independent
+       of the render's ``K``) and sub-pixel step :math:`q = 1/8`: steps of :math:`z^2 q / (bf)`, 2.9 mm at 1 m.
+    5. **Holes**: a Poisson number (mean ``holes_per_frame``) of discs with radii uniform in
+       ``hole_radius_px`` at uniform random centres become 0.
+    6. **Range**: a measurement outside ``[min_depth, max_depth]`` (after noise) becomes 0, as does one
+       that the noise pushed to or below zero.
+
+    Lateral noise is not modelled. The result is float32, never negative nor NaN (0 = no return). Set a
+    component's parameter to its neutral value to switch it off (``grazing_start_deg >= 90``,
+    ``edge_dropout = 0``, ``axial = False``, ``quantize = False``, ``holes_per_frame = 0``).
+    """
+
+    axial: bool = True
+    sigma_a: float = 0.0012
+    sigma_b: float = 0.0019
+    sigma_z0: float = 0.4
+    angle_term: bool = True
+    sigma_c: float = 0.0001
+    quantize: bool = True
+    baseline: float = 0.075
+    focal_px: float = 580.0
+    subpixel: float = 1.0 / 8.0
+    min_depth: float = 0.3
+    max_depth: float = 8.0
+    grazing_start_deg: float = 75.0
+    grazing_end_deg: float = 88.0
+    edge_jump: float = 0.05
+    edge_dropout: float = 0.5
+    holes_per_frame: float = 2.0
+    hole_radius_px: tuple[float, float] = (2.0, 8.0)
+
+    def sigma(self, z: np.ndarray, theta: np.ndarray | float = 0.0) -> np.ndarray:
+        """Axial standard deviation :math:`\\sigma_z(z, \\theta)` in metres (``theta`` in radians)."""
+        z = np.asarray(z, dtype=np.float64)
+        s = self.sigma_a + self.sigma_b * (z - self.sigma_z0) ** 2
+        if self.angle_term:
+            th = np.clip(np.asarray(theta, dtype=np.float64), 0.0, math.pi / 2 - 1e-3)
+            s = s + self.sigma_c / np.sqrt(np.maximum(z, 1e-6)) * th**2 / (math.pi / 2 - th) ** 2
+        return s
+
+    def apply(
+        self,
+        depth: np.ndarray,
+        normals_cam: np.ndarray | None,
+        rng: np.random.Generator | int | None,
+        K: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Noisy copy of an exact depth map.
+
+        Args:
+            depth: :math:`(H, W)` exact depth in metres, 0 = no return.
+            normals_cam: :math:`(H, W, 3)` unit camera-frame normals (zero where no return), or ``None``
+                (then the incidence angle is taken as 0: no grazing dropout, no angle term).
+            rng: a generator or an integer seed (``None`` = seed 0); same seed, same noise.
+            K: :math:`(3, 3)` intrinsics, for the exact viewing ray per pixel; ``None`` approximates every
+                viewing ray by the optical axis.
+
+        Returns:
+            :math:`(H, W)` float32 depth, 0 where dropped.
+        """
+        g = _generator(rng)
+        z = np.asarray(depth, dtype=np.float64).copy()
+        if z.ndim != 2:
+            raise ValueError(f"depth: expected shape [H, W], got {list(z.shape)}")
+        H, W = z.shape
+        valid = np.isfinite(z) & (z > 0)
+        z[~valid] = 0.0
+
+        theta = np.zeros_like(z)
+        if normals_cam is not None:
+            n = np.asarray(normals_cam, dtype=np.float64)
+            if n.shape != (H, W, 3):
+                raise ValueError(f"normals_cam: expected shape [{H}, {W}, 3], got {list(n.shape)}")
+            if K is None:
+                ray = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (H, W, 3))
+            else:
+                Kinv = np.linalg.inv(_as_matrix(K, 3, "K"))
+                u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+                ray = _rotate(np.stack([u, v, np.ones_like(u)], -1), Kinv)
+                ray /= _norm(ray)[..., None]
+            cos = np.abs(_dot(n, ray)) / np.maximum(_norm(n), 1e-12)
+            theta = np.arccos(np.clip(cos, 0.0, 1.0))
+            lo, hi = math.radians(self.grazing_start_deg), math.radians(self.grazing_end_deg)
+            if lo < math.pi / 2:
+                p_drop = np.clip((theta - lo) / max(hi - lo, 1e-9), 0.0, 1.0)
+                valid &= ~(g.random((H, W)) < p_drop)
+
+        if self.edge_dropout > 0:
+            zp = np.pad(np.where(np.isfinite(depth) & (np.asarray(depth) > 0), depth, 0.0), 1, mode="edge")
+            edge = np.zeros((H, W), dtype=bool)
+            centre = zp[1:-1, 1:-1]
+            for nb in (zp[:-2, 1:-1], zp[2:, 1:-1], zp[1:-1, :-2], zp[1:-1, 2:]):
+                edge |= (np.abs(nb - centre) > self.edge_jump) | (nb <= 0)
+            valid &= ~(edge & (g.random((H, W)) < self.edge_dropout))
+
+        if self.axial:
+            z = z + self.sigma(z, theta) * g.standard_normal((H, W))
+
+        valid &= z > 0
+        if self.quantize:
+            bf = self.baseline * self.focal_px
+            disp = np.round(bf / (np.where(valid, z, 1.0) * self.subpixel)) * self.subpixel
+            z = np.where(valid & (disp > 0), bf / np.maximum(disp, 1e-12), 0.0)
+
+        if self.holes_per_frame > 0:
+            n_holes = g.poisson(self.holes_per_frame)
+            if n_holes:
+                cu, cv = g.uniform(0, W, n_holes), g.uniform(0, H, n_holes)
+                r = g.uniform(*self.hole_radius_px, n_holes)
+                u, v = np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64)
+                for k in range(n_holes):
+                    d2 = (u[None, :] - cu[k]) ** 2 + (v[:, None] - cv[k]) ** 2
+                    valid &= d2 > r[k] ** 2
+
+        valid &= np.isfinite(z) & (z >= self.min_depth) & (z <= self.max_depth)
+        out = np.where(valid, z, _NO_RETURN)
+        return out.astype(np.float32)
+
+
+# ---------------------------------------------------------------------------------------------- output
+class RenderOutput(NamedTuple):
+    r"""One rendered RGB-D frame (numpy arrays).
+
+    Attributes:
+        depth: :math:`(H, W)` float32 camera z in metres, 0 = no return (after noise, if any).
+        rgb: :math:`(H, W, 3)` uint8.
+        instance: :math:`(H, W)` int32, 0 for the room/background, else the object's ``instance_id``
+            (ground truth: depth noise does not change it).
+        classes: class name of every instance id visible in ``instance`` (0 excluded).
+        normals: :math:`(H, W, 3)` float32 unit camera-frame normals turned towards the camera, 0 where no hit.
+        depth_exact: :math:`(H, W)` float32 depth before noise (the same array as ``depth`` without noise).
+    """
+
+    depth: np.ndarray
+    rgb: np.ndarray
+    instance: np.ndarray
+    classes: dict[int, str]
+    normals: np.ndarray
+    depth_exact: np.ndarray
+
+    def to_frame(self, index: int, timestamp: float, K: Any, T_world_camera: Any | None = None) -> Frame:
+        """This render as a :class:`~objmap.data.frame.Frame` of torch tensors (masks int64, K/pose float64)."""
+        pose = None if T_world_camera is None else torch.from_numpy(_as_matrix(T_world_camera, 4, "T_world_camera"))
+        return Frame(
+            index=int(index),
+            timestamp=float(timestamp),
+            rgb=torch.from_numpy(np.ascontiguousarray(self.rgb)),
+            depth=torch.from_numpy(np.ascontiguousarray(self.depth)),
+            K=torch.from_numpy(_as_matrix(K, 3, "K")),
+            T_world_camera=pose,
+            masks=torch.from_numpy(self.instance.astype(np.int64)),
+            instance_classes=dict(self.classes),
+        )
+
+
+# -------------------------------------------------------------------------------------------- renderer
+class _Caster:
+    """First-hit and occlusion queries against one triangle soup: Embree (via ``embreex``, the library
+    ``trimesh.ray.ray_pyembree`` wraps) where present, else trimesh's numpy ray caster.
+
+    Embree's scene is float32; the vertices are stored relative to ``centre`` (the camera), where float32
+    is most precise for the primary rays. Only the triangle ids (and for shadow rays a yes/no) come from
+    Embree; hit distances are recomputed in float64 by :func:`_plane_hit`.
+    """
+
+    def __init__(self, V: np.ndarray, F: np.ndarray, centre: np.ndarray):
+        self.V, self.F, self.centre = V, F, centre
+        if trimesh.ray.has_embree:
+            from embreex import rtcore_scene
+            from embreex.mesh_construction import TriangleMesh
+
+            self.scene = rtcore_scene.EmbreeScene()
+            TriangleMesh(self.scene, np.ascontiguousarray(V - centre, np.float32), np.ascontiguousarray(F, np.int32))
+            self.fallback = None
+        else:
+            warnings.warn(
+                "embreex not available: falling back to trimesh's (much slower) numpy ray caster", stacklevel=3
+            )
+            from trimesh.ray.ray_triangle import RayMeshIntersector
+
+            self.fallback = RayMeshIntersector(trimesh.Trimesh(V, F, process=False, validate=False))
+
+    def first(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        """Index of the first triangle each ray hits, -1 for none (int64)."""
+        if self.fallback is not None:
+            o = np.ascontiguousarray(np.broadcast_to(origins, dirs.shape))
+            return np.asarray(self.fallback.intersects_first(o, dirs), np.int64)
+        o = np.ascontiguousarray(np.broadcast_to(origins - self.centre, dirs.shape), np.float32)
+        return np.asarray(self.scene.run(o, np.ascontiguousarray(dirs, np.float32)), np.int64)
+
+    def occluded(self, origins: np.ndarray, unit_dirs: np.ndarray, dist: np.ndarray) -> np.ndarray:
+        """Whether anything lies on each ray within ``(0, dist)`` (unit directions)."""
+        if self.fallback is not None:
+            tri = self.first(origins, unit_dirs)
+            hit = np.nonzero(tri >= 0)[0]
+            t, _ = _plane_hit(self.V[self.F[tri[hit]]], origins[hit], unit_dirs[hit])
+            out = np.zeros(len(origins), bool)
+            out[hit] = (t > 0) & (t < dist[hit])
+            return out
+        o = np.ascontiguousarray(origins - self.centre, np.float32)
+        d = np.ascontiguousarray(unit_dirs, np.float32)
+        res = self.scene.run(o, d, dists=np.ascontiguousarray(dist, np.float32), query="OCCLUDED")
+        return np.asarray(res) != -1
+
+
+def _plane_hit(tri_vertices: np.ndarray, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Ray parameter ``t`` with ``o + t d`` on each triangle's plane, and the unnormalised face normal."""
+    v0 = tri_vertices[:, 0]
+    n = np.cross(tri_vertices[:, 1] - v0, tri_vertices[:, 2] - v0)
+    denom = _dot(n, dirs)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = _dot(v0 - origins, n) / denom
+    t[~np.isfinite(t)] = -1.0
+    return t, n
+
+
+def render(
+    room: Any,
+    objects: Sequence[SceneObject],
+    lights: Sequence[PointLight],
+    K: Any,
+    T_world_cam: Any,
+    width: int = 320,
+    height: int = 240,
+    noise: DepthNoise | None = None,
+    rng: np.random.Generator | int | None = None,
+    shadows: bool = False,
+    ambient: float | Sequence[float] = 0.1,
+) -> RenderOutput:
+    r"""Render depth, colour and instances of a room with objects, seen by a pinhole camera.
+
+    Args:
+        room: a :class:`~objmap.data.room.Room` (anything with ``mesh``, ``face_material`` and
+            ``albedo(points, material)``), or ``None`` for objects in empty space.
+        objects: the :class:`SceneObject` s, with unique ``instance_id >= 1``.
+        lights: the :class:`PointLight` s (may be empty: ambient only).
+        K: :math:`(3, 3)` pinhole intrinsics (numpy or torch).
+        T_world_cam: :math:`(4, 4)` rigid camera-to-world pose (numpy or torch).
+        width, height: image size in pixels.
+        noise: a :class:`DepthNoise` to apply to the depth, or ``None`` (default) for exact depth.
+        rng: generator or seed for the noise (``None`` = seed 0, so a call is deterministic).
+        shadows: cast one shadow ray per light and lit pixel through the same scene.
+        ambient: ambient term, scalar or RGB.
+
+    Returns:
+        A :class:`RenderOutput`.
+
+    Raises:
+        ValueError: on an invalid argument (named in the message), e.g. a duplicate ``instance_id``.
+    """
+    W, H = _check_size(width, "width"), _check_size(height, "height")
+    Kn = _as_matrix(K, 3, "K")
+    T = _as_matrix(T_world_cam, 4, "T_world_cam")
+    _check_rigid(T, "T_world_cam")
+    objects = list(objects)
+    seen: dict[int, int] = {}
+    for i, obj in enumerate(objects):
+        if not isinstance(obj, SceneObject):
+            raise ValueError(f"objects[{i}]: expected a SceneObject, got {type(obj).__name__}")
+        iid = _check_instance_id(obj.instance_id, f"objects[{i}].instance_id")
+        if iid in seen:
+            raise ValueError(f"objects[{i}].instance_id: {iid} is already used by objects[{seen[iid]}]")
+        seen[iid] = i
+    lights = list(lights)
+    for i, light in enumerate(lights):
+        if not isinstance(light, PointLight):
+            raise ValueError(f"lights[{i}]: expected a PointLight, got {type(light).__name__}")
+    amb = np.broadcast_to(np.asarray(ambient, dtype=np.float64), (3,))
+
+    # One combined mesh: owner -1 = room, k = objects[k].
+    verts, faces, owner, n_v = [], [], [], 0
+    world_vertices = []
+    if room is not None:
+        rv, rf = np.asarray(room.mesh.vertices, np.float64), np.asarray(room.mesh.faces, np.int64)
+        verts.append(rv)
+        faces.append(rf)
+        owner.append(np.full(len(rf), -1, np.int64))
+        n_v += len(rv)
+    for k, obj in enumerate(objects):
+        wv = obj.world_vertices()
+        world_vertices.append(wv)
+        f = np.asarray(obj.mesh.faces, np.int64)
+        verts.append(wv)
+        faces.append(f + n_v)
+        owner.append(np.full(len(f), k, np.int64))
+        n_v += len(wv)
+
+    depth = np.zeros(H * W, np.float64)
+    instance = np.zeros(H * W, np.int32)
+    normals_w = np.zeros((H * W, 3), np.float64)
+    rgb = np.zeros((H * W, 3), np.float64)
+    R, o = T[:3, :3], T[:3, 3]
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    d_cam = _rotate(np.stack([u.ravel(), v.ravel(), np.ones(H * W)], -1), np.linalg.inv(Kn))
+    d_cam /= d_cam[:, 2:3]  # unit camera z: the ray parameter is the depth
+    d_world = _rotate(d_cam, R)
+
+    if faces:
+        V = np.concatenate(verts)
+        F = np.concatenate(faces)
+        face_owner = np.concatenate(owner)
+        face_offset = np.concatenate([[0], np.cumsum([len(f) for f in faces])])
+        caster = _Caster(V, F, o)
+        tri = caster.first(o[None], d_world)
+        pix = np.nonzero(tri >= 0)[0]
+        tri = tri[pix]
+        t, n = _plane_hit(V[F[tri]], o[None], d_world[pix])
+        good = t > 0
+        pix, tri, t, n = pix[good], tri[good], t[good], n[good]
+        n /= np.maximum(_norm(n), 1e-300)[:, None]
+        flip = np.where(_dot(n, d_world[pix]) > 0, -1.0, 1.0)[:, None]
+        n_face = n * flip
+        points = o + t[:, None] * d_world[pix]
+        depth[pix] = t
+
+        own = face_owner[tri]
+        albedo = np.zeros((len(pix), 3))
+        shade_n = n_face.copy()
+        if room is not None:
+            sel = own == -1
+            if sel.any():
+                mat = np.asarray(room.face_material)[tri[sel] - face_offset[0]]
+                albedo[sel] = room.albedo(points[sel], mat)
+        for k, obj in enumerate(objects):
+            sel = np.nonzero(own == k)[0]
+            if len(sel) == 0:
+                continue
+            local = tri[sel] - face_offset[(1 if room is not None else 0) + k]
+            instance[pix[sel]] = obj.instance_id
+            albedo[sel] = object_albedo(
+                obj.to_canonical(points[sel]),
+                obj.face_part[local],
+                obj.part_colors,
+                obj.texture_seed,
+                obj.texture_frequency,
+            )
+            if obj.smooth:
+                shade_n[sel] = _smooth_normals(obj, world_vertices[k], local, points[sel], flip[sel])
+
+        per_light = []
+        for light in lights:
+            to_l = light.position - points
+            dist = _norm(to_l)
+            w = to_l / np.maximum(dist, 1e-12)[:, None]
+            cos = _dot(shade_n, w)
+            # A light behind the geometric face does not reach it, whatever the interpolated normal says.
+            lit = (cos > 0) & (_dot(n_face, w) > 0)
+            per_light.append((light, dist, w, cos, lit))
+        if shadows and per_light:
+            # All shadow rays of all lights in one cast through the same scene.
+            idx = [np.nonzero(lit)[0] for *_, lit in per_light]
+            so = np.concatenate([points[i] + _SHADOW_EPS * n_face[i] for i in idx])
+            sd = np.concatenate([w[i] for (_, _, w, _, _), i in zip(per_light, idx)])
+            far = np.concatenate([dist[i] for (_, dist, _, _, _), i in zip(per_light, idx)])
+            occluded = caster.occluded(so, sd, far - _SHADOW_EPS) if len(so) else np.zeros(0, bool)
+            start = 0
+            for (*_, lit), i in zip(per_light, idx):
+                lit[i[occluded[start : start + len(i)]]] = False
+                start += len(i)
+        light_sum = np.zeros((len(pix), 3))
+        for light, dist, _, cos, lit in per_light:
+            gain = np.where(lit, cos, 0.0) / np.maximum(dist, _MIN_LIGHT_DISTANCE) ** 2
+            light_sum += gain[:, None] * light.intensity[None]
+        rgb[pix] = albedo * (amb[None] + light_sum)
+        normals_w[pix] = shade_n
+
+    depth_exact = depth.reshape(H, W).astype(np.float32)
+    normals_cam = _rotate(normals_w, R.T).reshape(H, W, 3).astype(np.float32)
+    rgb8 = np.round(np.clip(rgb, 0.0, 1.0) * 255.0).astype(np.uint8).reshape(H, W, 3)
+    instance = instance.reshape(H, W)
+    depth_out = depth_exact if noise is None else noise.apply(depth_exact, normals_cam, _generator(rng), Kn)
+    visible = set(np.unique(instance).tolist()) - {0}
+    classes = {obj.instance_id: obj.cls for obj in objects if obj.instance_id in visible}
+    return RenderOutput(depth_out, rgb8, instance, classes, normals_cam, depth_exact)
+
+
+def _smooth_normals(
+    obj: SceneObject, world_vertices: np.ndarray, local_faces: np.ndarray, points: np.ndarray, flip: np.ndarray
+) -> np.ndarray:
+    """Barycentric interpolation of the object's vertex normals (rotated into the world), camera-facing."""
+    f = np.asarray(obj.mesh.faces, np.int64)[local_faces]
+    a, b, c = world_vertices[f[:, 0]], world_vertices[f[:, 1]], world_vertices[f[:, 2]]
+    v0, v1, v2 = b - a, c - a, points - a
+    d00, d01, d11 = _dot(v0, v0), _dot(v0, v1), _dot(v1, v1)
+    d20, d21 = _dot(v2, v0), _dot(v2, v1)
+    den = np.where(np.abs(d00 * d11 - d01 * d01) > 0, d00 * d11 - d01 * d01, 1.0)
+    wb = (d11 * d20 - d01 * d21) / den
+    wc = (d00 * d21 - d01 * d20) / den
+    wa = 1.0 - wb - wc
+    vn = _rotate(np.asarray(obj.mesh.vertex_normals, np.float64), obj.T_world_object[:3, :3])
+    n = wa[:, None] * vn[f[:, 0]] + wb[:, None] * vn[f[:, 1]] + wc[:, None] * vn[f[:, 2]]
+    # The winding's face normal decides the side; vertex normals follow the same orientation.
+    fn = np.cross(v0, v1)
+    sign = np.where(_dot(n, fn) < 0, -1.0, 1.0)[:, None]
+    n = n * sign * flip
+    return n / np.maximum(_norm(n), 1e-12)[:, None]
