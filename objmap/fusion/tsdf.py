@@ -1,0 +1,869 @@
+r"""A dense TSDF volume: projective KinectFusion integration, trilinear sampling, marching-cubes meshes.
+
+Conventions (used by every function here and by :class:`TSDFVolume`):
+
+* **Grid.** A cube of side ``size`` (metres of the volume frame) centred on the origin of the volume frame,
+  split into ``R**3`` voxels of side ``voxel_size = size / R``. ``tsdf[i, j, k]`` holds the value at the voxel
+  centre :math:`(x_i, y_j, z_k)` with :math:`x_i = -size/2 + (i + 1/2)\,voxel\_size` (same for ``y_j``,
+  ``z_k``): the first index runs along x, the second along y, the third along z. This is Open3D's
+  ``UniformTSDFVolume`` layout (``origin = (-size/2,) * 3``, its flat voxel index ``x * R * R + y * R + z``).
+* **Values.** ``tsdf`` is the signed distance divided by ``truncation`` and clipped to :math:`[-1, 1]`:
+  positive in front of the observed surface (free space), negative behind it; unobserved voxels hold 1 with
+  weight 0. ``weight`` counts the observations fused into a voxel, capped at ``max_weight``.
+* **Cameras.** OpenCV pinhole (x right, y down, z forward), ``K`` a :math:`(3, 3)` matrix, pixel ``(u, v)``
+  centred at integer coordinates; a voxel takes the depth of the pixel nearest to its projection.
+* **Poses and scale.** ``cam_to_vol`` is :math:`T_{vol,cam}`, mapping camera points into the volume frame:
+  rigid, or Sim(3) with :math:`s R` in its top-left block (an object's canonical frame need not be metric).
+  A volume point :math:`p` is seen by the camera at :math:`T_{vol,cam}^{-1} p`. Lengths measured in the camera
+  (depth, :math:`z`) are multiplied by :math:`s = \det(sR)^{1/3}` to give volume units, so the signed distance
+  of a voxel is :math:`s\,(d(u, v) - z_{cam})` in volume units and ``truncation`` is in volume units too. A
+  sphere of radius 0.6 m seen through a pose with ``s = 0.5`` fuses as a sphere of radius 0.3. (With the
+  object pose :math:`T_{cam,vol}` of scale :math:`\sigma = 1/s`, camera metres are divided by :math:`\sigma`.)
+* **Projective SDF.** ``sdf = d(u, v) - z_cam`` (KinectFusion); ``along_ray=True`` multiplies it by the length
+  of the pixel's ray at unit depth, :math:`\lVert K^{-1}(u, v, 1)^T \rVert`, which is Open3D's choice.
+* **Update.** Where a voxel has a measurement and ``sdf > -truncation``, the running average
+  ``tsdf <- tsdf + (min(sdf / truncation, 1) - tsdf) / (weight + 1)``, ``weight <- min(weight + 1,
+  max_weight)`` (colour averaged with the same weights). Pixels with depth 0, NaN or infinity, and pixels
+  outside ``mask``, are no measurement; a voxel behind the camera or projecting outside the image is untouched.
+
+Speed (CPU): voxels are processed in bricks of :math:`B \times B \times L` (4 x 4 x 8 for ``R`` = 64 and 128,
+``L`` along the contiguous k axis). On the host,
+the brick corners are projected and a brick is skipped when it lies behind the camera, outside the image, or
+behind every depth in its footprint by more than the truncation (a max-pyramid of the depth image bounds the
+depth over the footprint); the test is conservative, the result is the unpruned one. The voxels of the other
+bricks are then projected with one broadcast sum, their depths fetched with one nearest-neighbour
+``grid_sample`` and their rows of ``L`` voxels gathered, updated (float-valued indicators instead of bool
+masks, which are slow on the CPU) and scattered back, in chunks, in reusable scratch buffers.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import threading
+from typing import NamedTuple
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from objmap.geometry.checks import check_floating, check_shape
+
+__all__ = [
+    "TSDFState",
+    "TSDFVolume",
+    "tsdf_extract_mesh",
+    "tsdf_integrate",
+    "tsdf_sample",
+    "voxel_centers",
+]
+
+DEFAULT_MAX_WEIGHT = 64.0
+_NO_DEPTH = -1e30  # depth, in truncation units, of pixels without a measurement
+_BIG = 1e30  # clamp((x + 1) * _BIG, 0, 1) is the indicator of x > -1 (float32-safe)
+
+
+class TSDFState(NamedTuple):
+    """The buffers of a TSDF volume, as returned by :func:`tsdf_integrate`.
+
+    Attributes:
+        tsdf: :math:`(R, R, R)` normalised truncated signed distance in :math:`[-1, 1]`.
+        weight: :math:`(R, R, R)` observation count.
+        color: :math:`(R, R, R, 3)` mean colour in :math:`[0, 1]`, or ``None`` when colour is not fused.
+    """
+
+    tsdf: torch.Tensor
+    weight: torch.Tensor
+    color: torch.Tensor | None
+
+
+def voxel_centers(
+    resolution: int, size: float, dtype: torch.dtype = torch.float32, device: torch.device | str | None = None
+) -> torch.Tensor:
+    r"""Coordinates of the voxel centres along one axis, :math:`-size/2 + (i + 1/2)\,size/R`.
+
+    Args:
+        resolution: voxels along the axis, ``R``.
+        size: side of the cube.
+        dtype: dtype of the result.
+        device: device of the result.
+
+    Returns:
+        :math:`(R,)` the same for x (first index), y (second) and z (third).
+    """
+    vs = size / resolution
+    return -size / 2 + (torch.arange(resolution, dtype=dtype, device=device) + 0.5) * vs
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Integration
+# ---------------------------------------------------------------------------------------------------------
+
+
+def tsdf_integrate(
+    tsdf: torch.Tensor,
+    weight: torch.Tensor,
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    cam_to_vol: torch.Tensor,
+    truncation: float,
+    size: float,
+    mask: torch.Tensor | None = None,
+    color: torch.Tensor | None = None,
+    color_volume: torch.Tensor | None = None,
+    max_weight: float = DEFAULT_MAX_WEIGHT,
+    along_ray: bool = False,
+    prune: bool = True,
+    num_threads: int | None = 1,
+) -> TSDFState:
+    r"""Fuse one depth image into a TSDF volume, returning new tensors (the inputs are not modified).
+
+    The conventions (grid, normalisation, Sim(3) scale, masking) are those of the module docstring
+    (:mod:`objmap.fusion.tsdf`). The result is differentiable with respect to ``tsdf``, ``weight``,
+    ``color_volume``, ``depth`` and ``color`` (almost everywhere; not with respect to ``K`` or ``cam_to_vol``,
+    whose per-frame maths runs on the host). Where no brick can change (no valid pixel, an empty ``mask``,
+    the volume out of view) the inputs themselves are returned. Without ``color``, ``color_volume`` is left
+    as it is while the weights still count the frame. The choice of bricks to update is made on the host from
+    the data (see the module docstring), so this is not a function to ``vmap``.
+
+    Args:
+        tsdf: :math:`(R, R, R)` normalised TSDF.
+        weight: :math:`(R, R, R)` weights, same dtype and device as ``tsdf``.
+        depth: :math:`(H, W)` floating-point depth in metres along the camera z axis; 0, NaN and infinity
+            mean no measurement. Negative depth is an error.
+        K: :math:`(3, 3)` pinhole intrinsics.
+        cam_to_vol: :math:`(4, 4)` rigid or Sim(3) transform :math:`T_{vol,cam}`.
+        truncation: truncation distance in volume units (metres of the volume frame).
+        size: side of the volume cube in volume units.
+        mask: :math:`(H, W)` bool, the pixels to use (default: all).
+        color: :math:`(H, W, 3)` colour image, float in :math:`[0, 1]` or ``uint8``; needs ``color_volume``.
+        color_volume: :math:`(R, R, R, 3)` mean colours, updated with the same weights as ``tsdf``.
+        max_weight: cap of the weight (the running average then keeps adapting at rate
+            :math:`1 / (max\_weight + 1)`). ``float("inf")`` for a plain mean, like Open3D.
+        along_ray: measure the SDF along the pixel ray rather than along z (Open3D's convention).
+        prune: skip bricks of voxels that cannot change; ``False`` processes every brick (same result).
+        num_threads: CPU threads for the integration (``torch.set_num_threads`` for the duration of the call,
+            then restored); ``None`` keeps torch's setting. The default 1 runs its few dozen small ops
+            serially: as fast as two threads at 64^3, and on cores shared with other processes every
+            parallel op can wait a whole scheduler time slice for its second thread (measured: 20x slower).
+
+    Returns:
+        :class:`TSDFState` ``(tsdf, weight, color)``; ``color`` is ``None`` when ``color_volume`` is.
+
+    Raises:
+        objmap.geometry.checks.ShapeError: an argument has the wrong shape (the argument is named).
+        TypeError: ``depth`` is not floating point, ``mask`` is not bool, ...
+        ValueError: ``depth`` holds negative values, ``K`` or ``cam_to_vol`` is not a valid matrix.
+    """
+    _check_volume(tsdf, weight, color_volume)
+    _check_frame(depth, K, cam_to_vol, mask, color, color_volume is not None, truncation, size)
+    return _integrate(
+        tsdf,
+        weight,
+        color_volume,
+        depth,
+        K,
+        cam_to_vol,
+        float(truncation),
+        float(size),
+        mask,
+        color,
+        float(max_weight),
+        along_ray,
+        prune,
+        inplace=False,
+        num_threads=num_threads,
+    )
+
+
+def _check_volume(tsdf: torch.Tensor, weight: torch.Tensor, color_volume: torch.Tensor | None) -> None:
+    dims = check_shape(tsdf, ["R", "R", "R"], "tsdf")
+    check_floating(tsdf, "tsdf")
+    check_shape(weight, [dims["R"]] * 3, "weight")
+    if weight.dtype != tsdf.dtype or weight.device != tsdf.device:
+        raise TypeError(f"weight: expected {tsdf.dtype} on {tsdf.device} like tsdf, got {weight.dtype}")
+    if color_volume is not None:
+        check_shape(color_volume, [dims["R"]] * 3 + [3], "color_volume")
+        check_floating(color_volume, "color_volume")
+
+
+def _check_frame(
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    cam_to_vol: torch.Tensor,
+    mask: torch.Tensor | None,
+    color: torch.Tensor | None,
+    want_color: bool,
+    truncation: float,
+    size: float,
+) -> None:
+    """Shapes and dtypes of one frame. The values (negative depth, finite ``K`` with positive focal lengths,
+    a homogeneous ``cam_to_vol`` with positive scale) are checked where the integration first reads them,
+    before anything is written (see :func:`_frame_constants`)."""
+    dims = check_shape(depth, ["H", "W"], "depth")
+    if not torch.is_floating_point(depth):
+        raise TypeError(
+            f"depth: expected floating-point depth in metres, got {depth.dtype} "
+            "(convert integer millimetres with depth.float() / 1000)"
+        )
+    check_shape(K, ["3", "3"], "K")
+    check_floating(K, "K")
+    check_shape(cam_to_vol, ["4", "4"], "cam_to_vol")
+    check_floating(cam_to_vol, "cam_to_vol")
+    if mask is not None:
+        check_shape(mask, [dims["H"], dims["W"]], "mask")
+        if mask.dtype != torch.bool:
+            raise TypeError(f"mask: expected a bool tensor, got {mask.dtype}")
+    if color is not None:
+        if not want_color:
+            raise ValueError("color: this volume does not fuse colour (create it with color=True)")
+        check_shape(color, [dims["H"], dims["W"], 3], "color")
+        if not (torch.is_floating_point(color) or color.dtype == torch.uint8):
+            raise TypeError(f"color: expected float in [0, 1] or uint8, got {color.dtype}")
+    if not (truncation > 0 and size > 0):
+        raise ValueError(f"truncation and size must be positive, got {truncation} and {size}")
+
+
+def _brick_shape(resolution: int) -> tuple[int, int]:
+    """Bricks of ``B x B x L`` voxels (``L`` along k, the contiguous axis): ``B`` the divisor of ``R`` nearest
+    ``max(4, R / 32)``, ``L`` the divisor nearest ``2 B`` (longer rows gather and scatter faster; 4 x 4 x 8 was
+    the fastest at 64^3 and 128^3 here). A resolution without a divisor is one brick."""
+
+    def nearest(target: float) -> int:
+        divisors = [b for b in range(2, resolution // 2 + 1) if resolution % b == 0]
+        if not divisors:
+            return resolution
+        return min(divisors, key=lambda b: (abs(math.log(b / target)), -b))
+
+    B = nearest(max(4.0, resolution / 32))
+    return B, (nearest(2.0 * B) if B < resolution else B)
+
+
+_CHUNK = 1 << 17  # voxels processed per step: bounded scratch memory
+
+
+class _Scratch(threading.local):
+    """Per-thread reusable buffers for the in-place path (fresh allocations page-fault on every frame)."""
+
+    def __init__(self) -> None:
+        self.buffers: dict = {}
+
+    def __call__(self, slot: str, shape: tuple[int, ...], like: torch.Tensor) -> torch.Tensor:
+        key = (slot, like.dtype, like.device)
+        n = math.prod(shape)
+        buf = self.buffers.get(key)
+        if buf is None or buf.numel() < n:
+            buf = self.buffers[key] = torch.empty(n, dtype=like.dtype, device=like.device)
+        return buf[:n].view(shape)
+
+
+_SCRATCH = _Scratch()
+
+
+_BIG_T: dict = {}
+
+
+def _big(like: torch.Tensor) -> torch.Tensor:
+    key = (like.dtype, like.device)
+    if key not in _BIG_T:
+        _BIG_T[key] = torch.tensor(_BIG, dtype=like.dtype, device=like.device)
+    return _BIG_T[key]
+
+
+def _no_scratch(slot: str, shape: tuple[int, ...], like: torch.Tensor) -> None:
+    """Scratch for the differentiable path: ``out=None``, every op allocates."""
+    return None
+
+
+def _integrate(
+    tsdf: torch.Tensor,
+    weight: torch.Tensor,
+    color_volume: torch.Tensor | None,
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    cam_to_vol: torch.Tensor,
+    truncation: float,
+    size: float,
+    mask: torch.Tensor | None,
+    color: torch.Tensor | None,
+    max_weight: float,
+    along_ray: bool,
+    prune: bool,
+    inplace: bool,
+    num_threads: int | None,
+) -> TSDFState:
+    """The integration shared by :func:`tsdf_integrate` (``inplace=False``, on copies of the volume, with
+    autograd) and :class:`TSDFVolume` (``inplace=True``, into its buffers, with reusable scratch memory)."""
+    with _intra_op_threads(num_threads):
+        return _integrate_frame(
+            tsdf,
+            weight,
+            color_volume,
+            depth,
+            K,
+            cam_to_vol,
+            truncation,
+            size,
+            mask,
+            color,
+            max_weight,
+            along_ray,
+            prune,
+            inplace,
+        )
+
+
+@contextlib.contextmanager
+def _intra_op_threads(n: int | None):
+    """Run with ``n`` intra-op threads (``None``: unchanged), restoring torch's setting afterwards."""
+    before = torch.get_num_threads()
+    if n is None or n == before:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _integrate_frame(
+    tsdf: torch.Tensor,
+    weight: torch.Tensor,
+    color_volume: torch.Tensor | None,
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    cam_to_vol: torch.Tensor,
+    truncation: float,
+    size: float,
+    mask: torch.Tensor | None,
+    color: torch.Tensor | None,
+    max_weight: float,
+    along_ray: bool,
+    prune: bool,
+    inplace: bool,
+) -> TSDFState:
+    R = tsdf.shape[0]
+    H, W = depth.shape
+    dt, dev = tsdf.dtype, tsdf.device
+    B, L = _brick_shape(R)
+    ni, nk = R // B, R // L  # bricks along i and j, along k
+    unchanged = TSDFState(tsdf, weight, color_volume)
+    kappa, Gp, gp0, Gq, gq0 = _frame_constants(K, cam_to_vol, truncation, size, R, H, W)
+    grad = torch.is_grad_enabled() and any(
+        t is not None and t.requires_grad for t in (tsdf, weight, color_volume, depth, color)
+    )
+    scratch = _no_scratch if grad else _SCRATCH
+
+    # --- measurements in truncation units: dk (0 where none) and the lookup image -------------------------
+    d = depth.to(device=dev, dtype=dt)
+    dk = torch.nan_to_num(d, nan=0.0, posinf=0.0, neginf=0.0, out=scratch("dk", (H, W), d))
+    lowest = float(dk.detach().min())
+    if lowest < 0:
+        raise ValueError(f"depth: expected depth >= 0 in metres (0, NaN or inf = no measurement), min {lowest}")
+    if mask is not None:
+        dk = dk.mul_(mask.to(dev))
+    dk = dk.mul_(kappa)
+    # no measurement -> a sentinel so negative that every voxel reading it fails sdf > -1; this and the
+    # float-valued indicators below avoid bool tensors, several times slower than floats on the CPU
+    if along_ray or scratch is _no_scratch:
+        meas = torch.sign(dk).mul_(-_NO_DEPTH).add_(_NO_DEPTH).add_(dk)
+        if along_ray:
+            Ki = np.linalg.inv(K.detach().to("cpu", torch.float64).numpy())
+            ray = np.linalg.norm(np.einsum("ij,hwj->hwi", Ki, _pixel_grid(H, W)), axis=-1)
+            ray = torch.from_numpy(ray).to(device=dev, dtype=dt)
+            lookup = torch.stack([F.pad(meas * ray, (1, 1, 1, 1), value=_NO_DEPTH), F.pad(ray, (1, 1, 1, 1))])[None]
+        else:
+            lookup = F.pad(meas, (1, 1, 1, 1), value=_NO_DEPTH)[None, None]
+    else:  # the same, written straight into a reusable padded buffer
+        lookup = scratch("lookup", (1, 1, H + 2, W + 2), d)
+        inner = lookup[0, 0, 1:-1, 1:-1]
+        torch.sign(dk, out=inner).mul_(-_NO_DEPTH).add_(_NO_DEPTH).add_(dk)
+        for edge in (lookup[0, 0, 0], lookup[0, 0, -1], lookup[0, 0, :, 0], lookup[0, 0, :, -1]):
+            edge.fill_(_NO_DEPTH)
+    # lookup: (1, C, H + 2, W + 2)
+    image = None
+    if color_volume is not None and color is not None:
+        image = color.to(device=dev)
+        image = image.to(dt) / 255 if image.dtype == torch.uint8 else image.to(dt)
+        image = F.pad(image.permute(2, 0, 1)[None], (1, 1, 1, 1))
+
+    # --- bricks that may change (all of them when not pruning, or when R has no divisor: one brick) --------
+    if prune and B < R:
+        sel, near = _visible_bricks(dk.detach().to("cpu", torch.float32).numpy(), Gp, gp0, R, B, L)
+        if len(sel) == 0:
+            return unchanged
+    else:
+        sel, near = np.arange(ni * ni * nk), True
+    bi, bj, bk = sel // (ni * nk), (sel // nk) % ni, sel % nk
+    bijk = np.stack([bi * B, bj * B, bk * L])  # (3, nsel) first voxel of each brick
+    base_q = torch.from_numpy(Gq @ bijk + gq0[:, None]).to(device=dev, dtype=dt)  # (3, nsel)
+    base_row = torch.from_numpy((bi * B * R + bj * B) * nk + bk).to(dev)
+    local_q, local_row = _brick_offsets(B, L, R, Gq, dt, dev)
+
+    if not inplace:
+        fmt = torch.contiguous_format
+        tsdf, weight = tsdf.clone(memory_format=fmt), weight.clone(memory_format=fmt)
+        color_volume = color_volume.clone(memory_format=fmt) if color_volume is not None else None
+    # rows of L voxels contiguous along k: a brick is B * B rows, gathered and scattered as such
+    rows = (tsdf.view(-1, L), weight.view(-1, L), None if color_volume is None else color_volume.view(-1, 3 * L))
+    step = max(1, _CHUNK // (B * B * L))
+    for s in range(0, len(sel), step):
+        _update_bricks(
+            rows,
+            lookup,
+            image,
+            base_q[:, s : s + step],
+            base_row[s : s + step],
+            local_q,
+            local_row,
+            near,
+            along_ray,
+            max_weight,
+            scratch,
+        )
+    return TSDFState(tsdf, weight, color_volume)
+
+
+def _update_bricks(
+    rows: tuple[torch.Tensor, torch.Tensor, torch.Tensor | None],
+    lookup: torch.Tensor,
+    image: torch.Tensor | None,
+    base_q: torch.Tensor,
+    base_row: torch.Tensor,
+    local_q: torch.Tensor,
+    local_row: torch.Tensor,
+    near: bool,
+    along_ray: bool,
+    max_weight: float,
+    scratch,
+) -> None:
+    """Projective TSDF update of a set of bricks, in place in ``rows`` (the volume viewed as rows of ``L``).
+
+    Args:
+        lookup: :math:`(1, C, H + 2, W + 2)` measured depth in truncation units (about -1e30 where none, on
+            the border too); with ``along_ray`` a second channel holds the ray length.
+        base_q: :math:`(3, n)` ``kappa * (z gx, z gy, z)`` of the first voxel of each brick.
+        base_row: :math:`(n,)` row of that voxel.
+        local_q: :math:`(3, B^2 L)` offsets of the voxels of a brick; ``local_row`` :math:`(B^2,)` their rows.
+    """
+    t_rows, w_rows, c_rows = rows
+    L, nr = t_rows.shape[1], local_row.shape[0]  # row length, rows per brick
+    n, b3 = base_q.shape[1], local_q.shape[1]
+    m = n * b3
+    like = base_q
+    # component-major (3, n, B^2 L): every elementwise loop runs along the voxels of a brick
+    q = torch.add(base_q[:, :, None], local_q[:, None, :], out=scratch("q", (3, n, b3), like))
+    z = q[2].view(-1)
+    grid = torch.div(q[:2], q[2], out=scratch("grid", (2, n, b3), like))
+    grid = grid.view(2, 1, m, 1).permute(1, 2, 3, 0)  # (1, m, 1, 2), a strided view
+    gs = dict(mode="nearest", padding_mode="border", align_corners=True)
+    looked = F.grid_sample(lookup, grid, **gs).view(-1, m)
+    if along_ray:
+        sdf = torch.mul(z, looked[1], out=scratch("sdf", (m,), like))
+        sdf = torch.sub(looked[0], sdf, out=sdf if scratch is not _no_scratch else None)
+    else:
+        sdf = torch.sub(looked[0], z, out=scratch("sdf", (m,), like))
+    # inc = 1 where sdf > -1 (measured, within the truncation band or in front), 0 elsewhere
+    inc = torch.add(_big(like), sdf.detach(), alpha=_BIG, out=scratch("inc", (m,), like)).clamp_(0, 1)
+    if near:  # a voxel may lie behind the camera: inc = 0 where z <= 0
+        inc.mul_(torch.mul(z.detach(), _BIG, out=scratch("zpos", (m,), like)).clamp_(0, 1))
+
+    rid = torch.add(base_row[:, None], local_row[None, :], out=scratch("rid", (n, nr), base_row)).view(-1)
+    t_old = torch.index_select(t_rows, 0, rid, out=scratch("t_old", (n * nr, L), like)).view(-1)
+    w_old = torch.index_select(w_rows, 0, rid, out=scratch("w_old", (n * nr, L), like)).view(-1)
+    rate = torch.add(w_old, 1, out=scratch("rate", (m,), like))
+    rate = torch.div(inc, rate, out=rate if scratch is not _no_scratch else None)  # inc / (w + 1)
+    obs = sdf.clamp(max=1.0) if scratch is _no_scratch else sdf.clamp_(max=1.0)
+    t_new = torch.lerp(t_old, obs, rate, out=scratch("t_new", (m,), like))
+    w_new = w_old.add_(inc)
+    if max_weight < math.inf:
+        w_new = w_new.clamp_(max=max_weight)
+    if c_rows is not None and image is not None:
+        c_obs = F.grid_sample(image, grid, **gs)[0, :, :, 0].T  # (m, 3)
+        c_old = torch.index_select(c_rows, 0, rid, out=scratch("c_old", (n * nr, 3 * L), like)).view(m, 3)
+        c_new = torch.lerp(c_old, c_obs, rate[:, None], out=scratch("c_new", (m, 3), like))
+        c_rows.index_copy_(0, rid, c_new.view(-1, 3 * L))
+    t_rows.index_copy_(0, rid, t_new.view(-1, L))
+    w_rows.index_copy_(0, rid, w_new.view(-1, L))
+
+
+def _pixel_grid(H: int, W: int) -> np.ndarray:
+    """:math:`(H, W, 3)` homogeneous pixel coordinates ``(u, v, 1)``."""
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    return np.stack([u, v, np.ones_like(u)], -1)
+
+
+def _frame_constants(K: torch.Tensor, cam_to_vol: torch.Tensor, truncation: float, size: float, R: int, H: int, W: int):
+    """Check the values of ``K`` and ``cam_to_vol`` and compute the per-frame affine maps, on the host.
+
+    Returns ``kappa`` (camera metres -> truncation units of the volume, ``s / truncation``), ``Gp, gp0`` with
+    ``Gp @ (i, j, k) + gp0 = kappa * (z u, z v, z)`` in pixels, and ``Gq, gq0``, the same in the
+    ``grid_sample`` coordinates of the image padded by one pixel (``align_corners=True``).
+
+    The checks are those of ``check_intrinsics`` and ``check_transform`` (plus a positive determinant), done
+    here on the host copies in float64: as tensor ops they would cost a fifth of a 64^3 integration.
+    """
+    Kl, Tl = K.tolist(), cam_to_vol.tolist()
+    if not all(math.isfinite(x) for row in Kl for x in row):
+        raise ValueError("K: expected finite values, found NaN or infinite entries")
+    if not (Kl[0][0] > 0 and Kl[1][1] > 0):
+        raise ValueError("K: expected positive focal lengths K[0,0] and K[1,1]")
+    if not all(math.isfinite(x) for row in Tl for x in row):
+        raise ValueError("cam_to_vol: expected finite values, found NaN or infinite entries")
+    if max(abs(x - y) for x, y in zip(Tl[3], (0.0, 0.0, 0.0, 1.0))) > 1e-5:
+        raise ValueError("cam_to_vol: expected a homogeneous 4x4 transform with last row [0, 0, 0, 1]")
+    Kd = np.array(Kl, dtype=np.float64)
+    (a, b, c, tx), (d, e, f, ty), (g, h, i, tz) = Tl[:3]
+    cof = [e * i - f * h, f * g - d * i, d * h - e * g]
+    det = a * cof[0] + b * cof[1] + c * cof[2]
+    if not det > 0:
+        raise ValueError(f"cam_to_vol: expected a rigid or Sim(3) transform (s R with s > 0), got det {det:.3g}")
+    adj = [
+        [cof[0], c * h - b * i, b * f - c * e],
+        [cof[1], a * i - c * g, c * d - a * f],
+        [cof[2], b * g - a * h, a * e - b * d],
+    ]
+    inv = np.array(adj) / det
+    kappa = det ** (1.0 / 3.0) / truncation
+    vs = size / R
+    Pm = kappa * (Kd @ np.concatenate([inv, -inv @ np.array([[tx], [ty], [tz]])], 1))  # kappa K T_cam_vol[:3]
+    Gp = Pm[:, :3] * vs
+    gp0 = Pm[:, :3].sum(1) * (-size / 2 + vs / 2) + Pm[:, 3]
+    A = np.array([[2 / (W + 1), 0, 2 / (W + 1) - 1], [0, 2 / (H + 1), 2 / (H + 1) - 1], [0, 0, 1]])
+    return kappa, Gp, gp0, A @ Gp, A @ gp0
+
+
+_OFFSETS: dict = {}
+
+
+def _brick_offsets(B: int, L: int, R: int, Gq: np.ndarray, dt: torch.dtype, dev: torch.device):
+    """Offsets of the voxels of a ``B x B x L`` brick, in (i, j, k) order, from its first voxel:
+    :math:`(3, B^2 L)` in ``grid_sample`` space (times z), and the :math:`(B^2,)` offsets of its rows."""
+    key = (B, L, R, str(dev))
+    if key not in _OFFSETS:
+        ijk = np.stack(np.meshgrid(np.arange(B), np.arange(B), np.arange(L), indexing="ij")).reshape(3, -1)
+        li, lj = np.meshgrid(np.arange(B), np.arange(B), indexing="ij")
+        rows = torch.from_numpy(((li * R + lj) * (R // L)).reshape(-1)).to(dev)
+        _OFFSETS[key] = (ijk.astype(np.float64), rows)
+    ijk, local_row = _OFFSETS[key]
+    return torch.from_numpy(Gq @ ijk).to(device=dev, dtype=dt), local_row
+
+
+def _visible_bricks(dk: np.ndarray, Gp: np.ndarray, gp0: np.ndarray, R: int, B: int, L: int) -> tuple[np.ndarray, bool]:
+    """Flat indices of the bricks that may hold a voxel to update, and whether one may lie behind the camera.
+
+    Runs on the host. A brick is kept when it is not wholly behind the camera and its projected bounding box
+    (one pixel wider) holds a valid pixel whose depth exceeds the nearest z of the brick minus the truncation.
+    The maximum depth over the box is read from a max-pyramid of the image (cells of 4, 8, 16, ... pixels) at
+    the level where the box spans at most two cells in each direction.
+
+    Args:
+        dk: :math:`(H, W)` depth in truncation units, 0 where no measurement.
+        Gp, gp0: voxel index -> ``kappa * (z u, z v, z)``, :math:`(3, 3)` and :math:`(3,)`.
+        R, B, L: the grid and its bricks of ``B x B x L`` voxels.
+
+    Returns:
+        The flat indices (in the ``(R / B, R / B, R / L)`` grid of bricks) of the bricks to update, and whether
+        one of them reaches behind the camera (then the voxels need a test of ``z > 0``).
+    """
+    H, W = dk.shape
+    # brick boundaries (voxel index b * B - 1/2 along i and j, b * L - 1/2 along k) bound the voxel centres of
+    # each brick: project that lattice to (u, v, z), then take the min / max over the 8 corners of each brick
+    e_ij, e_k = np.arange(R // B + 1) * B - 0.5, np.arange(R // L + 1) * L - 0.5
+    Ei, Ej, Ek = e_ij[None, :] * Gp[:, 0:1], e_ij[None, :] * Gp[:, 1:2], e_k[None, :] * Gp[:, 2:3] + gp0[:, None]
+    Ei, Ej, Ek = Ei.astype(np.float32), Ej.astype(np.float32), Ek.astype(np.float32)  # margins cover the rounding
+    P = Ei[:, :, None, None] + Ej[:, None, :, None] + Ek[:, None, None, :]  # (u z, v z, z) on the lattice
+    with np.errstate(divide="ignore", invalid="ignore"):
+        P[:2] /= P[2]
+    lo, hi = _brick_reduce(P, np.minimum), _brick_reduce(P, np.maximum)  # (3, bricks): u, v, z
+    zmin, zmax = lo[2], hi[2]
+    in_front = zmin > 1e-9  # else the brick may cross the image plane: take the whole image
+    # pixel range with one pixel of margin against rounding (the voxels take the nearest pixel); numpy
+    # reductions over short axes are slow, hence one array per coordinate
+    u0 = np.where(in_front, np.floor(np.clip(lo[0], -1, W) - 0.5), 0.0)
+    u1 = np.where(in_front, np.floor(np.clip(hi[0], -1, W) + 1.5), W - 1.0)
+    v0 = np.where(in_front, np.floor(np.clip(lo[1], -1, H) - 0.5), 0.0)
+    v1 = np.where(in_front, np.floor(np.clip(hi[1], -1, H) + 1.5), H - 1.0)
+    seen = (zmax > 0) & (u1 >= 0) & (u0 <= W - 1) & (v1 >= 0) & (v0 <= H - 1)
+    u0, u1 = np.clip(u0, 0, W - 1).astype(np.int32), np.clip(u1, 0, W - 1).astype(np.int32)
+    v0, v1 = np.clip(v0, 0, H - 1).astype(np.int32), np.clip(v1, 0, H - 1).astype(np.int32)
+    # max-pyramid of the depth, cells of 4 x 4 pixels at level 0
+    levels = [_max_pool2(_max_pool2(dk))]
+    while levels[-1].size > 1:
+        levels.append(_max_pool2(levels[-1]))
+    offsets = np.cumsum([0] + [lv.size for lv in levels[:-1]]).astype(np.int32)
+    widths = np.array([lv.shape[1] for lv in levels], dtype=np.int32)
+    pyr = np.concatenate([lv.reshape(-1) for lv in levels])
+    span = np.maximum(u1 - u0, v1 - v0)
+    lvl = np.minimum(np.maximum(np.frexp(span.astype(np.float32))[1] - 2, 0), len(levels) - 1)
+    sh = lvl + 2  # cells of 2**sh > span pixels: the box covers at most two in each direction
+    off, wl = offsets[lvl], widths[lvl]
+    r0, r1, x0, x1 = off + (v0 >> sh) * wl, off + (v1 >> sh) * wl, u0 >> sh, u1 >> sh
+    box = np.maximum(np.maximum(pyr[r0 + x0], pyr[r0 + x1]), np.maximum(pyr[r1 + x0], pyr[r1 + x1]))
+    sel = np.flatnonzero(seen & (box > np.maximum(zmin - 1.0 - 1e-3, 0.0)))
+    return sel, bool((zmin[sel] <= 1e-9).any())
+
+
+def _brick_reduce(a: np.ndarray, op) -> np.ndarray:
+    """Reduce a :math:`(C, a + 1, b + 1, c + 1)` lattice over the 8 corners of each of its :math:`abc` cells."""
+    a = op(a[:, :-1], a[:, 1:])
+    a = op(a[:, :, :-1], a[:, :, 1:])
+    return op(a[:, :, :, :-1], a[:, :, :, 1:]).reshape(a.shape[0], -1)
+
+
+def _max_pool2(a: np.ndarray) -> np.ndarray:
+    """2 x 2 max pooling of a non-negative image, the last row / column alone when the size is odd."""
+    if a.shape[0] % 2:
+        a = np.concatenate([a, np.zeros((1, a.shape[1]), a.dtype)], 0)
+    if a.shape[1] % 2:
+        a = np.concatenate([a, np.zeros((a.shape[0], 1), a.dtype)], 1)
+    r = np.maximum(a[0::2], a[1::2])
+    return np.maximum(r[:, 0::2], r[:, 1::2])
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Sampling and meshing
+# ---------------------------------------------------------------------------------------------------------
+
+
+def tsdf_sample(
+    tsdf: torch.Tensor, weight: torch.Tensor, points: torch.Tensor, size: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""Trilinear lookup of the normalised TSDF and the weight at points of the volume frame.
+
+    Voxel values sit at the voxel centres (``grid_sample`` with ``align_corners=False``). Beyond the outermost
+    centres the grid is continued by ``tsdf = 1, weight = 0`` (unobserved space) and interpolated towards it:
+    points more than half a voxel outside the cube read exactly ``(1, 0)``. Differentiable with respect to
+    ``points`` and to the volume.
+
+    Args:
+        tsdf: :math:`(R, R, R)` normalised TSDF.
+        weight: :math:`(R, R, R)` weights.
+        points: :math:`(*, N, 3)` points in volume units (metres of the volume frame).
+        size: side of the volume cube.
+
+    Returns:
+        ``(tsdf, weight)``, each :math:`(*, N)` in the volume's dtype; multiply ``tsdf`` by the truncation for
+        a distance.
+    """
+    check_shape(points, ["*", "N", "3"], "points")
+    check_floating(points, "points")
+    check_shape(tsdf, ["R", "R", "R"], "tsdf")
+    R = tsdf.shape[0]
+    lead = points.shape[:-1]
+    p = points.to(tsdf.dtype).reshape(-1, 3)
+    grid = (p * (2.0 / size)).flip(-1).view(1, -1, 1, 1, 3)  # grid_sample wants (z, y, x) for (D=x, H=y, W=z)
+    gs = dict(mode="bilinear", padding_mode="zeros", align_corners=False)
+    t = F.grid_sample(tsdf[None, None], grid, **gs).view(-1)
+    w = F.grid_sample(weight.to(tsdf.dtype)[None, None], grid, **gs).view(-1)
+    # mass of the trilinear stencil that falls inside the grid; the rest reads tsdf = 1
+    idx = p / (size / R) + (R / 2 - 0.5)
+    inside = torch.minimum(idx + 1, R - idx).clamp(0, 1).prod(-1)
+    return (t + (1 - inside)).view(lead), w.view(lead)
+
+
+def tsdf_extract_mesh(tsdf: torch.Tensor, weight: torch.Tensor, size: float, color: torch.Tensor | None = None):
+    """Marching cubes of the zero level, over the cubes whose eight corner voxels are all observed.
+
+    Runs :func:`skimage.measure.marching_cubes` on the whole grid, then drops every face that lies in a cube
+    with an unobserved corner (weight 0), as Open3D does: no skirts along the border of the observed region.
+
+    Args:
+        tsdf: :math:`(R, R, R)` normalised TSDF.
+        weight: :math:`(R, R, R)` weights.
+        size: side of the volume cube.
+        color: :math:`(R, R, R, 3)` voxel colours; when given, vertices get them interpolated (uint8 RGBA).
+
+    Returns:
+        A ``trimesh.Trimesh`` in the volume frame (volume units), outward normals (towards positive tsdf).
+        An empty ``Trimesh`` (no vertices, no faces) when no observed cube crosses the zero level.
+    """
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    check_shape(tsdf, ["R", "R", "R"], "tsdf")
+    R = tsdf.shape[0]
+    vs = size / R
+    t = tsdf.detach().cpu().numpy().astype(np.float32)
+    seen = weight.detach().cpu().numpy() > 0
+    cube_ok = np.ones((R - 1,) * 3, dtype=bool)
+    for a in (0, 1):
+        for b in (0, 1):
+            for c in (0, 1):
+                cube_ok &= seen[a : R - 1 + a, b : R - 1 + b, c : R - 1 + c]
+    vol = np.where(seen, t, np.float32(1.0))
+    if R < 2 or not cube_ok.any() or vol.min() > 0 or vol.max() < 0:
+        return trimesh.Trimesh()
+    verts, faces, _, _ = marching_cubes(vol, level=0.0, gradient_direction="descent")
+    cube = np.floor(verts[faces].mean(1)).astype(np.int64).clip(0, R - 2)
+    faces = faces[cube_ok[cube[:, 0], cube[:, 1], cube[:, 2]]]
+    if len(faces) == 0:
+        return trimesh.Trimesh()
+    used, faces = np.unique(faces, return_inverse=True)
+    faces = faces.reshape(-1, 3)
+    verts = verts[used] * vs + (-size / 2 + vs / 2)
+    colors = None
+    if color is not None:
+        check_shape(color, [R, R, R, 3], "color")
+        pts = torch.as_tensor(verts, dtype=color.dtype, device=color.device)
+        grid = (pts * (2.0 / size)).flip(-1).view(1, -1, 1, 1, 3)
+        rgb = (
+            F.grid_sample(
+                color.detach().permute(3, 0, 1, 2)[None],
+                grid,
+                mode="bilinear",
+                padding_mode="border",
+                align_corners=False,
+            )
+            .view(3, -1)
+            .T
+        )
+        colors = (rgb.clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
+        colors = np.concatenate([colors, np.full((len(colors), 1), 255, np.uint8)], 1)
+    return trimesh.Trimesh(vertices=verts, faces=faces, vertex_colors=colors, process=False)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Module
+# ---------------------------------------------------------------------------------------------------------
+
+
+class TSDFVolume(nn.Module):
+    r"""A dense TSDF volume in an object's (or the scene's) frame; conventions in :mod:`objmap.fusion.tsdf`.
+
+    Buffers: ``tsdf`` :math:`(R, R, R)` initialised to 1, ``weight`` :math:`(R, R, R)` initialised to 0 and,
+    with ``color=True``, ``color`` :math:`(R, R, R, 3)` in :math:`[0, 1]`. ``tsdf[i, j, k]`` is the voxel centred
+    at :math:`(x_i, y_j, z_k)`, :math:`x_i = -size/2 + (i + 1/2)\,size/R`.
+
+    ``forward(points)`` is :meth:`sample`; :meth:`integrate` updates the buffers in place (under
+    ``torch.no_grad``) with the maths of :func:`tsdf_integrate`.
+
+    Args:
+        resolution: voxels along each axis, ``R``.
+        size: side of the cube in volume units (metres of the volume frame), centred on its origin.
+        truncation: truncation distance in volume units (typically 2-5 voxels).
+        color: also fuse colour.
+        dtype: dtype of the buffers.
+        device: device of the buffers.
+        num_threads: CPU threads for :meth:`integrate`, see :func:`tsdf_integrate` (default 1; ``None`` keeps
+            torch's setting).
+
+    Example:
+        >>> vol = TSDFVolume(64, 1.0, 0.05)
+        >>> vol.integrate(depth, K, cam_to_vol)  # doctest: +SKIP
+        >>> mesh = vol.extract_mesh()  # doctest: +SKIP
+    """
+
+    tsdf: torch.Tensor
+    weight: torch.Tensor
+    color: torch.Tensor | None
+
+    def __init__(
+        self,
+        resolution: int,
+        size: float,
+        truncation: float,
+        color: bool = False,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str | None = None,
+        num_threads: int | None = 1,
+    ) -> None:
+        super().__init__()
+        if int(resolution) != resolution or resolution < 2:
+            raise ValueError(f"resolution: expected an integer >= 2, got {resolution}")
+        if not (size > 0 and truncation > 0):
+            raise ValueError(f"size and truncation must be positive, got {size} and {truncation}")
+        if not dtype.is_floating_point:
+            raise TypeError(f"dtype: expected a floating-point dtype, got {dtype}")
+        self.resolution = int(resolution)
+        self.size = float(size)
+        self.truncation = float(truncation)
+        self.num_threads = num_threads
+        R = self.resolution
+        self.register_buffer("tsdf", torch.ones(R, R, R, dtype=dtype, device=device))
+        self.register_buffer("weight", torch.zeros(R, R, R, dtype=dtype, device=device))
+        color_buffer = torch.zeros(R, R, R, 3, dtype=dtype, device=device) if color else None
+        self.register_buffer("color", color_buffer)
+
+    @property
+    def voxel_size(self) -> float:
+        """Side of a voxel, ``size / resolution``."""
+        return self.size / self.resolution
+
+    def extra_repr(self) -> str:
+        return (
+            f"resolution={self.resolution}, size={self.size}, truncation={self.truncation}, "
+            f"color={self.color is not None}"
+        )
+
+    def reset(self) -> None:
+        """Forget every observation: tsdf 1, weight 0, colour 0."""
+        self.tsdf.fill_(1.0)
+        self.weight.zero_()
+        if self.color is not None:
+            self.color.zero_()
+
+    @torch.no_grad()
+    def integrate(
+        self,
+        depth: torch.Tensor,
+        K: torch.Tensor,
+        cam_to_vol: torch.Tensor,
+        mask: torch.Tensor | None = None,
+        color: torch.Tensor | None = None,
+        max_weight: float = DEFAULT_MAX_WEIGHT,
+        along_ray: bool = False,
+    ) -> None:
+        r"""Fuse one depth image in place (see :func:`tsdf_integrate` for the maths and the errors).
+
+        An all-invalid depth image or an empty ``mask`` integrates nothing.
+
+        Args:
+            depth: :math:`(H, W)` float depth in metres; 0, NaN, inf = no measurement; negative is an error.
+            K: :math:`(3, 3)` pinhole intrinsics.
+            cam_to_vol: :math:`(4, 4)` rigid or Sim(3) :math:`T_{vol,cam}`.
+            mask: :math:`(H, W)` bool, the pixels to use.
+            color: :math:`(H, W, 3)` float in :math:`[0, 1]` or uint8; only for a volume made with
+                ``color=True`` (without it, the colours are left as they are for this frame).
+            max_weight: cap of the weight.
+            along_ray: measure the SDF along the pixel ray (Open3D) instead of along z.
+        """
+        _check_frame(depth, K, cam_to_vol, mask, color, self.color is not None, self.truncation, self.size)
+        _integrate(
+            self.tsdf,
+            self.weight,
+            self.color,
+            depth,
+            K,
+            cam_to_vol,
+            self.truncation,
+            self.size,
+            mask,
+            color,
+            float(max_weight),
+            along_ray,
+            prune=True,
+            inplace=True,
+            num_threads=self.num_threads,
+        )
+
+    def sample(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        r"""Trilinear ``(tsdf, weight)`` at points :math:`(*, N, 3)` of the volume frame; see :func:`tsdf_sample`.
+
+        Returns:
+            ``(tsdf, weight)``, each :math:`(*, N)`; ``(1, 0)`` half a voxel or more outside the cube.
+        """
+        return tsdf_sample(self.tsdf, self.weight, points, self.size)
+
+    def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Same as :meth:`sample`."""
+        return self.sample(points)
+
+    def extract_mesh(self):
+        """The zero level set as a ``trimesh.Trimesh`` in the volume frame; see :func:`tsdf_extract_mesh`.
+
+        Vertex colours when the volume fuses colour. An empty ``Trimesh`` when nothing observed crosses zero.
+        """
+        return tsdf_extract_mesh(self.tsdf, self.weight, self.size, self.color)
