@@ -1,0 +1,50 @@
+"""Shapes in the canonical frame: procedural chairs and meshes read from files.
+
+The canonical frame (shared by every shape in objmap): y up, the front (the side a person sits down from)
+towards +z, the axis-aligned bounding box centred at the origin with diagonal 1. See
+:mod:`objmap.data.shapes.chairs` for the procedural category and :mod:`objmap.data.shapes.mesh_shape` for
+meshes from files.
+"""
+
+from objmap.data.shapes.base import Shape, mesh_from_sdf
+from objmap.data.shapes.chairs import (
+    FAMILIES,
+    PART_NAMES,
+    SPLITS,
+    ChairParams,
+    ProceduralChair,
+    build_chair_primitives,
+    chair_split,
+    make_chair,
+    sample_chair_params,
+)
+from objmap.data.shapes.mesh_shape import (
+    Z_UP_FRONT_MINUS_Y,
+    MeshShape,
+    SurfaceDistance,
+    load_mesh,
+    load_mesh_shape,
+    normalize_mesh,
+    repair_mesh,
+)
+
+__all__ = [
+    "FAMILIES",
+    "MeshShape",
+    "PART_NAMES",
+    "SPLITS",
+    "ChairParams",
+    "ProceduralChair",
+    "Shape",
+    "SurfaceDistance",
+    "Z_UP_FRONT_MINUS_Y",
+    "build_chair_primitives",
+    "chair_split",
+    "load_mesh",
+    "load_mesh_shape",
+    "make_chair",
+    "mesh_from_sdf",
+    "normalize_mesh",
+    "repair_mesh",
+    "sample_chair_params",
+]
