@@ -27,13 +27,14 @@ Conventions (used by every function here and by :class:`TSDFVolume`):
   outside ``mask``, are no measurement; a voxel behind the camera or projecting outside the image is untouched.
 
 Speed (CPU): voxels are processed in bricks of :math:`B \times B \times L` (4 x 4 x 8 for ``R`` = 64 and 128,
-``L`` along the contiguous k axis). On the host,
-the brick corners are projected and a brick is skipped when it lies behind the camera, outside the image, or
-behind every depth in its footprint by more than the truncation (a max-pyramid of the depth image bounds the
-depth over the footprint); the test is conservative, the result is the unpruned one. The voxels of the other
-bricks are then projected with one broadcast sum, their depths fetched with one nearest-neighbour
-``grid_sample`` and their rows of ``L`` voxels gathered, updated (float-valued indicators instead of bool
-masks, which are slow on the CPU) and scattered back, in chunks, in reusable scratch buffers.
+``L`` along the contiguous k axis). On the host, the brick corners are projected and a brick is skipped when
+it lies behind the camera, outside the image, or behind every depth in its footprint by more than the
+truncation (a max-pyramid of the depth image bounds the depth over the footprint); the test is conservative,
+the result is the unpruned one. The voxels of the other bricks are then projected with one broadcast sum,
+their depths fetched with one nearest-neighbour ``grid_sample`` and their rows of ``L`` voxels gathered,
+updated (float-valued indicators instead of bool masks, which are slow on the CPU) and scattered back, in
+chunks, in reusable scratch buffers. The integration runs on one CPU thread by default (``num_threads``): its
+ops are small, and on shared cores a parallel op can wait a scheduler time slice for its second thread.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import torch
@@ -49,6 +50,9 @@ import torch.nn.functional as F
 from torch import nn
 
 from objmap.geometry.checks import check_floating, check_shape
+
+if TYPE_CHECKING:
+    import trimesh
 
 __all__ = [
     "TSDFState",
@@ -664,7 +668,9 @@ def tsdf_sample(
     return (t + (1 - inside)).view(lead), w.view(lead)
 
 
-def tsdf_extract_mesh(tsdf: torch.Tensor, weight: torch.Tensor, size: float, color: torch.Tensor | None = None):
+def tsdf_extract_mesh(
+    tsdf: torch.Tensor, weight: torch.Tensor, size: float, color: torch.Tensor | None = None
+) -> trimesh.Trimesh:
     """Marching cubes of the zero level, over the cubes whose eight corner voxels are all observed.
 
     Runs :func:`skimage.measure.marching_cubes` on the whole grid, then drops every face that lies in a cube
@@ -861,7 +867,7 @@ class TSDFVolume(nn.Module):
         """Same as :meth:`sample`."""
         return self.sample(points)
 
-    def extract_mesh(self):
+    def extract_mesh(self) -> trimesh.Trimesh:
         """The zero level set as a ``trimesh.Trimesh`` in the volume frame; see :func:`tsdf_extract_mesh`.
 
         Vertex colours when the volume fuses colour. An empty ``Trimesh`` when nothing observed crosses zero.
