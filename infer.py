@@ -40,11 +40,16 @@ def run(cfg: DictConfig, out: Path) -> dict:
     m, t = result.metrics, result.timing
     log.info(
         "TSDF mesh vs exact surface: Chamfer-L1 %.2f mm (accuracy %.2f mm, completeness %.2f mm; voxel %.1f mm)",
-        1e3 * m["chamfer_l1"], 1e3 * m["accuracy"], 1e3 * m["completeness"], 1e3 * m["voxel_size"],
+        1e3 * m["chamfer_l1"],
+        1e3 * m["accuracy"],
+        1e3 * m["completeness"],
+        1e3 * m["voxel_size"],
     )
     log.info(
         "per frame: render %.0f ms, integrate %.1f ms; mesh extraction %.0f ms",
-        t["render_ms_per_frame"], t["integrate_ms_per_frame"], t["extract_mesh_ms"],
+        t["render_ms_per_frame"],
+        t["integrate_ms_per_frame"],
+        t["extract_mesh_ms"],
     )
     log.info("outputs in %s", out)
     return m

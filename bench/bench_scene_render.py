@@ -49,7 +49,8 @@ for label, kw in [
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     print(
-        f"{label:14s} wall median {np.median(wall) * 1e3:6.1f} ms (min {np.min(wall) * 1e3:6.1f}), cpu median {np.median(cpu) * 1e3:6.1f} ms"
+        f"{label:14s} wall median {np.median(wall) * 1e3:6.1f} ms (min {np.min(wall) * 1e3:6.1f}), "
+        f"cpu median {np.median(cpu) * 1e3:6.1f} ms"
     )
 t0 = time.perf_counter()
 [walker.scene_object(0.1 * i, 4) for i in range(10)]

@@ -61,8 +61,15 @@ class TestConfigs:
 class TestTrain:
     def test_fast_dev_run(self, tmp_path):
         cfg = compose_train(
-            ["task=render_fit", f"run_dir={tmp_path}", "task_name=render_fit", "trainer.fast_dev_run=true",
-             "data.rays_per_batch=64", "data.orbit.n_views=2", "model.n_samples=16"]
+            [
+                "task=render_fit",
+                f"run_dir={tmp_path}",
+                "task_name=render_fit",
+                "trainer.fast_dev_run=true",
+                "data.rays_per_batch=64",
+                "data.orbit.n_views=2",
+                "model.n_samples=16",
+            ]
         )
         metrics = train.train(cfg)
         assert metrics["train/loss"] > 0
@@ -70,20 +77,32 @@ class TestTrain:
     def test_render_fit_learns_and_resumes(self, tmp_path):
         """A few dozen steps through the renderer must reduce the rendering loss; a checkpoint resumes."""
         common = [
-            "task=render_fit", "task_name=render_fit", "data.rays_per_batch=256", "data.orbit.n_views=6",
-            "data.val_batches=2", "model.n_samples=24", "model.net.hidden=64", "model.mesh_resolution=32",
-            "trainer.check_val_every_n_epoch=1", "trainer.enable_progress_bar=false",
+            "task=render_fit",
+            "task_name=render_fit",
+            "data.rays_per_batch=256",
+            "data.orbit.n_views=6",
+            "data.val_batches=2",
+            "model.n_samples=24",
+            "model.net.hidden=64",
+            "model.mesh_resolution=32",
+            "trainer.check_val_every_n_epoch=1",
+            "trainer.enable_progress_bar=false",
         ]
-        first = train.train(compose_train(common + [f"run_dir={tmp_path}/a", "trainer.max_epochs=1",
-                                                    "data.train_batches=2"]))
-        trained = train.train(compose_train(common + [f"run_dir={tmp_path}/b", "trainer.max_epochs=2",
-                                                      "data.train_batches=30"]))
+        first = train.train(
+            compose_train(common + [f"run_dir={tmp_path}/a", "trainer.max_epochs=1", "data.train_batches=2"])
+        )
+        trained = train.train(
+            compose_train(common + [f"run_dir={tmp_path}/b", "trainer.max_epochs=2", "data.train_batches=30"])
+        )
         assert trained["val/render"] < 0.7 * first["val/render"]
         assert trained["val/chamfer_l1"] < first["val/chamfer_l1"]
         ckpt = tmp_path / "b" / "checkpoints" / "last.ckpt"
         assert ckpt.is_file()
-        resumed = train.train(compose_train(common + [f"run_dir={tmp_path}/c", "trainer.max_epochs=3",
-                                                      "data.train_batches=30", f"ckpt_path={ckpt}"]))
+        resumed = train.train(
+            compose_train(
+                common + [f"run_dir={tmp_path}/c", "trainer.max_epochs=3", "data.train_batches=30", f"ckpt_path={ckpt}"]
+            )
+        )
         assert resumed["val/render"] < 1.5 * trained["val/render"]
         assert (tmp_path / "b" / "tensorboard").is_dir()
 

@@ -95,9 +95,7 @@ class BoxUnion:
         return d.min(dim=-1).values
 
     def bounds(self) -> tuple[torch.Tensor, torch.Tensor]:
-        return (self.centers - self.half_extents).min(0).values, (self.centers + self.half_extents).max(
-            0
-        ).values
+        return (self.centers - self.half_extents).min(0).values, (self.centers + self.half_extents).max(0).values
 
 
 def toy_chair(dtype: torch.dtype = torch.float32) -> BoxUnion:
@@ -172,9 +170,7 @@ def render_sdf_depth(
         torch.arange(width, dtype=dtype, device=device),
         indexing="ij",
     )
-    dirs_cam = torch.stack(
-        [(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones_like(u)], -1
-    ).reshape(-1, 3)
+    dirs_cam = torch.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones_like(u)], -1).reshape(-1, 3)
     R, t = split_transform(T_world_cam.to(dtype))
     dirs = dirs_cam @ R.T
     origins = t.expand_as(dirs)

@@ -106,9 +106,7 @@ class CameraIntrinsics(NamedTuple):
     @property
     def K(self) -> torch.Tensor:
         """Intrinsic matrix :math:`(3, 3)`, float64."""
-        return torch.tensor(
-            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=torch.float64
-        )
+        return torch.tensor([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=torch.float64)
 
     @classmethod
     def from_K(
@@ -447,9 +445,7 @@ def tum_intrinsics(name: str) -> CameraIntrinsics:
     ``"default"`` (ROS: 525, 525, 319.5, 239.5), with depth factor 5000."""
     key = _PRESET_ALIASES.get(str(name).lower())
     if key is None:
-        raise ValueError(
-            f"intrinsics: unknown TUM preset {name!r}; expected one of {sorted(_PRESET_ALIASES)}"
-        )
+        raise ValueError(f"intrinsics: unknown TUM preset {name!r}; expected one of {sorted(_PRESET_ALIASES)}")
     return CameraIntrinsics(*PRESET_SIZE, *TUM_PRESETS[key], DEFAULT_DEPTH_FACTOR)
 
 
@@ -615,9 +611,7 @@ class TUMSequence:
         if not root.exists():
             raise DataError(f"{root}: TUM sequence folder not found")
         if not root.is_dir():
-            raise DataError(
-                f"{root}: expected a TUM sequence folder (rgb.txt, depth.txt, rgb/, depth/), got a file"
-            )
+            raise DataError(f"{root}: expected a TUM sequence folder (rgb.txt, depth.txt, rgb/, depth/), got a file")
         if not (math.isfinite(max_difference) and max_difference > 0):
             raise ValueError(f"max_difference: expected a positive number of seconds, got {max_difference}")
         if depth_factor is not None and not (math.isfinite(depth_factor) and depth_factor > 0):
@@ -686,9 +680,7 @@ class TUMSequence:
     # -- construction helpers
 
     @staticmethod
-    def _check_same_size(
-        rgb: Path, rgb_size: tuple[int, int], depth: Path, depth_size: tuple[int, int]
-    ) -> None:
+    def _check_same_size(rgb: Path, rgb_size: tuple[int, int], depth: Path, depth_size: tuple[int, int]) -> None:
         if rgb_size != depth_size:
             raise DataError(
                 f"{rgb} is {rgb_size[0]}x{rgb_size[1]} but {depth} is {depth_size[0]}x{depth_size[1]}: "
@@ -710,9 +702,7 @@ class TUMSequence:
             if isinstance(intrinsics, CameraIntrinsics):
                 cam = intrinsics
                 if (cam.width, cam.height) != (self.width, self.height):
-                    raise DataError(
-                        f"intrinsics: made for {cam.width}x{cam.height} images, but {image} is {size}"
-                    )
+                    raise DataError(f"intrinsics: made for {cam.width}x{cam.height} images, but {image} is {size}")
             else:
                 K = _as_float64_tensor(intrinsics, "intrinsics")
                 check_shape(K, ["3", "3"], "intrinsics")
@@ -759,9 +749,7 @@ class TUMSequence:
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise DataError(f'{inst_json}: not valid JSON ({e}); expected {{"<id>": "<class>"}}') from None
         if not isinstance(data, dict):
-            raise DataError(
-                f'{inst_json}: expected a JSON object {{"<id>": "<class>"}}, got {type(data).__name__}'
-            )
+            raise DataError(f'{inst_json}: expected a JSON object {{"<id>": "<class>"}}, got {type(data).__name__}')
         classes: dict[int, str] = {}
         for key, cls in data.items():
             if not (isinstance(key, str) and key.isdigit() and 0 < int(key) <= 65535):
@@ -907,8 +895,7 @@ class TUMSequence:
             unknown = [v for v in ids if v not in self.instance_classes]
             if unknown:
                 raise DataError(
-                    f"{mask_path}: instance id(s) {unknown} are not listed in "
-                    f"{self.root / 'masks' / 'instances.json'}"
+                    f"{mask_path}: instance id(s) {unknown} are not listed in {self.root / 'masks' / 'instances.json'}"
                 )
             masks = torch.from_numpy(m)
             classes = {v: self.instance_classes[v] for v in ids}

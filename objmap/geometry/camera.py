@@ -148,7 +148,9 @@ def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tens
     v = valid.reshape((-1, 1, H, W)).to(p.dtype)
     # A pixel is valid when it and its 4-neighbours are (min-pool over a cross; border counts as invalid).
     vp = F.pad(v, (1, 1, 1, 1), value=0.0)
-    nb = torch.stack([vp[..., 1:-1, 1:-1], vp[..., 1:-1, 2:], vp[..., 1:-1, :-2], vp[..., 2:, 1:-1], vp[..., :-2, 1:-1]])
+    nb = torch.stack(
+        [vp[..., 1:-1, 1:-1], vp[..., 1:-1, 2:], vp[..., 1:-1, :-2], vp[..., 2:, 1:-1], vp[..., :-2, 1:-1]]
+    )
     ok = (nb.amin(0) > 0) & (norm > 0)
     n = torch.where(ok, n, torch.zeros_like(n))
     return n.permute(0, 2, 3, 1).reshape(lead + (H, W, 3)), ok[:, 0].reshape(lead + (H, W))

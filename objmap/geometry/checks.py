@@ -57,16 +57,14 @@ def check_shape(x: torch.Tensor, shape: Sequence[str | int], name: str = "input"
     if (wildcard and len(actual) < len(spec)) or (not wildcard and len(actual) != len(spec)):
         raise ShapeError(f"{name}: expected shape {_fmt(shape)}, got {list(actual)}")
     bound: dict[str, int] = {}
-    tail = actual[len(actual) - len(spec):] if spec else ()
+    tail = actual[len(actual) - len(spec) :] if spec else ()
     for want, got in zip(spec, tail):
         if isinstance(want, int) or (isinstance(want, str) and want.isdigit()):
             if int(want) != got:
                 raise ShapeError(f"{name}: expected shape {_fmt(shape)}, got {list(actual)}")
         else:
             if want in bound and bound[want] != got:
-                raise ShapeError(
-                    f"{name}: expected shape {_fmt(shape)} with one size for {want}, got {list(actual)}"
-                )
+                raise ShapeError(f"{name}: expected shape {_fmt(shape)} with one size for {want}, got {list(actual)}")
             bound[want] = got
     return bound
 
@@ -87,9 +85,7 @@ def check_finite(x: torch.Tensor, name: str = "input") -> None:
 def check_same_device_dtype(name_a: str, a: torch.Tensor, name_b: str, b: torch.Tensor) -> None:
     """Raise ``TypeError`` if two tensors differ in dtype or device."""
     if a.dtype != b.dtype or a.device != b.device:
-        raise TypeError(
-            f"{name_b}: expected dtype {a.dtype} on {a.device} like {name_a}, got {b.dtype} on {b.device}"
-        )
+        raise TypeError(f"{name_b}: expected dtype {a.dtype} on {a.device} like {name_a}, got {b.dtype} on {b.device}")
 
 
 def check_transform(T: torch.Tensor, name: str = "pose", atol: float = 1e-5) -> None:

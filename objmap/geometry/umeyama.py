@@ -155,6 +155,4 @@ class Umeyama(nn.Module):
         self.return_valid = return_valid
 
     def forward(self, src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | None = None):
-        return umeyama(
-            src, dst, weights, allow_degenerate=self.allow_degenerate, return_valid=self.return_valid
-        )
+        return umeyama(src, dst, weights, allow_degenerate=self.allow_degenerate, return_valid=self.return_valid)

@@ -84,4 +84,10 @@ def fuse_analytic_scene(
         "integrate_ms_per_frame": 1e3 * t_fuse / n,
         "extract_mesh_ms": 1e3 * t_mesh,
     }
-    return DemoResult(mesh, reference, poses, {k: float(v) if isinstance(v, (float, np.floating)) else v for k, v in metrics.items()}, timing)
+    return DemoResult(
+        mesh,
+        reference,
+        poses,
+        {k: float(v) if isinstance(v, (float, np.floating)) else v for k, v in metrics.items()},
+        timing,
+    )

@@ -148,9 +148,7 @@ def _render_depth(
 
 def _check_rays(rays: RayBundle) -> None:
     if not isinstance(rays, tuple) or len(rays) != 4:
-        raise TypeError(
-            f"rays: expected a RayBundle(origins, directions, near, far), got {type(rays).__name__}"
-        )
+        raise TypeError(f"rays: expected a RayBundle(origins, directions, near, far), got {type(rays).__name__}")
     origins, directions, near, far = rays
     check_shape(origins, ["*", "N", "3"], "rays.origins")
     check_shape(directions, [str(s) for s in origins.shape], "rays.directions")
@@ -179,9 +177,7 @@ class RayMarcher(nn.Module):
         >>> depth, weights, acc = marcher(lambda x: sdf_to_occupancy(sdf(x), 0.01), rays)
     """
 
-    def __init__(
-        self, n_samples: int, stratified: bool = False, background_depth: float | None = None
-    ) -> None:
+    def __init__(self, n_samples: int, stratified: bool = False, background_depth: float | None = None) -> None:
         super().__init__()
         if int(n_samples) < 1:
             raise ValueError(f"n_samples: expected a positive integer, got {n_samples}")
@@ -193,12 +189,7 @@ class RayMarcher(nn.Module):
         self, occupancy_fn: OccupancyFn, rays: RayBundle, generator: torch.Generator | None = None
     ) -> RenderOutput:
         """See :func:`render_depth`."""
-        return render_depth(
-            occupancy_fn, rays, self.n_samples, self.stratified, generator, self.background_depth
-        )
+        return render_depth(occupancy_fn, rays, self.n_samples, self.stratified, generator, self.background_depth)
 
     def extra_repr(self) -> str:
-        return (
-            f"n_samples={self.n_samples}, stratified={self.stratified}, "
-            f"background_depth={self.background_depth}"
-        )
+        return f"n_samples={self.n_samples}, stratified={self.stratified}, background_depth={self.background_depth}"

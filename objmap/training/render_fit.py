@@ -22,10 +22,10 @@ from skimage.measure import marching_cubes
 from torch.utils.data import DataLoader, Dataset
 
 from objmap.data.analytic import CameraSpec, OrbitSpec, orbit_poses, render_sdf_depth, sdf_to_mesh
+from objmap.eval.metrics import chamfer_l1
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.camera import backproject_depth
 from objmap.geometry.lie import transform_points
-from objmap.eval.metrics import chamfer_l1
 from objmap.rendering import RayBundle, RayMarcher, RenderLoss, rays_from_pixels, render_depth, sdf_to_occupancy
 
 __all__ = ["RayBatches", "AnalyticDepthDataModule", "RenderFitModule"]
@@ -37,7 +37,9 @@ class RayBatches(Dataset):
     Each item is one batch (the dataset draws it), so a DataLoader with ``batch_size=None`` yields them.
     """
 
-    def __init__(self, rays: dict[str, torch.Tensor], surface: torch.Tensor, rays_per_batch: int, n_batches: int, seed: int):
+    def __init__(
+        self, rays: dict[str, torch.Tensor], surface: torch.Tensor, rays_per_batch: int, n_batches: int, seed: int
+    ):
         self.rays, self.surface = rays, surface
         self.rays_per_batch, self.n_batches, self.seed = rays_per_batch, n_batches, seed
 
@@ -85,7 +87,10 @@ class AnalyticDepthDataModule(L.LightningDataModule):
         self.camera = camera or CameraSpec()
         self.orbit = orbit or OrbitSpec()
         self.rays_per_batch, self.train_batches, self.val_batches, self.seed = (
-            rays_per_batch, train_batches, val_batches, seed,
+            rays_per_batch,
+            train_batches,
+            val_batches,
+            seed,
         )
         self.shape = None
 
@@ -95,7 +100,9 @@ class AnalyticDepthDataModule(L.LightningDataModule):
         self.shape = self.shape_factory() if callable(self.shape_factory) else self.shape_factory
         cam, K = self.camera, self.camera.K()
         poses = orbit_poses(self.orbit.n_views, self.orbit.radius, self.orbit.elevation_deg)
-        v, u = torch.meshgrid(torch.arange(cam.height, dtype=torch.float32), torch.arange(cam.width, dtype=torch.float32), indexing="ij")
+        v, u = torch.meshgrid(
+            torch.arange(cam.height, dtype=torch.float32), torch.arange(cam.width, dtype=torch.float32), indexing="ij"
+        )
         pixels = torch.stack([u, v], -1).reshape(-1, 2)
         half = torch.full((3,), self.box_size / 2)
         keys = ("origins", "directions", "near", "far", "depth")
@@ -207,17 +214,24 @@ class RenderFitModule(L.LightningModule):
         if writer is None or not hasattr(writer, "add_image"):
             return
         cam = dm.camera
-        v, u = torch.meshgrid(torch.arange(cam.height, dtype=torch.float32), torch.arange(cam.width, dtype=torch.float32), indexing="ij")
+        v, u = torch.meshgrid(
+            torch.arange(cam.height, dtype=torch.float32), torch.arange(cam.width, dtype=torch.float32), indexing="ij"
+        )
         pixels = torch.stack([u, v], -1).reshape(-1, 2).to(self.device)
         half = torch.full((3,), dm.box_size / 2, device=self.device)
         r = rays_from_pixels(pixels, dm.K.to(self.device), dm.poses[0].to(self.device))
         near, far, _ = ray_aabb(r.origins, r.directions, -half, half)
         with torch.no_grad():
-            depth = torch.cat([
-                render_depth(lambda x: sdf_to_occupancy(self.net(x), self.hparams.sigma),
-                             RayBundle(o, d, n, f), self.hparams.n_samples).depth
-                for o, d, n, f in zip(*(t.split(8192) for t in (r.origins, r.directions, near, far)))
-            ]).reshape(cam.height, cam.width)
+            depth = torch.cat(
+                [
+                    render_depth(
+                        lambda x: sdf_to_occupancy(self.net(x), self.hparams.sigma),
+                        RayBundle(o, d, n, f),
+                        self.hparams.n_samples,
+                    ).depth
+                    for o, d, n, f in zip(*(t.split(8192) for t in (r.origins, r.directions, near, far)))
+                ]
+            ).reshape(cam.height, cam.width)
         measured = dm.images[0].to(self.device)
         pair = torch.cat([measured, depth * (measured > 0)], 1)
         scale = pair.max().clamp_min(1e-6)

@@ -87,9 +87,7 @@ def build_sequence(root: Path, seed: int = 0) -> dict:
         _write_png(root / depth_names[k], raw[k])
         _write_png(root / "masks" / Path(depth_names[k]).name, masks[k])
     header = "# color images\n# timestamp filename\n\n"
-    (root / "rgb.txt").write_text(
-        header + "".join(f"{t:.6f} {n}\n" for t, n in zip(rgb_t, rgb_names, strict=True))
-    )
+    (root / "rgb.txt").write_text(header + "".join(f"{t:.6f} {n}\n" for t, n in zip(rgb_t, rgb_names, strict=True)))
     (root / "depth.txt").write_text(
         header + "".join(f"{t:.6f} {n}\n" for t, n in zip(depth_t, depth_names, strict=True))
     )
@@ -106,9 +104,7 @@ def build_sequence(root: Path, seed: int = 0) -> dict:
         d.mkdir(parents=True)
         obj_t = rgb_t[::obj_id]
         T_wo = _random_poses(rng, len(obj_t))
-        (d / "groundtruth.txt").write_text(
-            "".join(_tum_line(t, T) + "\n" for t, T in zip(obj_t, T_wo, strict=True))
-        )
+        (d / "groundtruth.txt").write_text("".join(_tum_line(t, T) + "\n" for t, T in zip(obj_t, T_wo, strict=True)))
         (d / "meta.json").write_text(json.dumps(meta))
         (d / "mesh.ply").write_text("ply\nformat ascii 1.0\nend_header\n")
         objects[obj_id] = {"timestamps": obj_t, "T_world_object": T_wo}
@@ -169,9 +165,7 @@ class TestRealFr1:
             assert frame.T_world_camera is not None
             assert torch.equal(frame.T_world_camera, seq.gt_poses[frame.index])
         R = seq.gt_poses[:, :3, :3]
-        assert torch.allclose(
-            R.transpose(1, 2) @ R, torch.eye(3, dtype=torch.float64).expand(10, 3, 3), atol=1e-12
-        )
+        assert torch.allclose(R.transpose(1, 2) @ R, torch.eye(3, dtype=torch.float64).expand(10, 3, 3), atol=1e-12)
 
     def test_no_synthetic_extension(self, seq):
         assert not seq.has_masks and seq.objects == {}
@@ -193,10 +187,7 @@ def associate_reference(first: list[float], second: list[float], offset: float, 
     """TUM's associate.py, verbatim in substance: on stamp values, quadratic."""
     first_keys, second_keys = list(first), list(second)
     potential = [
-        (abs(a - (b + offset)), a, b)
-        for a in first_keys
-        for b in second_keys
-        if abs(a - (b + offset)) < max_difference
+        (abs(a - (b + offset)), a, b) for a in first_keys for b in second_keys if abs(a - (b + offset)) < max_difference
     ]
     potential.sort()
     matches = []
@@ -211,17 +202,13 @@ def associate_reference(first: list[float], second: list[float], offset: float, 
 
 class TestAssociate:
     @pytest.mark.parametrize("seed", range(6))
-    @pytest.mark.parametrize(
-        "offset, max_difference", [(0.0, 0.02), (0.0, 0.005), (0.013, 0.02), (-0.5, 0.03)]
-    )
+    @pytest.mark.parametrize("offset, max_difference", [(0.0, 0.02), (0.0, 0.005), (0.013, 0.02), (-0.5, 0.03)])
     def test_against_reference(self, seed, offset, max_difference):
         rng = np.random.default_rng(seed)
         a = np.sort(1305031102.0 + rng.uniform(0, 3, size=90))
         b = np.sort(1305031102.0 - offset + rng.uniform(0, 3, size=70))
         pairs = associate(a, b, max_difference, offset)
-        assert [(a[i], b[j]) for i, j in pairs] == associate_reference(
-            list(a), list(b), offset, max_difference
-        )
+        assert [(a[i], b[j]) for i, j in pairs] == associate_reference(list(a), list(b), offset, max_difference)
 
     def test_unsorted_input_gives_indices_in_input_order(self):
         a, b = [3.0, 1.0, 2.0], [2.001, 0.999, 3.002]
@@ -555,9 +542,7 @@ class TestSyntheticSequence:
         ref = truth["objects"][obj_id]
         np.testing.assert_array_equal(obj.timestamps.numpy(), ref["timestamps"])
         assert obj.T_world_object.dtype == torch.float64
-        torch.testing.assert_close(
-            obj.T_world_object, torch.from_numpy(ref["T_world_object"]), atol=1e-12, rtol=0
-        )
+        torch.testing.assert_close(obj.T_world_object, torch.from_numpy(ref["T_world_object"]), atol=1e-12, rtol=0)
         torch.testing.assert_close(obj.pose_at(float(ref["timestamps"][1]) + 0.005), obj.T_world_object[1])
         assert obj.pose_at(0.0) is None
 
@@ -628,10 +613,7 @@ class TestSyntheticSequence:
     def test_unpaired_images_are_dropped(self, synthetic):
         root, truth = synthetic
         (root / "depth.txt").write_text(
-            "".join(
-                f"{t:.6f} {n}\n"
-                for t, n in list(zip(truth["depth_t"], truth["depth_names"], strict=True))[1:]
-            )
+            "".join(f"{t:.6f} {n}\n" for t, n in list(zip(truth["depth_t"], truth["depth_names"], strict=True))[1:])
         )
         seq = TUMSequence(root)
         assert len(seq) == N - 1 and seq[0].timestamp == float(np.round(truth["rgb_t"][1], 6))
@@ -912,9 +894,7 @@ BAD_INPUTS = [
 
 
 class TestBadInput:
-    @pytest.mark.parametrize(
-        "mutate, match, when", [b[1:] for b in BAD_INPUTS], ids=[b[0] for b in BAD_INPUTS]
-    )
+    @pytest.mark.parametrize("mutate, match, when", [b[1:] for b in BAD_INPUTS], ids=[b[0] for b in BAD_INPUTS])
     def test_names_the_file(self, synthetic, mutate, match, when):
         root, _ = synthetic
         mutate(root)

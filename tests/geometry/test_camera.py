@@ -79,7 +79,7 @@ class TestProject:
 
     def test_gradcheck(self, device):
         K = intrinsics(torch.float64, device)
-        pts = (torch.randn(5, 3, dtype=torch.float64, device=device) + torch.tensor([0, 0, 3.0], device=device))
+        pts = torch.randn(5, 3, dtype=torch.float64, device=device) + torch.tensor([0, 0, 3.0], device=device)
         assert torch.autograd.gradcheck(lambda p: project_points(p, K), (pts.requires_grad_(),))
 
 

@@ -142,9 +142,7 @@ class TestRenderDepth:
         margin = 0.05
         rays = _clip_to_box(rays, c - r - margin, c + r + margin)
         sdf = _sphere_sdf(c, r)
-        depth, weights, acc = render_depth(
-            lambda x: sdf_to_occupancy(sdf(x), self.sigma), rays, self.n_samples
-        )
+        depth, weights, acc = render_depth(lambda x: sdf_to_occupancy(sdf(x), self.sigma), rays, self.n_samples)
         assert depth.shape == acc.shape == (1600,) and weights.shape == (1600, self.n_samples)
         assert torch.isfinite(depth).all() and torch.isfinite(weights).all()
 
@@ -173,12 +171,8 @@ class TestRenderDepth:
     def test_box_analytic_depth(self, device, dtype):
         h = torch.tensor([0.3, 0.2, 0.25], dtype=dtype, device=device)
         a, b = math.radians(30.0), math.radians(20.0)
-        Ry = torch.tensor(
-            [[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]], dtype=dtype
-        )
-        Rx = torch.tensor(
-            [[1, 0, 0], [0, math.cos(b), -math.sin(b)], [0, math.sin(b), math.cos(b)]], dtype=dtype
-        )
+        Ry = torch.tensor([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]], dtype=dtype)
+        Rx = torch.tensor([[1, 0, 0], [0, math.cos(b), -math.sin(b)], [0, math.sin(b), math.cos(b)]], dtype=dtype)
         T_cam_box = torch.eye(4, dtype=dtype)
         T_cam_box[:3, :3] = Ry @ Rx
         T_cam_box[:3, 3] = torch.tensor([-0.1, 0.05, 2.2], dtype=dtype)
@@ -248,9 +242,7 @@ class TestRenderDepth:
 
     def test_stratified(self, device, dtype):
         c = torch.tensor([0.0, 0.0, 2.0], dtype=dtype, device=device)
-        rays = rays_from_pixels(
-            _pixel_grid(6, dtype, device, (28, 20), (36, 28)), _K(dtype, device), near=1.0, far=3.0
-        )
+        rays = rays_from_pixels(_pixel_grid(6, dtype, device, (28, 20), (36, 28)), _K(dtype, device), near=1.0, far=3.0)
         occ_fn = lambda x: sdf_to_occupancy(_sphere_sdf(c, 0.5)(x), 0.01)  # noqa: E731
         g1 = torch.Generator(device=device).manual_seed(1)
         g2 = torch.Generator(device=device).manual_seed(1)
@@ -275,9 +267,7 @@ class TestRenderDepth:
         c = torch.tensor([0.0, 0.0, 2.0], dtype=dtype, device=device)
         occ_fn = lambda x: sdf_to_occupancy(_sphere_sdf(c, 0.5)(x), 0.01)  # noqa: E731
         marcher = RayMarcher(32, background_depth=7.0)
-        for a, b in zip(
-            marcher(occ_fn, rays), render_depth(occ_fn, rays, 32, background_depth=7.0), strict=True
-        ):
+        for a, b in zip(marcher(occ_fn, rays), render_depth(occ_fn, rays, 32, background_depth=7.0), strict=True):
             assert torch.equal(a, b)
         assert list(marcher.parameters()) == []
 
@@ -332,9 +322,7 @@ class TestRenderDepthGradients:
 
     def test_vmap_jacrev_matches_autograd(self, device):
         K, uv, theta = self._setup(device)
-        uv = torch.cat(
-            [uv, torch.tensor([[-60.0, -60.0]], dtype=torch.float64, device=device)]
-        )  # + a box miss
+        uv = torch.cat([uv, torch.tensor([[-60.0, -60.0]], dtype=torch.float64, device=device)])  # + a box miss
 
         def per_ray(th, uv1):
             return _render_sphere(th, uv1[None], K)[0]

@@ -94,9 +94,7 @@ class TestRenderLoss:
     def test_gradcheck(self, device):
         rendered, measured = _data(torch.float64, device, (2, 10))
         rendered.requires_grad_()
-        assert torch.autograd.gradcheck(
-            lambda d: render_loss(d, measured, kind="huber", delta=0.05), (rendered,)
-        )
+        assert torch.autograd.gradcheck(lambda d: render_loss(d, measured, kind="huber", delta=0.05), (rendered,))
 
     @pytest.mark.parametrize(
         "shapes, name",
@@ -109,9 +107,7 @@ class TestRenderLoss:
     def test_bad_shapes(self, shapes, name):
         r, m, v = shapes
         with pytest.raises(ShapeError, match=name):
-            render_loss(
-                torch.zeros(r), torch.zeros(m), None if v is None else torch.ones(v, dtype=torch.bool)
-            )
+            render_loss(torch.zeros(r), torch.zeros(m), None if v is None else torch.ones(v, dtype=torch.bool))
 
     def test_bad_options(self):
         x = torch.ones(3)

@@ -23,9 +23,7 @@ class TestSdfToOccupancy:
     )
     def test_values(self, sdf, sigma, expected, device, dtype, tol):
         out = sdf_to_occupancy(torch.tensor([sdf], dtype=dtype, device=device), sigma)
-        torch.testing.assert_close(
-            out, torch.tensor([expected], dtype=dtype, device=device), atol=tol, rtol=0
-        )
+        torch.testing.assert_close(out, torch.tensor([expected], dtype=dtype, device=device), atol=tol, rtol=0)
 
     def test_range_shape_and_monotone(self, device, dtype):
         sdf = torch.linspace(-1, 1, 201, dtype=dtype, device=device).reshape(3, 67)

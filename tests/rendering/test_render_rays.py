@@ -12,9 +12,7 @@ from objmap.rendering import RayBundle, rays_from_pixels, sample_along_rays, tra
 
 
 def _K(dtype, device, skew=0.0):
-    return torch.tensor(
-        [[525.0, skew, 319.5], [0.0, 520.0, 239.5], [0.0, 0.0, 1.0]], dtype=dtype, device=device
-    )
+    return torch.tensor([[525.0, skew, 319.5], [0.0, 520.0, 239.5], [0.0, 0.0, 1.0]], dtype=dtype, device=device)
 
 
 def _pose(dtype, device, scale=1.0, angle=0.7):
@@ -37,9 +35,7 @@ class TestRaysFromPixels:
         K = _K(dtype, device)
         rays = rays_from_pixels(torch.tensor([[319.5, 239.5]], dtype=dtype, device=device), K)
         assert isinstance(rays, RayBundle)
-        torch.testing.assert_close(
-            rays.directions, torch.tensor([[0.0, 0.0, 1.0]], dtype=dtype, device=device)
-        )
+        torch.testing.assert_close(rays.directions, torch.tensor([[0.0, 0.0, 1.0]], dtype=dtype, device=device))
         torch.testing.assert_close(rays.origins, torch.zeros(1, 3, dtype=dtype, device=device))
 
     @pytest.mark.parametrize("scale", [1.0, 2.5])
@@ -47,9 +43,7 @@ class TestRaysFromPixels:
     def test_t_is_camera_z_depth_and_reprojects(self, scale, skew, device, dtype):
         K = _K(dtype, device, skew)
         T_wc = _pose(dtype, device, scale)
-        uv = torch.rand(50, 2, dtype=dtype, device=device) * torch.tensor(
-            [640.0, 480.0], dtype=dtype, device=device
-        )
+        uv = torch.rand(50, 2, dtype=dtype, device=device) * torch.tensor([640.0, 480.0], dtype=dtype, device=device)
         rays = rays_from_pixels(uv, K, T_wc, near=0.5, far=4.0)
         t = torch.rand(50, dtype=dtype, device=device) * 5 + 0.1
         p_world = rays.origins + t[:, None] * rays.directions
@@ -138,9 +132,7 @@ class TestSampleAlongRays:
         near = torch.tensor([1.0, 2.0], dtype=dtype, device=device)
         far = torch.tensor([2.0, 6.0], dtype=dtype, device=device)
         t = sample_along_rays(near, far, 4, stratified=False)
-        expected = torch.tensor(
-            [[1.125, 1.375, 1.625, 1.875], [2.5, 3.5, 4.5, 5.5]], dtype=dtype, device=device
-        )
+        expected = torch.tensor([[1.125, 1.375, 1.625, 1.875], [2.5, 3.5, 4.5, 5.5]], dtype=dtype, device=device)
         torch.testing.assert_close(t, expected, atol=tol, rtol=0)
 
     @pytest.mark.parametrize("n_samples", [1, 7, 64])
