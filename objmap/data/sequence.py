@@ -1,0 +1,553 @@
+r"""Synthetic dynamic RGB-D sequences: chairs moving on the floor of a room, a walking person, a moving camera.
+
+:func:`simulate` turns a :class:`SequenceConfig` into poses (camera, chairs, person) for every frame;
+:func:`write_sequence` renders them with :func:`objmap.data.render.render` and writes a folder in the TUM RGB-D
+layout with this project's synthetic extension, exactly as :class:`objmap.data.tum.TUMSequence` reads it::
+
+    rgb/<t>.png, depth/<t>.png      8-bit colour, 16-bit depth (5000 units per metre); t = "%.6f" seconds
+    rgb.txt, depth.txt              "t rgb/<t>.png" / "t depth/<t>.png" (rgb and depth share a stamp)
+    groundtruth.txt                 T_world_camera per frame (OpenCV axes)
+    camera.json                     {"width", "height", "fx", "fy", "cx", "cy", "depth_factor": 5000}
+    masks/<t>.png, masks/instances.json   16-bit instance image per frame (0 = room), {"<id>": "<class>"}
+    objects/<id>/groundtruth.txt, meta.json, mesh.ply   T_world_object per frame, {"class", "scale",
+                                    "source", "seed"}, the canonical mesh: p lands at T_world_object (s p)
+
+Frames are at ``fps`` (30 Hz) from ``t = 0``. The **world is the first camera** (``world="first_camera"``,
+the default): every pose is expressed relative to frame 0's camera, so the first line of ``groundtruth.txt``
+is the identity, and the floor is *not* ``y = 0`` in that frame. ``world="room"`` keeps the room frame (y up,
+floor ``y = 0``, room centred on the origin).
+
+Chairs (ids 1..n_chairs, class ``"chair"``, source ``"procedural_chair"``, seed = the chair's seed) are
+:func:`~objmap.data.shapes.chairs.make_chair` meshes, scaled by :math:`s \sim U(\text{scale\_range})` (the
+canonical bounding-box diagonal is 1, so :math:`s` is the chair's diagonal in metres) and resting on the floor
+(their lowest vertex at ``y = 0``). The mesh written to ``mesh.ply`` is the one rendered (vertices rounded to
+float32 first, as PLY stores them). The person (id n_chairs + 1, class ``"human"``) is articulated, so no
+single canonical mesh describes it: it appears in ``masks/`` and ``instances.json`` only, without an
+``objects/<id>/`` entry (the reader would take ``objects/<id>/mesh.ply`` as a rigid shape).
+
+Motion (all in frames, see :func:`chair_trajectories`): a moving chair translates in the floor plane by a sum
+of three sinusoids per axis (lateral : depth amplitude 1 : 0.5, periods around
+:math:`2\pi\,\text{extent} / (\tfrac{\pi}{2}\,\text{speed})`) and turns about the vertical by a drift plus
+three sinusoids; both are rescaled so that the **mean** step over the sequence is exactly
+``trans_per_frame`` metres and ``rot_per_frame`` degrees. An optional tilt (``tilt_deg``, sinusoidal about
+the two horizontal axes) lifts the chair so its lowest vertex stays on the floor.
+
+Layout (in the floor plane, "depth" = away from the camera's initial position, "lateral" = across its view):
+static chairs stand in a row through the scene centre (``chair_spacing`` apart); with ``occlusions=True`` the
+moving chairs move in lanes 0.55 m (and 1.3 m for a second one) in front of that row, sweeping across it, and
+the person walks across 1.1 m in front of the scene centre, so both pass in front of the static chairs; with
+``occlusions=False`` all chairs share the row with slots far enough apart for the lateral sweeps not to meet,
+and the person walks 1.2 m behind the row. (A second moving chair's lane crosses the person's path: nothing
+stops the two from interpenetrating.) A manifest ``sequence.json`` (the config) is written last; the whole folder
+is written as ``<out>.tmp`` and renamed when complete.
+
+Camera (``camera_motion``): ``static``; ``orbit`` (the azimuth turns by ``orbit_deg_per_frame`` around the scene
+centre, looking at it); ``handheld`` (the static pose times a smooth random jitter of
+``jitter_m`` / ``jitter_deg`` amplitude); ``sphere`` (``frames`` views spread uniformly, by a Fibonacci
+lattice, over the spherical cap ``sphere_elevation_deg`` around the first chair, looking at its centre).
+``orbit`` gets the same jitter on top (set ``jitter_m=0 jitter_deg=0`` for a smooth orbit).
+
+Presets (:data:`PRESETS`): ``tracking`` (Sec. IV-B), ``reconstruction`` (Sec. IV-A), ``demo``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import List, Optional
+
+import numpy as np
+import torch
+import trimesh
+from PIL import Image
+from scipy.spatial.transform import Rotation
+
+from objmap.data.human import HumanWalker
+from objmap.data.render import DepthNoise, SceneObject, default_intrinsics, random_lights, render
+from objmap.data.room import Room
+from objmap.data.shapes.chairs import chair_split, make_chair
+from objmap.data.tum import CameraIntrinsics, write_camera_json, write_tum_trajectory
+from objmap.geometry.camera import look_at
+
+__all__ = [
+    "SequenceConfig",
+    "tracking_preset",
+    "reconstruction_preset",
+    "demo_preset",
+    "PRESETS",
+    "ChairSpec",
+    "SimulatedSequence",
+    "simulate",
+    "write_sequence",
+]
+
+DEPTH_FACTOR = 5000.0
+CAMERA_MOTIONS = ("static", "orbit", "handheld", "sphere")
+WORLDS = ("first_camera", "room")
+_LOOK_HEIGHT = 0.45  # metres: the camera looks at this height above the scene centre (a chair's middle)
+
+
+# ------------------------------------------------------------------------------------------------ config
+@dataclass
+class SequenceConfig:
+    """Every knob of a synthetic sequence (lengths in metres, angles in degrees, motion per frame).
+
+    Attributes:
+        preset: name of the preset this config came from (informational, written to ``sequence.json``).
+        seed: the seed of everything random (chairs, layout, motion, lights, viewpoint, noise).
+        frames: number of frames. fps: frame rate (timestamps ``i / fps``).
+        width, height: image size. fov_x_deg: horizontal field of view of the default intrinsics;
+            fx, fy, cx, cy: override them (``None`` = from the field of view, centred).
+        n_chairs: chairs in the scene. n_moving: how many of them move (the first ``n_moving``).
+        chair_split: split of :func:`~objmap.data.shapes.chairs.chair_split` the chair seeds come from.
+        chair_seeds: explicit chair seeds (overrides the split; length ``n_chairs``).
+        chair_voxel: marching-cubes spacing of the chair meshes, canonical units.
+        scale_range: ``[lo, hi]`` of the chair scale (= its bounding-box diagonal in metres).
+        trans_per_frame: mean translation step of a moving chair, metres per frame.
+        rot_per_frame: mean rotation step (about the vertical) of a moving chair, degrees per frame.
+        motion_extent: lateral excursion of a moving chair around its lane position, metres.
+        tilt_deg: amplitude of a sinusoidal tilt of moving chairs (0 = upright).
+        chair_spacing: distance between chairs in a row, metres.
+        camera_motion: ``static``, ``orbit``, ``handheld`` or ``sphere``.
+        camera_distance: horizontal distance of the camera from the scene centre (``sphere``: from the chair's
+            centre, along the view ray), metres.
+        camera_height_range: ``[lo, hi]`` of the camera height above the floor (drawn once).
+        azimuth_deg: the camera's azimuth around the scene centre; ``None`` = random.
+        orbit_deg_per_frame: azimuth swept by ``orbit`` per frame (centred on ``azimuth_deg``).
+        jitter_m, jitter_deg: amplitude of the smooth hand-held jitter of ``handheld`` and ``orbit``
+            (0 for none; ``static`` and ``sphere`` never jitter).
+        sphere_elevation_deg: ``[lo, hi]`` elevation of the ``sphere`` views.
+        human: a person walks through the scene. human_speed: m/s. human_height: metres.
+        occlusions: arrange moving chairs and the person to pass in front of the static chairs.
+        noise: Kinect-like depth noise (:class:`~objmap.data.render.DepthNoise` defaults).
+        n_lights: random point lights. shadows: cast shadow rays.
+        world: ``first_camera`` (poses relative to frame 0's camera) or ``room``.
+    """
+
+    preset: str = "custom"
+    seed: int = 0
+    frames: int = 60
+    fps: float = 30.0
+    width: int = 320
+    height: int = 240
+    fov_x_deg: float = 60.0
+    fx: Optional[float] = None
+    fy: Optional[float] = None
+    cx: Optional[float] = None
+    cy: Optional[float] = None
+    n_chairs: int = 1
+    n_moving: int = 1
+    chair_split: str = "test"
+    chair_seeds: Optional[List[int]] = None
+    chair_voxel: float = 1.0 / 256
+    scale_range: List[float] = field(default_factory=lambda: [0.9, 1.3])
+    trans_per_frame: float = 0.02
+    rot_per_frame: float = 3.0
+    motion_extent: float = 0.5
+    tilt_deg: float = 0.0
+    chair_spacing: float = 0.9
+    camera_motion: str = "static"
+    camera_distance: float = 2.3
+    camera_height_range: List[float] = field(default_factory=lambda: [1.2, 1.5])
+    azimuth_deg: Optional[float] = None
+    orbit_deg_per_frame: float = 0.5
+    jitter_m: float = 0.01
+    jitter_deg: float = 0.5
+    sphere_elevation_deg: List[float] = field(default_factory=lambda: [10.0, 60.0])
+    human: bool = False
+    human_speed: float = 1.2
+    human_height: float = 1.75
+    occlusions: bool = True
+    noise: bool = False
+    n_lights: int = 4
+    shadows: bool = False
+    world: str = "first_camera"
+
+    def validate(self) -> None:
+        """Raise ``ValueError`` naming the first knob with an invalid value."""
+
+        def bad(key: str, expected: str) -> None:
+            raise ValueError(f"{key}={getattr(self, key)!r}: expected {expected}")
+
+        for key in ("frames", "width", "height", "n_chairs"):
+            if int(getattr(self, key)) < 1:
+                bad(key, "an integer >= 1")
+        if not 0 <= self.n_moving <= self.n_chairs:
+            bad("n_moving", f"0 <= n_moving <= n_chairs={self.n_chairs}")
+        if self.occlusions and self.n_moving > 2:
+            bad("n_moving", "at most 2 moving chairs with occlusions=true (two lanes in front of the row)")
+        if self.camera_motion not in CAMERA_MOTIONS:
+            bad("camera_motion", f"one of {list(CAMERA_MOTIONS)}")
+        if self.world not in WORLDS:
+            bad("world", f"one of {list(WORLDS)}")
+        if self.chair_seeds is not None and len(self.chair_seeds) != self.n_chairs:
+            bad("chair_seeds", f"{self.n_chairs} seeds (n_chairs)")
+        if self.chair_seeds is None and self.n_chairs > len(chair_split(self.chair_split)):
+            bad("n_chairs", f"at most {len(chair_split(self.chair_split))} chairs of split {self.chair_split!r}")
+        for key in ("scale_range", "camera_height_range", "sphere_elevation_deg"):
+            v = list(getattr(self, key))
+            if len(v) != 2 or v[0] > v[1]:
+                bad(key, "[lo, hi] with lo <= hi")
+        if min(self.scale_range) <= 0:
+            bad("scale_range", "positive scales")
+        for key in ("fps", "chair_voxel", "camera_distance", "fov_x_deg", "human_speed", "human_height"):
+            if not getattr(self, key) > 0:
+                bad(key, "a positive number")
+        for key in ("trans_per_frame", "rot_per_frame", "motion_extent", "tilt_deg", "jitter_m", "jitter_deg"):
+            if not getattr(self, key) >= 0:
+                bad(key, "a number >= 0")
+        limit = 2.5 if self.camera_motion == "sphere" else 2.8
+        if self.camera_distance > limit:
+            bad("camera_distance", f"at most {limit} m (the camera must stay inside the 6 x 6 m room)")
+        if self.n_lights < 0:
+            bad("n_lights", "an integer >= 0")
+        if not (-89.0 <= self.sphere_elevation_deg[0] and self.sphere_elevation_deg[1] <= 89.0):
+            bad("sphere_elevation_deg", "elevations within [-89, 89] degrees")
+
+    def intrinsics(self) -> np.ndarray:
+        """The :math:`(3, 3)` ``K``: the field-of-view default with any of fx, fy, cx, cy overridden."""
+        K = default_intrinsics(self.width, self.height, self.fov_x_deg)
+        for (i, j), v in zip(((0, 0), (1, 1), (0, 2), (1, 2)), (self.fx, self.fy, self.cx, self.cy)):
+            if v is not None:
+                K[i, j] = float(v)
+        return K
+
+
+def tracking_preset() -> SequenceConfig:
+    """Sec. IV-B: one test-split chair moving in front of a static camera at a random viewpoint, 200 frames,
+    4 random lights, Kinect-like noise. 2 cm and 3 degrees per frame on average (8 cm / 12 degrees at the
+    paper's subsampling gap 4), so frame-to-frame ICP drifts."""
+    return SequenceConfig(
+        preset="tracking", frames=200, n_chairs=1, n_moving=1, trans_per_frame=0.02, rot_per_frame=3.0,
+        motion_extent=0.45, camera_motion="static", camera_distance=2.0, noise=True, human=False,
+    )  # fmt: skip
+
+
+def reconstruction_preset() -> SequenceConfig:
+    """Sec. IV-A: 50 views spread uniformly over a spherical cap (elevation 10-60 degrees) around one static
+    test-split chair, 1.6 m away, exact depth, known poses."""
+    return SequenceConfig(
+        preset="reconstruction", frames=50, n_chairs=1, n_moving=0, camera_motion="sphere",
+        camera_distance=1.6, noise=False, human=False,
+    )  # fmt: skip
+
+
+def demo_preset() -> SequenceConfig:
+    """Three chairs, one moving in front of the other two, a person walking through between the camera and
+    the chairs, an orbiting hand-held camera, 60 frames, depth noise on."""
+    return SequenceConfig(
+        preset="demo", frames=60, n_chairs=3, n_moving=1, trans_per_frame=0.015, rot_per_frame=2.0,
+        motion_extent=0.6, camera_motion="orbit", orbit_deg_per_frame=0.5,
+        camera_distance=2.6, human=True, occlusions=True, noise=True,
+    )  # fmt: skip
+
+
+PRESETS = {"tracking": tracking_preset, "reconstruction": reconstruction_preset, "demo": demo_preset}
+
+
+# --------------------------------------------------------------------------------------------- simulation
+@dataclass
+class ChairSpec:
+    """One chair of a simulated sequence: its id, seed, scale, canonical mesh and per-frame room poses."""
+
+    instance_id: int
+    seed: int
+    scale: float
+    mesh: trimesh.Trimesh
+    face_part: np.ndarray
+    T_room_object: np.ndarray  # (N, 4, 4)
+    moving: bool
+
+
+@dataclass
+class SimulatedSequence:
+    """Everything :func:`write_sequence` renders: poses in the room frame, lights, the person."""
+
+    config: SequenceConfig
+    K: np.ndarray
+    timestamps: np.ndarray  # (N,)
+    T_room_camera: np.ndarray  # (N, 4, 4)
+    chairs: list[ChairSpec]
+    human: HumanWalker | None
+    human_id: int | None
+    lights: list
+    room: Room
+
+    @property
+    def T_world_room(self) -> np.ndarray:
+        """The rigid transform from the room frame to the written world frame :math:`(4, 4)`."""
+        if self.config.world == "room":
+            return np.eye(4)
+        return _inv(self.T_room_camera[0])
+
+
+def _inv(T: np.ndarray) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = T[:3, :3].T
+    out[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return out
+
+
+def _rot_y(theta: np.ndarray) -> np.ndarray:
+    c, s = np.cos(theta), np.sin(theta)
+    R = np.zeros(np.shape(theta) + (3, 3))
+    R[..., 0, 0], R[..., 0, 2], R[..., 1, 1], R[..., 2, 0], R[..., 2, 2] = c, s, 1.0, -s, c
+    return R
+
+
+def _sinusoids(rng: np.random.Generator, t: np.ndarray, omega: float, n: int = 3) -> np.ndarray:
+    """A smooth random curve :math:`\\sum_k a_k \\sin(\\omega_k t + \\phi_k)` with zero value at ``t = 0``,
+    ``omega_k = omega * U(0.6, 1.4)``, ``a_k = U(0.5, 1) / n``."""
+    w = omega * rng.uniform(0.6, 1.4, n)
+    a = rng.uniform(0.5, 1.0, n) / n
+    ph = rng.uniform(0.0, 2 * math.pi, n)
+    f = (a[:, None] * np.sin(w[:, None] * t[None] + ph[:, None])).sum(0)
+    return f - f[0]
+
+
+def _mean_step(x: np.ndarray) -> float:
+    """Mean norm of the frame-to-frame differences of ``x`` :math:`(N, D)`, 0 for a single frame."""
+    return float(np.linalg.norm(np.diff(x, axis=0), axis=1).mean()) if len(x) > 1 else 0.0
+
+
+def chair_trajectories(
+    rng: np.random.Generator, n_frames: int, trans_per_frame: float, rot_per_frame_deg: float, extent: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Smooth random floor motion: offsets :math:`(N, 2)` (lateral, depth) metres and yaw :math:`(N,)` radians,
+    both zero at frame 0, rescaled so that the mean step is exactly ``trans_per_frame`` and
+    ``rot_per_frame_deg`` (for ``n_frames >= 2``)."""
+    t = np.arange(n_frames, dtype=np.float64)
+    omega = max(0.5 * math.pi * trans_per_frame / max(extent, 1e-6), 1e-3)  # rad per frame
+    offsets = np.stack([_sinusoids(rng, t, omega), 0.5 * _sinusoids(rng, t, omega)], -1)
+    m = _mean_step(offsets)
+    offsets = offsets * (trans_per_frame / m) if m > 0 else offsets * 0.0
+    drift = rng.choice([-1.0, 1.0])
+    yaw = drift * t + 0.7 * 20.0 * _sinusoids(rng, t, 2 * math.pi / 80.0)  # wobble ~0.7 of the drift rate
+    m = _mean_step(yaw[:, None])
+    yaw = yaw * (math.radians(rot_per_frame_deg) / m) if m > 0 else yaw * 0.0
+    return offsets, yaw
+
+
+def _jitter(rng: np.random.Generator, t: np.ndarray, amp_m: float, amp_deg: float) -> np.ndarray:
+    """Smooth hand-held jitter :math:`(N, 4, 4)` (camera-frame perturbation), identity-valued at frame 0."""
+    omega = 2 * math.pi / 25.0  # about a 0.8 s shake at 30 Hz
+    trans = np.stack([amp_m * _sinusoids(rng, t, omega) for _ in range(3)], -1)
+    rotvec = np.stack([math.radians(amp_deg) * _sinusoids(rng, t, omega) for _ in range(3)], -1)
+    J = np.tile(np.eye(4), (len(t), 1, 1))
+    J[:, :3, :3] = Rotation.from_rotvec(rotvec).as_matrix()
+    J[:, :3, 3] = trans
+    return J
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    up = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
+    return look_at(torch.as_tensor(eye, dtype=torch.float64), torch.as_tensor(target, dtype=torch.float64), up).numpy()
+
+
+def _fibonacci_cap(n: int, el_lo: float, el_hi: float, phase: float) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` (azimuth, elevation) radians spread uniformly in area over the cap between two elevations."""
+    i = np.arange(n, dtype=np.float64) + 0.5
+    s_lo, s_hi = math.sin(math.radians(el_lo)), math.sin(math.radians(el_hi))
+    el = np.arcsin(s_lo + (s_hi - s_lo) * i / n)  # uniform in sin(elevation) = uniform in area
+    az = phase + i * math.pi * (3.0 - math.sqrt(5.0))  # golden angle
+    return az, el
+
+
+def simulate(cfg: SequenceConfig) -> SimulatedSequence:
+    """All poses of a sequence (room frame), its chairs, person and lights; deterministic in ``cfg.seed``."""
+    cfg.validate()
+    n = int(cfg.frames)
+    rng = np.random.default_rng([int(cfg.seed), 20240])
+    room = Room()
+    t_frames = np.arange(n, dtype=np.float64)
+    timestamps = np.array([float(f"{i / cfg.fps:.6f}") for i in range(n)])
+
+    # camera base viewpoint
+    az0 = math.radians(cfg.azimuth_deg) if cfg.azimuth_deg is not None else rng.uniform(0, 2 * math.pi)
+    cam_h = rng.uniform(*cfg.camera_height_range)
+    toward_cam = np.array([math.sin(az0), 0.0, math.cos(az0)])  # from the scene centre to the camera
+    depth_axis = -toward_cam  # away from the camera
+    lateral_axis = np.cross(np.array([0.0, 1.0, 0.0]), depth_axis)
+
+    # chairs
+    if cfg.chair_seeds is not None:
+        seeds = [int(s) for s in cfg.chair_seeds]
+    else:
+        seeds = [int(s) for s in rng.choice(chair_split(cfg.chair_split), cfg.n_chairs, replace=False)]
+    n_static = cfg.n_chairs - cfg.n_moving
+    if cfg.occlusions:
+        # static chairs in a row through the centre; moving ones in lanes in front of it (or at the centre alone)
+        row = (np.arange(n_static) - (n_static - 1) / 2) * cfg.chair_spacing
+        lanes = [-0.55, -1.3] if n_static else [0.0, -0.9]
+        slots = [(0.0, lanes[k]) for k in range(cfg.n_moving)] + [(float(x), 0.0) for x in row]
+    else:
+        spacing = max(cfg.chair_spacing, 2 * cfg.motion_extent + 0.9) if cfg.n_moving else cfg.chair_spacing
+        row = (np.arange(cfg.n_chairs) - (cfg.n_chairs - 1) / 2) * spacing
+        slots = [(float(x), 0.0) for x in row]
+    chairs: list[ChairSpec] = []
+    for k, seed in enumerate(seeds):
+        chair = make_chair(seed, voxel=cfg.chair_voxel)
+        verts = np.asarray(chair.mesh.vertices, np.float32).astype(np.float64)  # as PLY stores them
+        mesh = trimesh.Trimesh(verts, np.asarray(chair.mesh.faces, np.int64), process=False)
+        s = float(rng.uniform(*cfg.scale_range))
+        moving = k < cfg.n_moving
+        yaw0 = az0 + math.radians(rng.uniform(-60.0, 60.0))  # roughly facing the camera
+        lat, dep = slots[k]
+        if moving:
+            offsets, yaw = chair_trajectories(rng, n, cfg.trans_per_frame, cfg.rot_per_frame, cfg.motion_extent)
+            tilt = np.stack(
+                [math.radians(cfg.tilt_deg) * _sinusoids(rng, t_frames, 2 * math.pi / 60) for _ in "xz"], -1
+            )
+        else:
+            offsets, yaw, tilt = np.zeros((n, 2)), np.zeros(n), np.zeros((n, 2))
+        R = _rot_y(yaw0 + yaw)
+        if cfg.tilt_deg > 0:
+            R_tilt = Rotation.from_rotvec(np.stack([tilt[:, 0], np.zeros(n), tilt[:, 1]], -1)).as_matrix()
+            R = R_tilt @ R
+        T = np.tile(np.eye(4), (n, 1, 1))
+        T[:, :3, :3] = R
+        centre = (lat + offsets[:, 0])[:, None] * lateral_axis + (dep + offsets[:, 1])[:, None] * depth_axis
+        # lowest world y of the rotated mesh (frame by frame: an (N, V) product would not fit in memory)
+        lowest = np.array([(s * verts @ R[i, 1, :]).min() for i in range(n)])
+        T[:, :3, 3] = centre + (-lowest)[:, None] * np.array([0.0, 1.0, 0.0])
+        chairs.append(ChairSpec(k + 1, seed, s, mesh, np.asarray(chair.face_part, np.int64), T, moving))
+
+    # camera poses
+    if cfg.camera_motion == "sphere":
+        c = chairs[0].T_room_object[0]
+        target = c[:3, 3] + c[:3, :3] @ (chairs[0].scale * mesh_centre(chairs[0].mesh))
+        az, el = _fibonacci_cap(n, *cfg.sphere_elevation_deg, phase=az0)
+        dirs = np.stack([np.cos(el) * np.sin(az), np.sin(el), np.cos(el) * np.cos(az)], -1)
+        T_cam = np.stack([_look_at(target + cfg.camera_distance * d, target) for d in dirs])
+    else:
+        rate = math.radians(cfg.orbit_deg_per_frame) if cfg.camera_motion == "orbit" else 0.0
+        az = az0 + rate * (t_frames - 0.5 * (n - 1))
+        target = np.array([0.0, _LOOK_HEIGHT, 0.0])
+        T_cam = np.stack(
+            [
+                _look_at(
+                    np.array([cfg.camera_distance * math.sin(a), cam_h, cfg.camera_distance * math.cos(a)]), target
+                )
+                for a in az
+            ]
+        )
+        if cfg.camera_motion in ("handheld", "orbit") and (cfg.jitter_m > 0 or cfg.jitter_deg > 0):
+            T_cam = T_cam @ _jitter(rng, t_frames, cfg.jitter_m, cfg.jitter_deg)
+
+    # the person
+    human, human_id = None, None
+    if cfg.human:
+        lane = -1.1 if cfg.occlusions else 1.2
+        half = 1.4
+        start = lane * depth_axis - half * lateral_axis
+        end = lane * depth_axis + half * lateral_axis
+        if rng.random() < 0.5:
+            start, end = end, start
+        human = HumanWalker(start, end, speed=cfg.human_speed, height=cfg.human_height, loop=True)
+        human_id = cfg.n_chairs + 1
+
+    lights = random_lights(rng, cfg.n_lights, room) if cfg.n_lights > 0 else []
+    return SimulatedSequence(cfg, cfg.intrinsics(), timestamps, T_cam, chairs, human, human_id, lights, room)
+
+
+def mesh_centre(mesh: trimesh.Trimesh) -> np.ndarray:
+    """Centre of a mesh's axis-aligned bounding box :math:`(3,)`."""
+    lo, hi = mesh.bounds
+    return 0.5 * (lo + hi)
+
+
+# ------------------------------------------------------------------------------------------------ writing
+def _save_png(path: Path, array: np.ndarray) -> None:
+    Image.fromarray(array).save(path, format="PNG", compress_level=6)
+
+
+def _to_uint16(depth: np.ndarray) -> np.ndarray:
+    d = np.round(np.asarray(depth, np.float64) * DEPTH_FACTOR)
+    return np.clip(d, 0, 65535).astype(np.uint16)
+
+
+def write_sequence(cfg: SequenceConfig, out: str | os.PathLike, overwrite: bool = False, log=None) -> Path:
+    """Simulate, render and write a sequence folder (layout in the module docstring).
+
+    The folder is written as ``<out>.tmp`` and renamed to ``out`` only once complete, so an interrupted run
+    leaves no folder at ``out`` (a stale ``<out>.tmp`` is removed by the next run).
+
+    Args:
+        cfg: the knobs (validated first).
+        out: the folder to create.
+        overwrite: replace an existing ``out`` (else it is an error).
+        log: optional ``callable(str)`` for progress lines.
+
+    Returns:
+        The folder's path.
+
+    Raises:
+        ValueError: an invalid knob, or ``out`` exists and ``overwrite`` is false.
+    """
+    cfg.validate()
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise ValueError(f"out={str(out)!r}: already exists (pass overwrite=true to replace it)")
+    sim = simulate(cfg)
+    tmp = out.parent / (out.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    try:
+        _write(sim, tmp, log)
+        if out.exists():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _write(sim: SimulatedSequence, root: Path, log) -> None:
+    cfg = sim.config
+    for sub in ("rgb", "depth", "masks", "objects"):
+        (root / sub).mkdir()
+    W = sim.T_world_room
+    noise = DepthNoise() if cfg.noise else None
+    names = [f"{t:.6f}.png" for t in sim.timestamps]
+    classes = {c.instance_id: "chair" for c in sim.chairs}
+    if sim.human is not None:
+        classes[sim.human_id] = "human"
+    for i, name in enumerate(names):
+        objects = [
+            SceneObject(c.mesh, c.T_room_object[i], c.scale, c.instance_id, "chair", c.face_part, texture_seed=c.seed)
+            for c in sim.chairs
+        ]
+        if sim.human is not None:
+            objects.append(sim.human.scene_object(float(sim.timestamps[i]), sim.human_id, texture_seed=cfg.seed))
+        r = render(
+            sim.room, objects, sim.lights, sim.K, sim.T_room_camera[i], cfg.width, cfg.height, noise=noise,
+            rng=np.random.default_rng([int(cfg.seed), i, 77]), shadows=cfg.shadows,
+        )  # fmt: skip
+        _save_png(root / "rgb" / name, r.rgb)
+        _save_png(root / "depth" / name, _to_uint16(r.depth))
+        _save_png(root / "masks" / name, r.instance.astype(np.uint16))
+        if log is not None and (i % 20 == 0 or i == len(names) - 1):
+            log(f"frame {i + 1}/{len(names)}")
+    stamps = [f"{t:.6f}" for t in sim.timestamps]
+    for kind in ("rgb", "depth"):
+        lines = [f"# {kind} images of a synthetic objmap sequence\n", "# timestamp filename\n"]
+        lines += [f"{s} {kind}/{n}\n" for s, n in zip(stamps, names)]
+        (root / f"{kind}.txt").write_text("".join(lines))
+    write_tum_trajectory(root / "groundtruth.txt", sim.timestamps, W @ sim.T_room_camera)
+    write_camera_json(root / "camera.json", CameraIntrinsics.from_K(sim.K, cfg.width, cfg.height, DEPTH_FACTOR))
+    (root / "masks" / "instances.json").write_text(json.dumps({str(k): v for k, v in classes.items()}) + "\n")
+    for c in sim.chairs:
+        d = root / "objects" / str(c.instance_id)
+        d.mkdir()
+        write_tum_trajectory(d / "groundtruth.txt", sim.timestamps, W @ c.T_room_object)
+        meta = {"class": "chair", "scale": c.scale, "source": "procedural_chair", "seed": c.seed}
+        (d / "meta.json").write_text(json.dumps(meta) + "\n")
+        (d / "mesh.ply").write_bytes(c.mesh.export(file_type="ply"))
+    manifest = {"config": asdict(cfg), "human_id": sim.human_id, "frames": len(names)}
+    (root / "sequence.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")

@@ -1,0 +1,294 @@
+"""The synthetic sequence writer: its ground truth checked against the images it wrote.
+
+Small sequences (a few frames, 160x120, coarse chair meshes) keep this fast; noise is off wherever geometry is
+compared to 1 mm.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from objmap.data.make_sequence import UsageError, parse_args
+from objmap.data.sequence import (
+    PRESETS,
+    chair_trajectories,
+    demo_preset,
+    reconstruction_preset,
+    simulate,
+    tracking_preset,
+    write_sequence,
+)
+from objmap.data.tum import TUMSequence
+
+VOXEL = 1.0 / 64  # coarse chair meshes: the checks compare against the same mesh, so its detail is irrelevant
+
+
+def _small(cfg, **kw):
+    base = dict(frames=5, width=160, height=120, noise=False, chair_voxel=VOXEL)
+    base.update(kw)
+    return replace(cfg, **base)
+
+
+@pytest.fixture(scope="module")
+def single(tmp_path_factory) -> Path:
+    """One moving chair (no person), a hand-held camera: every chair pixel is unoccluded."""
+    cfg = _small(tracking_preset(), seed=3, frames=6, camera_motion="handheld", jitter_m=0.03, jitter_deg=2.0)
+    return write_sequence(cfg, tmp_path_factory.mktemp("seq") / "single")
+
+
+@pytest.fixture(scope="module")
+def multi(tmp_path_factory) -> Path:
+    """The demo: three chairs, one moving in front of the others, a person, an orbiting camera."""
+    cfg = _small(demo_preset(), seed=5, frames=5, orbit_deg_per_frame=3.0)
+    return write_sequence(cfg, tmp_path_factory.mktemp("seq") / "multi")
+
+
+def _read_png(path: Path) -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return np.array(im)
+
+
+def _rays(seq: TUMSequence) -> np.ndarray:
+    """Camera-frame rays with unit z per pixel :math:`(H, W, 3)`."""
+    u, v = np.meshgrid(np.arange(seq.width, dtype=np.float64), np.arange(seq.height, dtype=np.float64))
+    K = seq.K.numpy()
+    return np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+
+
+def _sim3(obj, i: int) -> np.ndarray:
+    return obj.T_world_canonical[i].numpy()
+
+
+class TestLayout:
+    @pytest.mark.parametrize("which", ["single", "multi"])
+    def test_reads_back(self, which, request):
+        root = request.getfixturevalue(which)
+        seq = TUMSequence(root)
+        n = json.loads((root / "sequence.json").read_text())["frames"]
+        assert len(seq) == n and seq.gt_complete and seq.has_masks
+        cam = json.loads((root / "camera.json").read_text())
+        assert set(cam) == {"width", "height", "fx", "fy", "cx", "cy", "depth_factor"}
+        assert (cam["width"], cam["height"], cam["depth_factor"]) == (160, 120, 5000)
+        K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1]])
+        np.testing.assert_array_equal(seq.K.numpy(), K)
+        np.testing.assert_allclose(seq.gt_poses[0].numpy(), np.eye(4), atol=1e-12)  # world = first camera
+        for i in range(len(seq)):
+            f = seq[i]
+            assert f.rgb.shape == (120, 160, 3) and f.depth.shape == (120, 160) and f.masks.shape == (120, 160)
+            assert (root / "masks" / seq.depth_paths[i].name).is_file()
+        assert seq.rgb_paths[0].stem == seq.depth_paths[0].stem  # rgb and depth share a stamp
+        for obj in seq.objects.values():
+            assert obj.cls == "chair" and obj.source == "procedural_chair" and obj.seed in range(1100, 1200)
+            assert len(obj.timestamps) == n and 0.9 <= obj.scale <= 1.3
+        assert not (root.parent / (root.name + ".tmp")).exists()
+
+    def test_classes(self, multi):
+        seq = TUMSequence(multi)
+        assert seq.instance_classes == {1: "chair", 2: "chair", 3: "chair", 4: "human"}
+        assert sorted(seq.objects) == [1, 2, 3]  # the articulated person has masks only
+        seen = set().union(*(set(np.unique(seq[i].masks.numpy()).tolist()) for i in range(len(seq))))
+        assert seen == {0, 1, 2, 3, 4}
+
+    def test_chairs_rest_on_the_floor(self, multi):
+        """Every chair's lowest vertex, along its up axis (the room's, as the demo has no tilt), is on one
+        common plane, the floor, in every frame."""
+        seq = TUMSequence(multi)
+        lows = []
+        for obj in seq.objects.values():
+            mesh = trimesh.load(obj.mesh_path, process=False)
+            for i in range(len(seq)):
+                S = _sim3(obj, i)
+                up = S[:3, 1] / obj.scale
+                lows.append(((mesh.vertices @ S[:3, :3].T + S[:3, 3]) @ up).min())
+        assert np.ptp(lows) < 1e-6
+
+
+class TestGeometry:
+    @pytest.mark.parametrize("which", ["single", "multi"])
+    def test_background_aligns_across_frames(self, which, request):
+        """Background depth of frame 0, moved by the ground-truth camera poses, matches frame k's depth."""
+        seq = TUMSequence(request.getfixturevalue(which))
+        K, rays = seq.K.numpy(), _rays(seq)
+        f0 = seq[0]
+        d0, m0 = f0.depth.numpy().astype(np.float64), f0.masks.numpy()
+        sel = (m0 == 0) & (d0 > 0)
+        p_world = (rays[sel] * d0[sel][:, None]) @ seq.gt_poses[0].numpy()[:3, :3].T + seq.gt_poses[0].numpy()[:3, 3]
+        errors = []
+        for k in range(1, len(seq)):
+            fk = seq[k]
+            dk, mk = fk.depth.numpy().astype(np.float64), fk.masks.numpy()
+            T = np.linalg.inv(seq.gt_poses[k].numpy())
+            pc = p_world @ T[:3, :3].T + T[:3, 3]
+            z = pc[:, 2]
+            u, v = K[0, 0] * pc[:, 0] / z + K[0, 2], K[1, 1] * pc[:, 1] / z + K[1, 2]
+            u0, v0 = np.floor(u).astype(int), np.floor(v).astype(int)
+            ok = (z > 0.1) & (u0 >= 0) & (v0 >= 0) & (u0 < seq.width - 1) & (v0 < seq.height - 1)
+            u, v, u0, v0, z = u[ok], v[ok], u0[ok], v0[ok], z[ok]
+            nb_d = np.stack([dk[v0, u0], dk[v0, u0 + 1], dk[v0 + 1, u0], dk[v0 + 1, u0 + 1]])
+            nb_m = np.stack([mk[v0, u0], mk[v0, u0 + 1], mk[v0 + 1, u0], mk[v0 + 1, u0 + 1]])
+            good = (nb_m == 0).all(0) & (nb_d > 0).all(0) & (nb_d.max(0) - nb_d.min(0) < 0.03)
+            # 1/z is affine in (u, v) on a plane, so bilinear interpolation of inverse depth is exact there
+            a, b = u - u0, v - v0
+            w = np.stack([(1 - a) * (1 - b), a * (1 - b), (1 - a) * b, a * b])
+            z_k = 1.0 / (w / np.where(nb_d > 0, nb_d, 1.0)).sum(0)
+            errors.append(np.abs(z_k - z)[good])
+            assert good.sum() > 0.2 * sel.sum(), k  # frame k sees much of frame 0's background
+        e = np.concatenate(errors)
+        assert np.median(e) < 1e-3 and np.percentile(e, 95) < 1e-3, (np.median(e), np.percentile(e, 95))
+
+    def test_masks_are_mesh_reprojections(self, single):
+        """The instance mask equals a ray cast of objects/<id>/mesh.ply under its pose (trimesh, independent)."""
+        seq = TUMSequence(single)
+        (obj,) = seq.objects.values()
+        mesh = trimesh.load(obj.mesh_path, process=False)
+        rays = _rays(seq).reshape(-1, 3)
+        for i in range(len(seq)):
+            T_cam = seq.gt_poses[i].numpy()
+            placed = mesh.copy()
+            placed.apply_transform(np.linalg.inv(T_cam) @ _sim3(obj, i))  # into the camera frame
+            dirs = rays / np.linalg.norm(rays, axis=1, keepdims=True)
+            hit = placed.ray.intersects_any(np.zeros_like(dirs), dirs).reshape(seq.height, seq.width)
+            mask = seq[i].masks.numpy() == obj.id
+            iou = (hit & mask).sum() / (hit | mask).sum()
+            assert mask.sum() > 200 and iou >= 0.99, (i, iou)
+
+    @pytest.mark.parametrize("which", ["single", "multi"])
+    def test_object_depth_lies_on_canonical_mesh(self, which, request):
+        seq = TUMSequence(request.getfixturevalue(which))
+        rays = _rays(seq)
+        for obj in seq.objects.values():
+            mesh = trimesh.load(obj.mesh_path, process=False)
+            query = trimesh.proximity.ProximityQuery(mesh)
+            for i in (0, len(seq) - 1):
+                f = seq[i]
+                d, m = f.depth.numpy().astype(np.float64), f.masks.numpy()
+                sel = (m == obj.id) & (d > 0)
+                if sel.sum() < 20:
+                    continue
+                p_cam = rays[sel] * d[sel][:, None]
+                T = seq.gt_poses[i].numpy()
+                p_world = p_cam @ T[:3, :3].T + T[:3, 3]
+                S_inv = np.linalg.inv(_sim3(obj, i))
+                p_can = p_world @ S_inv[:3, :3].T + S_inv[:3, 3]
+                idx = np.random.default_rng(0).choice(len(p_can), min(300, len(p_can)), replace=False)
+                _, dist, _ = query.on_surface(p_can[idx])
+                assert np.max(dist * obj.scale) < 1e-3, (obj.id, i, np.max(dist * obj.scale))
+
+    def test_noise_changes_only_depth(self, tmp_path):
+        cfg = _small(tracking_preset(), seed=2, frames=2, width=80, height=60)
+        clean = write_sequence(cfg, tmp_path / "clean")
+        noisy = write_sequence(replace(cfg, noise=True), tmp_path / "noisy")
+        a, b = TUMSequence(clean)[1], TUMSequence(noisy)[1]
+        assert (a.rgb == b.rgb).all() and (a.masks == b.masks).all()
+        both = (a.depth > 0) & (b.depth > 0)
+        diff = (a.depth - b.depth).abs()[both]
+        assert 1e-4 < float(diff.median()) < 0.05 and (b.depth == 0).sum() > (a.depth == 0).sum()
+
+
+class TestMotion:
+    def test_mean_steps_match_the_knobs(self):
+        offsets, yaw = chair_trajectories(np.random.default_rng(0), 200, 0.02, 3.0, 0.45)
+        assert np.linalg.norm(np.diff(offsets, axis=0), axis=1).mean() == pytest.approx(0.02)
+        assert np.degrees(np.abs(np.diff(yaw))).mean() == pytest.approx(3.0)
+        assert np.abs(offsets).max() < 1.5  # the chair stays near its lane
+
+    def test_tracking_preset_motion(self):
+        sim = simulate(replace(tracking_preset(), chair_voxel=VOXEL))
+        T = sim.chairs[0].T_room_object
+        assert len(T) == 200 and np.allclose(sim.T_room_camera, sim.T_room_camera[0])  # static camera
+        step = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+        assert step.mean() == pytest.approx(0.02, rel=1e-6)
+        # rotation about the vertical only
+        np.testing.assert_allclose(T[:, :3, 1], np.tile([0.0, 1.0, 0.0], (200, 1)), atol=1e-12)
+
+    def test_tilted_chairs_stay_on_the_floor(self):
+        sim = simulate(replace(tracking_preset(), frames=40, tilt_deg=6.0, chair_voxel=VOXEL))
+        c = sim.chairs[0]
+        world = np.einsum("nij,vj->nvi", c.T_room_object[:, :3, :3], c.scale * c.mesh.vertices)
+        lowest = (world[..., 1] + c.T_room_object[:, None, 1, 3]).min(axis=1)
+        np.testing.assert_allclose(lowest, 0.0, atol=1e-12)
+        tilt = np.degrees(np.arccos(np.clip(c.T_room_object[:, 1, 1], -1, 1)))
+        assert 1.0 < tilt.max() < 10.0
+
+    def test_reconstruction_views(self):
+        sim = simulate(replace(reconstruction_preset(), chair_voxel=VOXEL))
+        c = sim.chairs[0]
+        assert not c.moving and len(sim.T_room_camera) == 50
+        target = c.T_room_object[0, :3, 3] + c.T_room_object[0, :3, :3] @ (c.scale * c.mesh.bounds.mean(0))
+        eye = sim.T_room_camera[:, :3, 3]
+        np.testing.assert_allclose(np.linalg.norm(eye - target, axis=1), 1.6, atol=1e-9)
+        z = sim.T_room_camera[:, :3, 2]  # optical axes through the chair's centre
+        np.testing.assert_allclose(np.einsum("ni,ni->n", z, (target - eye) / 1.6), 1.0, atol=1e-9)
+        az = np.arctan2(eye[:, 0] - target[0], eye[:, 2] - target[2])
+        assert np.ptp(np.cos(az)) > 1.9 and np.ptp(np.sin(az)) > 1.9  # all around the chair
+
+
+class TestDeterminism:
+    @staticmethod
+    def _files(root: Path) -> dict[str, bytes]:
+        return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+    def test_same_seed_same_bytes(self, tmp_path):
+        cfg = _small(tracking_preset(), seed=7, frames=2, width=80, height=60, noise=True, human=True)
+        cfg = replace(cfg, camera_motion="handheld")
+        a = self._files(write_sequence(cfg, tmp_path / "a"))
+        b = self._files(write_sequence(cfg, tmp_path / "b"))
+        c = self._files(write_sequence(replace(cfg, seed=8), tmp_path / "c"))
+        assert a.keys() == b.keys() and all(a[k] == b[k] for k in a)
+        assert a.keys() == c.keys()
+        for k in ("groundtruth.txt", "objects/1/groundtruth.txt", "rgb.txt"):
+            assert (a[k] != c[k]) == (k != "rgb.txt"), k
+        assert any(a[k] != c[k] for k in a if k.startswith("rgb/"))
+
+
+class TestCLI:
+    def test_writes_a_complete_folder(self, tmp_path):
+        out = tmp_path / "demo"
+        args = [f"out={out}", "preset=demo", "seed=1", "frames=3", "width=80", "height=60", f"chair_voxel={VOXEL}"]
+        r = subprocess.run([sys.executable, "-m", "objmap.data.make_sequence", *args], capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        seq = TUMSequence(out)
+        assert len(seq) == 3 and sorted(seq.objects) == [1, 2, 3] and seq.instance_classes[4] == "human"
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["demo"]
+
+    @pytest.mark.parametrize(
+        "arg, message",
+        [("framez=3", "unknown key(s) framez; valid keys:"), ("preset=tracker", "unknown preset"),
+         ("frames=abc", "frames"), ("camera_motion=fly", "camera_motion"), ("n_moving=5", "n_moving"),
+         ("seed", "key=value")],
+    )  # fmt: skip
+    def test_bad_arguments(self, tmp_path, arg, message):
+        argv = [f"out={tmp_path / 'x'}", arg] + ([] if arg.startswith("preset") else ["preset=demo"])
+        with pytest.raises(UsageError, match=message.replace("(", r"\(").replace(")", r"\)")):
+            parse_args(argv)
+
+    @pytest.mark.parametrize("arg", ["framez=3", "preset=tracker"])
+    def test_bad_arguments_exit_nonzero_and_write_nothing(self, tmp_path, arg):
+        argv = [f"out={tmp_path / 'x'}", arg]
+        r = subprocess.run([sys.executable, "-m", "objmap.data.make_sequence", *argv], capture_output=True, text=True)
+        assert r.returncode != 0 and ("framez" in r.stderr if "framez" in arg else "tracker" in r.stderr)
+        assert "valid keys: out, preset" in r.stderr or "expected one of ['demo'" in r.stderr
+        assert list(tmp_path.iterdir()) == []
+
+    def test_every_preset_parses(self):
+        for name in PRESETS:
+            cfg, out, overwrite = parse_args(["out=/nonexistent/x", f"preset={name}", "seed=4"])
+            assert cfg.preset == name and cfg.seed == 4 and out == "/nonexistent/x" and not overwrite
+
+    def test_existing_folder_is_kept(self, tmp_path):
+        out = tmp_path / "exists"
+        out.mkdir()
+        (out / "keep").write_text("x")
+        with pytest.raises(ValueError, match="already exists"):
+            write_sequence(_small(tracking_preset(), frames=1), out)
+        assert (out / "keep").read_text() == "x"
