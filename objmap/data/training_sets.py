@@ -1,0 +1,173 @@
+r"""Torch ``Dataset`` s over the training-set caches written by :mod:`objmap.data.prepare`.
+
+Each dataset reads ``root/<task>/<split>/manifest.json`` first and raises :class:`~objmap.data.frame.DataError`
+naming the command to run (``python -m objmap.data.prepare task=... out=...``) when the cache is missing,
+incomplete (no manifest), of another ``FORMAT_VERSION``, or built with other settings than the ``config``
+passed (when one is passed). Shape files are opened lazily, a few kept open per worker.
+
+- :class:`NocsDataset`: one item per rendered sample: ``points`` :math:`(N, 3)` camera frame, ``canonical``
+  :math:`(N, 3)`, ``valid`` :math:`(N,)`, ``is_outlier`` :math:`(N,)` (evaluation only: not an input),
+  ``R`` :math:`(3, 3)`, ``t`` :math:`(3,)`, ``s`` :math:`()` with :math:`x_{cam} = s R x_{can} + t`,
+  ``shape_index``, ``shape_seed``.
+- :class:`SdfSamplesDataset`: one item per shape: ``n_points_per_item`` random SDF samples (half with
+  ``sdf >= 0``, half with ``sdf < 0`` where the shape has enough of each, as DeepSDF), ``points``
+  :math:`(n, 3)`, ``sdf`` :math:`(n,)` raw, ``shape_index``.
+- :class:`CompletionDataset`: one item per observation: ``tsdf`` / ``weight`` :math:`(R, R, R)` float32,
+  ``points`` :math:`(n, 3)` random query points of the shape with ``occ`` :math:`(n,)` float32,
+  ``shape_index`` (shared by every observation of a shape), ``n_views``.
+
+Items are dicts of tensors; random subsets use torch's global generator (seeded per DataLoader worker).
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from objmap.data.prepare import read_manifest
+
+__all__ = ["NocsDataset", "SdfSamplesDataset", "CompletionDataset"]
+
+_OPEN_FILES = 8
+
+
+class _CacheDataset(Dataset):
+    task = ""
+
+    def __init__(self, root: str | os.PathLike, split: str, config: Any = None):
+        self.root, self.split = Path(root), split
+        self.directory, self.manifest = read_manifest(root, self.task, split, config)
+        self.files = self.manifest["files"]
+        self._open: OrderedDict[str, dict] = OrderedDict()
+
+    def _arrays(self, name: str) -> dict:
+        if name in self._open:
+            self._open.move_to_end(name)
+            return self._open[name]
+        with np.load(self.directory / name) as z:
+            arrays = {k: z[k] for k in z.files}
+        self._open[name] = arrays
+        if len(self._open) > _OPEN_FILES:
+            self._open.popitem(last=False)
+        return arrays
+
+
+class NocsDataset(_CacheDataset):
+    """Partial point clouds with canonical coordinates and poses (``nocs`` cache); see the module docstring.
+
+    Args:
+        root: the cache root (the ``out=`` of ``python -m objmap.data.prepare task=nocs``).
+        split: ``train``, ``val`` or ``test``.
+        config: the :class:`~objmap.data.prepare.NocsConfig` the caller expects (``None``: any).
+    """
+
+    task = "nocs"
+
+    def __init__(self, root: str | os.PathLike, split: str, config: Any = None):
+        super().__init__(root, split, config)
+        self.index = [(f["file"], i) for f in self.files for i in range(f["n_samples"])]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        name, j = self.index[i]
+        a = self._arrays(name)
+        return {
+            "points": torch.from_numpy(a["points"][j]),
+            "canonical": torch.from_numpy(a["canonical"][j]),
+            "valid": torch.from_numpy(a["valid"][j]),
+            "is_outlier": torch.from_numpy(a["is_outlier"][j]),
+            "R": torch.from_numpy(a["R"][j].astype(np.float32)),
+            "t": torch.from_numpy(a["t"][j].astype(np.float32)),
+            "s": torch.tensor(float(a["s"][j]), dtype=torch.float32),
+            "shape_index": torch.tensor(int(a["shape_index"])),
+            "shape_seed": torch.tensor(int(a["shape_seed"])),
+        }
+
+
+class SdfSamplesDataset(_CacheDataset):
+    """DeepSDF samples per shape (``deepsdf`` cache); see the module docstring.
+
+    Args:
+        root: the cache root.
+        split: ``train``, ``val`` or ``test``.
+        n_points_per_item: SDF samples drawn per item.
+        balanced: half the samples with ``sdf >= 0``, half with ``sdf < 0`` (DeepSDF's recipe).
+        config: the :class:`~objmap.data.prepare.DeepSdfConfig` the caller expects (``None``: any).
+    """
+
+    task = "deepsdf"
+
+    def __init__(
+        self, root: str | os.PathLike, split: str, n_points_per_item: int, balanced: bool = True, config: Any = None
+    ):
+        super().__init__(root, split, config)
+        if n_points_per_item < 1:
+            raise ValueError(f"n_points_per_item: expected >= 1, got {n_points_per_item}")
+        self.n_points, self.balanced = int(n_points_per_item), balanced
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        a = self._arrays(self.files[i]["file"])
+        sdf = torch.from_numpy(a["sdf"])
+        n = self.n_points
+        if self.balanced:
+            pos, neg = torch.nonzero(sdf >= 0)[:, 0], torch.nonzero(sdf < 0)[:, 0]
+            n_neg = min(n // 2, len(neg)) if len(pos) else n
+            parts = [neg[torch.randint(len(neg), (n_neg,))]] if n_neg else []
+            if n - n_neg:
+                parts.append(pos[torch.randint(len(pos), (n - n_neg,))])
+            idx = torch.cat(parts)
+        else:
+            idx = torch.randint(len(sdf), (n,))
+        return {
+            "points": torch.from_numpy(a["points"])[idx],
+            "sdf": sdf[idx],
+            "shape_index": torch.tensor(int(a["shape_index"])),
+        }
+
+
+class CompletionDataset(_CacheDataset):
+    """Fused partial TSDF volumes with occupancy queries (``completion`` cache); see the module docstring.
+
+    Args:
+        root: the cache root.
+        split: ``train``, ``val`` or ``test``.
+        n_points: query points drawn per item (with replacement where the shape has fewer).
+        config: the :class:`~objmap.data.prepare.CompletionConfig` the caller expects (``None``: any).
+    """
+
+    task = "completion"
+
+    def __init__(self, root: str | os.PathLike, split: str, n_points: int, config: Any = None):
+        super().__init__(root, split, config)
+        if n_points < 1:
+            raise ValueError(f"n_points: expected >= 1, got {n_points}")
+        self.n_points = int(n_points)
+        self.index = [(f["file"], i) for f in self.files for i in range(f["n_samples"])]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        name, j = self.index[i]
+        a = self._arrays(name)
+        q = len(a["points"])
+        idx = torch.randperm(q)[: self.n_points] if q >= self.n_points else torch.randint(q, (self.n_points,))
+        return {
+            "tsdf": torch.from_numpy(a["tsdf"][j].astype(np.float32)),
+            "weight": torch.from_numpy(a["weight"][j].astype(np.float32)),
+            "points": torch.from_numpy(a["points"])[idx],
+            "occ": torch.from_numpy(a["occ"])[idx].float(),
+            "shape_index": torch.tensor(int(a["shape_index"])),
+            "n_views": torch.tensor(int(a["n_views"][j])),
+        }
