@@ -207,7 +207,7 @@ class TestMotion:
         T = sim.chairs[0].T_room_object
         assert len(T) == 200 and np.allclose(sim.T_room_camera, sim.T_room_camera[0])  # static camera
         step = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
-        assert step.mean() == pytest.approx(0.02, rel=1e-6)
+        assert step.mean() == pytest.approx(tracking_preset().trans_per_frame, rel=1e-6)
         # rotation about the vertical only
         np.testing.assert_allclose(T[:, :3, 1], np.tile([0.0, 1.0, 0.0], (200, 1)), atol=1e-12)
 
