@@ -511,6 +511,8 @@ def write_camera_json(path: str | os.PathLike, camera: CameraIntrinsics) -> None
         raise ValueError(f"camera: expected positive fx, fy and depth_factor, got {cam}")
     data = {"width": int(cam.width), "height": int(cam.height)}
     data.update({k: float(getattr(cam, k)) for k in _CAMERA_KEYS[2:]})
+    factor = data["depth_factor"]
+    data["depth_factor"] = int(factor) if factor.is_integer() else factor  # {"depth_factor": 5000}, as specified
     _write_atomic(Path(path), json.dumps(data) + "\n")
 
 
