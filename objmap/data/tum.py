@@ -478,15 +478,7 @@ def read_camera_json(path: str | os.PathLike) -> CameraIntrinsics:
     path = Path(path)
     if not path.is_file():
         raise DataError(f"{path}: not found (expected {_CAMERA_FORMAT})")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: not valid JSON ({e}); expected {_CAMERA_FORMAT}") from None
-    if not isinstance(data, dict):
-        raise DataError(f"{path}: expected a JSON object {_CAMERA_FORMAT}, got {type(data).__name__}")
-    missing = [k for k in _CAMERA_KEYS if k not in data]
-    if missing:
-        raise DataError(f"{path}: missing key(s) {', '.join(map(repr, missing))}; expected {_CAMERA_FORMAT}")
+    data = _read_json_object(path, _CAMERA_KEYS, _CAMERA_FORMAT)
     for k in ("width", "height"):
         v = data[k]
         if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
@@ -501,6 +493,20 @@ def read_camera_json(path: str | os.PathLike) -> CameraIntrinsics:
     cam = CameraIntrinsics(*(data[k] for k in _CAMERA_KEYS[:2]), *(float(data[k]) for k in _CAMERA_KEYS[2:]))
     _check_principal_point(cam, str(path))
     return cam
+
+
+def _read_json_object(path: Path, keys, fmt: str) -> dict:
+    """A JSON object with at least ``keys``, or a DataError naming ``path`` and the expected format ``fmt``."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DataError(f"{path}: not valid JSON ({e}); expected {fmt}") from None
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: expected a JSON object {fmt}, got {type(data).__name__}")
+    missing = [k for k in keys if k not in data]
+    if missing:
+        raise DataError(f"{path}: missing key(s) {', '.join(map(repr, missing))}; expected {fmt}")
+    return data
 
 
 def write_camera_json(path: str | os.PathLike, camera: CameraIntrinsics) -> None:
@@ -814,15 +820,7 @@ class TUMSequence:
     @staticmethod
     def _read_meta(path: Path) -> dict:
         fmt = '{"class": "<class>", "scale": s, "source": "<source>", "seed": <int or null>}'
-        try:
-            meta = json.loads(path.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise DataError(f"{path}: not valid JSON ({e}); expected {fmt}") from None
-        if not isinstance(meta, dict):
-            raise DataError(f"{path}: expected a JSON object {fmt}")
-        missing = [k for k in _META_KEYS if k not in meta]
-        if missing:
-            raise DataError(f"{path}: missing key(s) {', '.join(map(repr, missing))}; expected {fmt}")
+        meta = _read_json_object(path, _META_KEYS, fmt)
         s = meta["scale"]
         if isinstance(s, bool) or not isinstance(s, (int, float)) or not (math.isfinite(s) and s > 0):
             raise DataError(f"{path}: 'scale' must be a positive number, got {s!r}")

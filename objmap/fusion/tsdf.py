@@ -280,6 +280,20 @@ def _no_scratch(slot: str, shape: tuple[int, ...], like: torch.Tensor) -> None:
     return None
 
 
+@contextlib.contextmanager
+def _intra_op_threads(n: int | None):
+    """Run with ``n`` intra-op threads (``None``: unchanged), restoring torch's setting afterwards."""
+    before = torch.get_num_threads()
+    if n is None or n == before:
+        yield
+        return
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def _integrate(
     tsdf: torch.Tensor,
     weight: torch.Tensor,
@@ -300,134 +314,86 @@ def _integrate(
     """The integration shared by :func:`tsdf_integrate` (``inplace=False``, on copies of the volume, with
     autograd) and :class:`TSDFVolume` (``inplace=True``, into its buffers, with reusable scratch memory)."""
     with _intra_op_threads(num_threads):
-        return _integrate_frame(
-            tsdf,
-            weight,
-            color_volume,
-            depth,
-            K,
-            cam_to_vol,
-            truncation,
-            size,
-            mask,
-            color,
-            max_weight,
-            along_ray,
-            prune,
-            inplace,
+        R = tsdf.shape[0]
+        H, W = depth.shape
+        dt, dev = tsdf.dtype, tsdf.device
+        B, L = _brick_shape(R)
+        ni, nk = R // B, R // L  # bricks along i and j, along k
+        unchanged = TSDFState(tsdf, weight, color_volume)
+        kappa, Gp, gp0, Gq, gq0 = _frame_constants(K, cam_to_vol, truncation, size, R, H, W)
+        grad = torch.is_grad_enabled() and any(
+            t is not None and t.requires_grad for t in (tsdf, weight, color_volume, depth, color)
         )
+        scratch = _no_scratch if grad else _SCRATCH
 
+        # --- measurements in truncation units: dk (0 where none) and the lookup image -------------------------
+        d = depth.to(device=dev, dtype=dt)
+        dk = torch.nan_to_num(d, nan=0.0, posinf=0.0, neginf=0.0, out=scratch("dk", (H, W), d))
+        lowest = float(dk.detach().min())
+        if lowest < 0:
+            raise ValueError(f"depth: expected depth >= 0 in metres (0, NaN or inf = no measurement), min {lowest}")
+        if mask is not None:
+            dk = dk.mul_(mask.to(dev))
+        dk = dk.mul_(kappa)
+        # no measurement -> a sentinel so negative that every voxel reading it fails sdf > -1; this and the
+        # float-valued indicators below avoid bool tensors, several times slower than floats on the CPU
+        if along_ray or scratch is _no_scratch:
+            meas = torch.sign(dk).mul_(-_NO_DEPTH).add_(_NO_DEPTH).add_(dk)
+            if along_ray:
+                Ki = np.linalg.inv(K.detach().to("cpu", torch.float64).numpy())
+                ray = np.linalg.norm(np.einsum("ij,hwj->hwi", Ki, _pixel_grid(H, W)), axis=-1)
+                ray = torch.from_numpy(ray).to(device=dev, dtype=dt)
+                lookup = torch.stack([F.pad(meas * ray, (1, 1, 1, 1), value=_NO_DEPTH), F.pad(ray, (1, 1, 1, 1))])[None]
+            else:
+                lookup = F.pad(meas, (1, 1, 1, 1), value=_NO_DEPTH)[None, None]
+        else:  # the same, written straight into a reusable padded buffer
+            lookup = scratch("lookup", (1, 1, H + 2, W + 2), d)
+            inner = lookup[0, 0, 1:-1, 1:-1]
+            torch.sign(dk, out=inner).mul_(-_NO_DEPTH).add_(_NO_DEPTH).add_(dk)
+            for edge in (lookup[0, 0, 0], lookup[0, 0, -1], lookup[0, 0, :, 0], lookup[0, 0, :, -1]):
+                edge.fill_(_NO_DEPTH)
+        # lookup: (1, C, H + 2, W + 2)
+        image = None
+        if color_volume is not None and color is not None:
+            image = color.to(device=dev)
+            image = image.to(dt) / 255 if image.dtype == torch.uint8 else image.to(dt)
+            image = F.pad(image.permute(2, 0, 1)[None], (1, 1, 1, 1))
 
-@contextlib.contextmanager
-def _intra_op_threads(n: int | None):
-    """Run with ``n`` intra-op threads (``None``: unchanged), restoring torch's setting afterwards."""
-    before = torch.get_num_threads()
-    if n is None or n == before:
-        yield
-        return
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
-def _integrate_frame(
-    tsdf: torch.Tensor,
-    weight: torch.Tensor,
-    color_volume: torch.Tensor | None,
-    depth: torch.Tensor,
-    K: torch.Tensor,
-    cam_to_vol: torch.Tensor,
-    truncation: float,
-    size: float,
-    mask: torch.Tensor | None,
-    color: torch.Tensor | None,
-    max_weight: float,
-    along_ray: bool,
-    prune: bool,
-    inplace: bool,
-) -> TSDFState:
-    R = tsdf.shape[0]
-    H, W = depth.shape
-    dt, dev = tsdf.dtype, tsdf.device
-    B, L = _brick_shape(R)
-    ni, nk = R // B, R // L  # bricks along i and j, along k
-    unchanged = TSDFState(tsdf, weight, color_volume)
-    kappa, Gp, gp0, Gq, gq0 = _frame_constants(K, cam_to_vol, truncation, size, R, H, W)
-    grad = torch.is_grad_enabled() and any(
-        t is not None and t.requires_grad for t in (tsdf, weight, color_volume, depth, color)
-    )
-    scratch = _no_scratch if grad else _SCRATCH
-
-    # --- measurements in truncation units: dk (0 where none) and the lookup image -------------------------
-    d = depth.to(device=dev, dtype=dt)
-    dk = torch.nan_to_num(d, nan=0.0, posinf=0.0, neginf=0.0, out=scratch("dk", (H, W), d))
-    lowest = float(dk.detach().min())
-    if lowest < 0:
-        raise ValueError(f"depth: expected depth >= 0 in metres (0, NaN or inf = no measurement), min {lowest}")
-    if mask is not None:
-        dk = dk.mul_(mask.to(dev))
-    dk = dk.mul_(kappa)
-    # no measurement -> a sentinel so negative that every voxel reading it fails sdf > -1; this and the
-    # float-valued indicators below avoid bool tensors, several times slower than floats on the CPU
-    if along_ray or scratch is _no_scratch:
-        meas = torch.sign(dk).mul_(-_NO_DEPTH).add_(_NO_DEPTH).add_(dk)
-        if along_ray:
-            Ki = np.linalg.inv(K.detach().to("cpu", torch.float64).numpy())
-            ray = np.linalg.norm(np.einsum("ij,hwj->hwi", Ki, _pixel_grid(H, W)), axis=-1)
-            ray = torch.from_numpy(ray).to(device=dev, dtype=dt)
-            lookup = torch.stack([F.pad(meas * ray, (1, 1, 1, 1), value=_NO_DEPTH), F.pad(ray, (1, 1, 1, 1))])[None]
+        # --- bricks that may change (all of them when not pruning, or when R has no divisor: one brick) --------
+        if prune and B < R:
+            sel, near = _visible_bricks(dk.detach().to("cpu", torch.float32).numpy(), Gp, gp0, R, B, L)
+            if len(sel) == 0:
+                return unchanged
         else:
-            lookup = F.pad(meas, (1, 1, 1, 1), value=_NO_DEPTH)[None, None]
-    else:  # the same, written straight into a reusable padded buffer
-        lookup = scratch("lookup", (1, 1, H + 2, W + 2), d)
-        inner = lookup[0, 0, 1:-1, 1:-1]
-        torch.sign(dk, out=inner).mul_(-_NO_DEPTH).add_(_NO_DEPTH).add_(dk)
-        for edge in (lookup[0, 0, 0], lookup[0, 0, -1], lookup[0, 0, :, 0], lookup[0, 0, :, -1]):
-            edge.fill_(_NO_DEPTH)
-    # lookup: (1, C, H + 2, W + 2)
-    image = None
-    if color_volume is not None and color is not None:
-        image = color.to(device=dev)
-        image = image.to(dt) / 255 if image.dtype == torch.uint8 else image.to(dt)
-        image = F.pad(image.permute(2, 0, 1)[None], (1, 1, 1, 1))
+            sel, near = np.arange(ni * ni * nk), True
+        bi, bj, bk = sel // (ni * nk), (sel // nk) % ni, sel % nk
+        bijk = np.stack([bi * B, bj * B, bk * L])  # (3, nsel) first voxel of each brick
+        base_q = torch.from_numpy(Gq @ bijk + gq0[:, None]).to(device=dev, dtype=dt)  # (3, nsel)
+        base_row = torch.from_numpy((bi * B * R + bj * B) * nk + bk).to(dev)
+        local_q, local_row = _brick_offsets(B, L, R, Gq, dt, dev)
 
-    # --- bricks that may change (all of them when not pruning, or when R has no divisor: one brick) --------
-    if prune and B < R:
-        sel, near = _visible_bricks(dk.detach().to("cpu", torch.float32).numpy(), Gp, gp0, R, B, L)
-        if len(sel) == 0:
-            return unchanged
-    else:
-        sel, near = np.arange(ni * ni * nk), True
-    bi, bj, bk = sel // (ni * nk), (sel // nk) % ni, sel % nk
-    bijk = np.stack([bi * B, bj * B, bk * L])  # (3, nsel) first voxel of each brick
-    base_q = torch.from_numpy(Gq @ bijk + gq0[:, None]).to(device=dev, dtype=dt)  # (3, nsel)
-    base_row = torch.from_numpy((bi * B * R + bj * B) * nk + bk).to(dev)
-    local_q, local_row = _brick_offsets(B, L, R, Gq, dt, dev)
-
-    if not inplace:
-        fmt = torch.contiguous_format
-        tsdf, weight = tsdf.clone(memory_format=fmt), weight.clone(memory_format=fmt)
-        color_volume = color_volume.clone(memory_format=fmt) if color_volume is not None else None
-    # rows of L voxels contiguous along k: a brick is B * B rows, gathered and scattered as such
-    rows = (tsdf.view(-1, L), weight.view(-1, L), None if color_volume is None else color_volume.view(-1, 3 * L))
-    step = max(1, _CHUNK // (B * B * L))
-    for s in range(0, len(sel), step):
-        _update_bricks(
-            rows,
-            lookup,
-            image,
-            base_q[:, s : s + step],
-            base_row[s : s + step],
-            local_q,
-            local_row,
-            near,
-            along_ray,
-            max_weight,
-            scratch,
-        )
-    return TSDFState(tsdf, weight, color_volume)
+        if not inplace:
+            fmt = torch.contiguous_format
+            tsdf, weight = tsdf.clone(memory_format=fmt), weight.clone(memory_format=fmt)
+            color_volume = color_volume.clone(memory_format=fmt) if color_volume is not None else None
+        # rows of L voxels contiguous along k: a brick is B * B rows, gathered and scattered as such
+        rows = (tsdf.view(-1, L), weight.view(-1, L), None if color_volume is None else color_volume.view(-1, 3 * L))
+        step = max(1, _CHUNK // (B * B * L))
+        for s in range(0, len(sel), step):
+            _update_bricks(
+                rows,
+                lookup,
+                image,
+                base_q[:, s : s + step],
+                base_row[s : s + step],
+                local_q,
+                local_row,
+                near,
+                along_ray,
+                max_weight,
+                scratch,
+            )
+        return TSDFState(tsdf, weight, color_volume)
 
 
 def _update_bricks(
