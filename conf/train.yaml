@@ -5,11 +5,13 @@ defaults:
   - model: null
   - trainer: cpu
   - logger: tensorboard
+  - callbacks: default
   - task: render_fit
   - experiment: null
   - _self_
 
 seed: 0
+cache_root: ${oc.env:OBJMAP_CACHE,.cache/objmap}   # training-set caches (python -m objmap.data.prepare out=...)
 ckpt_path: null          # resume from a checkpoint
 run_dir: ${hydra:runtime.output_dir}
 

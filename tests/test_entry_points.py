@@ -117,3 +117,39 @@ class TestInfer:
         assert written == pytest.approx(metrics)
         # Known cameras and exact depth: the fused mesh is within about a voxel of the exact surface.
         assert metrics["chamfer_l1"] < metrics["voxel_size"]
+
+
+class TestCommandLine:
+    def test_unknown_task_lists_the_tasks(self):
+        import subprocess
+
+        r = subprocess.run([sys.executable, str(ROOT / "train.py"), "task=nope"], capture_output=True, text=True,
+                           cwd=ROOT)
+        assert r.returncode != 0
+        assert "unknown task 'nope'" in r.stderr and "render_fit" in r.stderr
+
+    def test_missing_checkpoint_is_named(self, tmp_path):
+        cfg = compose_train(["task=render_fit", f"run_dir={tmp_path}", "task_name=render_fit",
+                             f"ckpt_path={tmp_path}/none.ckpt"])
+        with pytest.raises(FileNotFoundError, match="ckpt_path: no checkpoint at .*none.ckpt"):
+            train.train(cfg)
+
+    def test_ddp_on_cpu_with_two_processes(self, tmp_path):
+        """``trainer.strategy=ddp trainer.devices=2`` on CPU: two ranks, the batches split between them."""
+        import subprocess
+
+        args = [
+            "task=render_fit", "trainer.strategy=ddp", "trainer.devices=2", "trainer.accelerator=cpu",
+            "trainer.max_epochs=1", "data.train_batches=4", "data.val_batches=1", "data.rays_per_batch=64",
+            "data.orbit.n_views=2", "model.n_samples=16", "model.mesh_resolution=16",
+            "trainer.check_val_every_n_epoch=1", "trainer.enable_progress_bar=false",
+            f"run_dir={tmp_path}", f"hydra.run.dir={tmp_path}",
+        ]
+        env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
+        r = subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True, text=True, cwd=ROOT,
+                           env=env, timeout=600)
+        out = r.stdout + r.stderr
+        assert r.returncode == 0, out[-3000:]
+        assert "GLOBAL_RANK: 0, MEMBER: 1/2" in out and "GLOBAL_RANK: 1, MEMBER: 2/2" in out
+        # 4 batches shared by 2 ranks: each rank takes 2 optimiser steps (one process alone would take 4).
+        assert (tmp_path / "checkpoints" / "epoch=0-step=2.ckpt").is_file()

@@ -92,7 +92,7 @@ __all__ = [
 ]
 
 #: Bumped whenever the arrays stored per shape change meaning or layout.
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: completion caches hold the partial point cloud (cloud, cloud_valid)
 MANIFEST = "manifest.json"
 _NOT_HASHED = ("split", "limit", "workers")
 _TASK_IDS = {"nocs": 1, "deepsdf": 2, "completion": 3}
@@ -180,6 +180,8 @@ class CompletionConfig(_Camera, _Common):
     n_query: int = 10000
     query_uniform_fraction: float = 0.5
     query_sigma: float = 0.02
+    cloud_points: int = 2048
+    views: Optional[str] = None
 
 
 TASKS: dict[str, type] = {"nocs": NocsConfig, "deepsdf": DeepSdfConfig, "completion": CompletionConfig}
@@ -234,6 +236,9 @@ def validate(cfg: Any) -> None:
     if isinstance(cfg, CompletionConfig):
         if cfg.samples_per_shape < 1:
             bad("samples_per_shape", ">= 1")
+        if cfg.cloud_points < 1:
+            bad("cloud_points", ">= 1")
+        _fixed_views(cfg)
         if not 1 <= cfg.min_views <= cfg.max_views <= cfg.view_pool:
             bad("max_views", "1 <= min_views <= max_views <= view_pool")
         if cfg.resolution < 4:
@@ -410,6 +415,19 @@ def generate_deepsdf_shape(cfg: DeepSdfConfig, shape_seed: int, shape_index: int
 
 
 # ------------------------------------------------------------------------------------------------ completion
+def _fixed_views(cfg: CompletionConfig) -> list[int]:
+    """The view counts of ``cfg.views`` (``"1,2,5,10"``: one observation per count), or ``[]``."""
+    if cfg.views is None:
+        return []
+    try:
+        counts = [int(v) for v in str(cfg.views).replace(" ", "").split(",") if v]
+    except ValueError:
+        counts = []
+    if not counts or any(not 1 <= n <= cfg.view_pool for n in counts):
+        raise ValueError(f"views: expected comma-separated view counts in [1, view_pool={cfg.view_pool}], got {cfg.views!r}")
+    return counts
+
+
 def generate_completion_shape(cfg: CompletionConfig, shape_seed: int, shape_index: int) -> dict[str, np.ndarray]:
     r"""The ``completion`` arrays of one shape (``samples_per_shape`` observations).
 
@@ -437,19 +455,31 @@ def generate_completion_shape(cfg: CompletionConfig, shape_seed: int, shape_inde
         cam_to_vol[k] = A @ T_wc
     R = cfg.resolution
     trunc = cfg.truncation_voxels * cfg.volume_size / R
-    S = cfg.samples_per_shape
+    fixed = _fixed_views(cfg)
+    S = len(fixed) if fixed else cfg.samples_per_shape
     tsdf = np.zeros((S, R, R, R), np.float16)
     weight = np.zeros((S, R, R, R), np.float16)
     n_views = np.zeros(S, np.int64)
-    view_ids = np.full((S, cfg.max_views), -1, np.int64)
+    view_ids = np.full((S, max(fixed) if fixed else cfg.max_views), -1, np.int64)
+    C = cfg.cloud_points
+    cloud = np.zeros((S, C, 3), np.float32)
+    cloud_valid = np.zeros((S, C), bool)
+    view_points = []
+    for k in range(P):
+        pts = _backproject(depths[k].numpy().astype(np.float64), K)[masks[k].numpy() & (depths[k].numpy() > 0)]
+        view_points.append(pts @ cam_to_vol[k][:3, :3].T + cam_to_vol[k][:3, 3])
     for j in range(S):
-        n = int(rng.integers(cfg.min_views, cfg.max_views + 1))
+        n = fixed[j] if fixed else int(rng.integers(cfg.min_views, cfg.max_views + 1))
         ids = (int(rng.integers(P)) + np.arange(n)) % P
         vol = TSDFVolume(R, cfg.volume_size, trunc)
         for k in ids:
             vol.integrate(depths[k], torch.as_tensor(K), torch.as_tensor(cam_to_vol[k]), mask=masks[k])
         tsdf[j], weight[j] = vol.tsdf.numpy(), vol.weight.numpy()
         n_views[j], view_ids[j, :n] = n, ids
+        acc = np.concatenate([view_points[k] for k in ids])
+        if len(acc):
+            sel = rng.choice(len(acc), min(C, len(acc)), replace=False)
+            cloud[j, : len(sel)], cloud_valid[j, : len(sel)] = acc[sel], True
     n_uni = int(round(cfg.query_uniform_fraction * cfg.n_query))
     surf, _ = chair.sample_surface(cfg.n_query - n_uni, seed=int(rng.integers(2**31)), dtype=torch.float64)
     near = surf.numpy() + rng.normal(size=surf.shape) * cfg.query_sigma
@@ -466,6 +496,8 @@ def generate_completion_shape(cfg: CompletionConfig, shape_seed: int, shape_inde
         scale=np.float64(s),
         points=points,
         occ=occ,
+        cloud=cloud,
+        cloud_valid=cloud_valid,
         truncation=np.float64(trunc),
         volume_size=np.float64(cfg.volume_size),
         shape_seed=np.int64(shape_seed),

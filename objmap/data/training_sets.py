@@ -14,7 +14,8 @@ passed (when one is passed). Shape files are opened lazily, a few kept open per 
   :math:`(n, 3)`, ``sdf`` :math:`(n,)` raw, ``shape_index``.
 - :class:`CompletionDataset`: one item per observation: ``tsdf`` / ``weight`` :math:`(R, R, R)` float32,
   ``points`` :math:`(n, 3)` random query points of the shape with ``occ`` :math:`(n,)` float32,
-  ``shape_index`` (shared by every observation of a shape), ``n_views``.
+  ``shape_index`` (shared by every observation of a shape), ``n_views``, and the partial point cloud of the
+  same views ``cloud`` :math:`(C, 3)` canonical with ``cloud_valid`` :math:`(C,)` (the baseline's input).
 
 Items are dicts of tensors; random subsets use torch's global generator (seeded per DataLoader worker).
 """
@@ -170,4 +171,6 @@ class CompletionDataset(_CacheDataset):
             "occ": torch.from_numpy(a["occ"])[idx].float(),
             "shape_index": torch.tensor(int(a["shape_index"])),
             "n_views": torch.tensor(int(a["n_views"][j])),
+            "cloud": torch.from_numpy(a["cloud"][j]),
+            "cloud_valid": torch.from_numpy(a["cloud_valid"][j]),
         }

@@ -42,6 +42,8 @@ class MLP(nn.Module):
         if activation not in _ACTIVATIONS:
             raise ValueError(f"activation: expected one of {sorted(_ACTIVATIONS)}, got {activation!r}")
         self.skip_at = tuple(int(i) for i in skip_at)
+        self.config = dict(in_dim=in_dim, hidden=hidden, out_dim=out_dim, n_layers=n_layers, activation=activation,
+                           skip_at=list(self.skip_at))
         layers = []
         for i in range(n_layers):
             d_in = in_dim if i == 0 else hidden

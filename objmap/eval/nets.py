@@ -1,0 +1,181 @@
+r"""Evaluate the trained networks on the held-out test split of the procedural chairs.
+
+::
+
+    python -m objmap.eval.nets net=nocs        [weights=PATH] [root=.cache/objmap] [split=test] [out=JSON] [limit=N]
+    python -m objmap.eval.nets net=deepsdf     [weights=PATH] [partial=true] ...
+    python -m objmap.eval.nets net=completion  [weights=PATH] [conet_weights=PATH] ...
+
+``weights`` defaults to the shipped file (``objmap/weights/<net>.pt``); a ``train.py`` checkpoint works too.
+Prints the metrics and the issue's targets with PASS/FAIL and writes them as JSON (``out``, default
+``outputs/eval/<net>.json``). The test caches are built once with (:data:`TEST_CACHES`)::
+
+    python -m objmap.data.prepare task=nocs out=.cache/objmap split=test limit=100 samples_per_shape=4
+    python -m objmap.data.prepare task=deepsdf out=.cache/objmap split=test limit=50
+    python -m objmap.data.prepare task=completion out=.cache/objmap split=test limit=50 views=1,2,5,10
+
+Metrics (as the paper defines them, Sec. IV): F_n + weighted Umeyama: rotation error (degrees), translation
+error (fraction of the object's size, its bbox diagonal), scale error, success at 10 degrees / 5 cm, with 0%
+and 10% outliers. F0: Chamfer-L1 of shapes reconstructed by latent optimisation from full SDF samples and from
+one partial view. F1: IoU (100k uniform points in the box), Chamfer-L1 and completeness (100k surface points
+each way, KD-tree) at 1, 2, 5, 10 views, beside the raw TSDF and the ConvONet-style baseline.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import torch
+
+from objmap.data.frame import DataError
+from objmap.networks.io import WeightsError, load_weights
+
+__all__ = ["TEST_CACHES", "TARGETS", "evaluate", "check_targets", "main"]
+
+TEST_CACHES = {
+    "nocs": "python -m objmap.data.prepare task=nocs out={root} split={split} limit=100 samples_per_shape=4",
+    "deepsdf": "python -m objmap.data.prepare task=deepsdf out={root} split={split} limit=50",
+    "completion": "python -m objmap.data.prepare task=completion out={root} split={split} limit=50 views=1,2,5,10",
+}
+
+
+def _get(d: dict, path: str) -> Any:
+    for k in path.split("."):
+        if not isinstance(d, dict) or k not in d:
+            return None
+        d = d[k]
+    return d
+
+
+def _above_baselines(metrics: dict, views: tuple[int, ...]) -> tuple[bool, str]:
+    rows = []
+    ok = True
+    for n in views:
+        f1 = _get(metrics, f"views_{n}.completion.iou")
+        others = [_get(metrics, f"views_{n}.{m}.iou") for m in ("tsdf", "conet")]
+        if f1 is None or any(o is None for o in others):
+            return False, f"missing views_{n} results"
+        ok &= all(f1 > o for o in others)
+        rows.append(f"{n} views: F1 {f1:.3f} vs TSDF {others[0]:.3f}, ConvONet {others[1]:.3f}")
+    return ok, "; ".join(rows)
+
+
+#: The issue's targets: (description, check(metrics) -> (passed, measured)).
+TARGETS: dict[str, list[tuple[str, Callable[[dict], tuple[bool, str]]]]] = {
+    "nocs": [
+        ("median rotation error <= 10 deg at 10% outliers",
+         lambda m: (_get(m, "outliers_10.rot_deg_median") <= 10, f"{_get(m, 'outliers_10.rot_deg_median'):.2f} deg")),
+        ("median translation error <= 3% of size at 10% outliers",
+         lambda m: (_get(m, "outliers_10.trans_frac_median") <= 0.03, f"{_get(m, 'outliers_10.trans_frac_median'):.4f}")),
+        ("median scale error <= 5% at 10% outliers",
+         lambda m: (_get(m, "outliers_10.scale_err_median") <= 0.05, f"{_get(m, 'outliers_10.scale_err_median'):.4f}")),
+    ],
+    "deepsdf": [
+        ("Chamfer-L1 <= 0.01 from full samples",
+         lambda m: (_get(m, "full.chamfer_l1_mean") <= 0.01, f"{_get(m, 'full.chamfer_l1_mean'):.4f}")),
+    ],
+    "completion": [
+        ("F1 IoU at 1 view >= 0.6",
+         lambda m: (_get(m, "views_1.completion.iou") >= 0.6, f"{_get(m, 'views_1.completion.iou'):.3f}")),
+        ("F1 IoU above the TSDF and ConvONet at 1, 5, 10 views", lambda m: _above_baselines(m, (1, 5, 10))),
+    ],
+}
+
+
+def check_targets(net: str, metrics: dict) -> list[dict]:
+    """``[{"target", "passed", "measured"}]`` for ``net``'s targets (a missing metric fails)."""
+    rows = []
+    for desc, fn in TARGETS[net]:
+        try:
+            passed, measured = fn(metrics)
+        except (TypeError, KeyError) as e:
+            passed, measured = False, f"not measured ({e})"
+        rows.append({"target": desc, "passed": bool(passed), "measured": measured})
+    return rows
+
+
+def evaluate(net: str, root: str | os.PathLike, split: str = "test", weights: str | None = None,
+             conet_weights: str | None = None, limit: int | None = None, partial: bool = True,
+             device: str = "cpu") -> dict:
+    """Metrics of ``net`` on ``root/<task>/<split>`` (see the module docstring)."""
+    if net == "nocs":
+        from objmap.eval.nocs import evaluate_nocs
+
+        model = load_weights(weights, "nocs", device)
+        return evaluate_nocs(model, root, split=split, limit=limit)
+    if net == "deepsdf":
+        from objmap.eval.deepsdf import evaluate_deepsdf
+
+        model = load_weights(weights, "deepsdf", device)
+        return evaluate_deepsdf(model, root, split=split, limit=limit, partial=partial)
+    if net == "completion":
+        from objmap.eval.completion import evaluate_completion
+
+        f1 = load_weights(weights, "completion", device)
+        conet = load_weights(conet_weights, "conet", device)
+        return evaluate_completion(f1, conet, root, split=split, limit=limit)
+    raise ValueError(f"net: expected one of {', '.join(TEST_CACHES)}, got {net!r}")
+
+
+_USAGE = ("usage: python -m objmap.eval.nets net=nocs|deepsdf|completion [weights=PATH] [conet_weights=PATH] "
+          "[root=DIR] [split=test] [limit=N] [partial=true|false] [out=JSON]")
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args: dict[str, str] = {}
+    for a in argv:
+        if "=" not in a:
+            print(f"objmap.eval.nets: argument {a!r}: expected key=value\n{_USAGE}", file=sys.stderr)
+            return 2
+        k, v = a.split("=", 1)
+        args[k] = v
+    allowed = {"net", "weights", "conet_weights", "root", "split", "limit", "partial", "out"}
+    if set(args) - allowed or args.get("net") not in TEST_CACHES:
+        bad = sorted(set(args) - allowed)
+        print(f"objmap.eval.nets: need net= one of {', '.join(TEST_CACHES)}"
+              f"{'; unknown ' + ', '.join(bad) if bad else ''}\n{_USAGE}", file=sys.stderr)
+        return 2
+    net = args["net"]
+    root = args.get("root", os.environ.get("OBJMAP_CACHE", ".cache/objmap"))
+    split = args.get("split", "test")
+    try:
+        limit = int(args["limit"]) if "limit" in args else None
+    except ValueError:
+        print(f"objmap.eval.nets: limit: expected an integer, got {args['limit']!r}", file=sys.stderr)
+        return 2
+    partial = args.get("partial", "true").lower() not in ("false", "0", "no")
+    out = Path(args.get("out", f"outputs/eval/{net}.json"))
+    torch.manual_seed(0)
+    t0 = time.perf_counter()
+    try:
+        metrics = evaluate(net, root, split, args.get("weights"), args.get("conet_weights"), limit, partial)
+    except DataError as e:
+        print(f"objmap.eval.nets: {e}\n  the {split} cache is built with: "
+              f"{TEST_CACHES[net].format(root=root, split=split)}", file=sys.stderr)
+        return 1
+    except WeightsError as e:
+        print(f"objmap.eval.nets: {e}", file=sys.stderr)
+        return 1
+    seconds = time.perf_counter() - t0
+    targets = check_targets(net, metrics)
+    result = {"net": net, "split": split, "root": str(root), "weights": args.get("weights") or "shipped",
+              "seconds": seconds, "metrics": metrics, "targets": targets}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    tmp.write_text(json.dumps(result, indent=2))
+    os.replace(tmp, out)
+    print(json.dumps(metrics, indent=2))
+    for t in targets:
+        print(f"[{'PASS' if t['passed'] else 'FAIL'}] {t['target']}: {t['measured']}")
+    print(f"{net}: evaluated in {seconds:.0f} s -> {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

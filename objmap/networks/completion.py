@@ -1,0 +1,421 @@
+r"""The shape completion network :math:`F_1` (eq. conv-onet) and the ConvONet-style baseline.
+
+:class:`CompletionNet` is the paper's posterior node: a fused partial TSDF volume and its weight volume
+(canonical frame, conventions of :mod:`objmap.fusion.tsdf`) are encoded by two 3D UNets
+(:class:`~objmap.networks.unet3d.UNet3D`) into a feature volume :math:`\theta_t` (32 channels) and a
+confidence volume :math:`\theta_c` (1 channel); at a canonical query point :math:`v` both are sampled
+trilinearly and concatenated with :math:`v` and the instance latent code :math:`z_1 \in \mathbb{R}^{32}`; three
+fully connected ResNet blocks decode the occupancy logit,
+
+.. math:: o = F_1(v, \theta_t[v], \theta_c[v], z_1) = \sigma(\text{logit}).
+
+:meth:`CompletionNet.encode` runs the UNets once per volume and :meth:`CompletionNet.decode` queries the
+features at any number of points (the mapper encodes once per frame and decodes for every residual).
+
+:class:`ConvONet` is the learned baseline of the paper's experiments (Peng et al., ECCV 2020, the grid
+variant): the accumulated partial point cloud alone (no TSDF, no weight, no latent code) -> PointNet with
+local pooling -> per-point features averaged into the voxels of the same grid -> 3D UNet -> trilinear sampling
+-> the same decoder.
+
+Grid layout (both nets): a cube of side ``volume_size`` centred at the canonical origin, ``resolution``
+voxels a side, values at the voxel centres, the first array axis along x, the second along y, the third along z
+(Open3D's layout, as :mod:`objmap.fusion.tsdf`); :func:`sample_volume` reads it like
+:func:`~objmap.fusion.tsdf.tsdf_sample` (``grid_sample`` with ``align_corners=False`` and the coordinates
+reversed to ``(z, y, x)``), continuing the grid by its border values outside the cube.
+
+Unobserved voxels of a fused volume hold ``tsdf = 1`` (the value of free space) with ``weight = 0``; the
+weight is the only thing that tells them apart, which is why :math:`\theta_c` exists. The weight enters
+normalised, :math:`\min(w, w_{max}) / w_{max}`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from objmap.geometry.checks import check_floating, check_shape
+from objmap.networks.blocks import FourierFeatures
+from objmap.networks.unet3d import UNet3D
+
+__all__ = [
+    "CompletionFeatures",
+    "CompletionNet",
+    "ConvONet",
+    "LocalPointNet",
+    "OccupancyDecoder",
+    "ResnetBlockFC",
+    "sample_volume",
+    "scatter_mean_to_grid",
+    "voxel_index",
+]
+
+
+# ------------------------------------------------------------------------------------------------ functions
+def sample_volume(volume: torch.Tensor, points: torch.Tensor, size: float) -> torch.Tensor:
+    r"""Trilinear lookup of a feature volume at points of its cube (values at the voxel centres).
+
+    Args:
+        volume: :math:`(B, C, R, R, R)` features, ``volume[b, :, i, j, k]`` at the centre of voxel
+            :math:`(x_i, y_j, z_k)`, :math:`x_i = -size/2 + (i + 1/2)\,size/R` (the layout of
+            :mod:`objmap.fusion.tsdf`).
+        points: :math:`(B, N, 3)` points in the volume's frame.
+        size: side of the cube (centred at the origin).
+
+    Returns:
+        :math:`(B, N, C)` features; beyond the outermost voxel centres the border values are continued.
+    """
+    B, C = volume.shape[:2]
+    N = points.shape[1]
+    grid = (points.to(volume.dtype) * (2.0 / size)).flip(-1).reshape(B, N, 1, 1, 3)
+    out = F.grid_sample(volume, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    return out.reshape(B, C, N).transpose(1, 2)
+
+
+def voxel_index(points: torch.Tensor, resolution: int, size: float) -> torch.Tensor:
+    """Flat index ``(i * R + j) * R + k`` of the voxel holding each point :math:`(*, 3)` (clamped into the grid)."""
+    ijk = torch.floor((points + size / 2) * (resolution / size)).long().clamp(0, resolution - 1)
+    return (ijk[..., 0] * resolution + ijk[..., 1]) * resolution + ijk[..., 2]
+
+
+def scatter_mean_to_grid(features: torch.Tensor, index: torch.Tensor, valid: torch.Tensor, n_cells: int) -> torch.Tensor:
+    r"""Mean of the valid points' features per cell.
+
+    Args:
+        features: :math:`(B, N, C)`.
+        index: :math:`(B, N)` cell of each point in ``[0, n_cells)``.
+        valid: :math:`(B, N)` bool, the points that count (the others may hold anything, NaN included).
+        n_cells: number of cells.
+
+    Returns:
+        :math:`(B, n\_cells, C)`, zero in cells without a valid point.
+    """
+    B, N, C = features.shape
+    w = valid.to(features.dtype)
+    src = torch.where(valid[..., None], features, torch.zeros((), dtype=features.dtype, device=features.device))
+    idx = torch.where(valid, index, torch.zeros_like(index))
+    sums = features.new_zeros(B, n_cells, C).scatter_add(1, idx[..., None].expand(B, N, C), src)
+    counts = features.new_zeros(B, n_cells).scatter_add(1, idx, w)
+    return sums / counts.clamp_min(1.0)[..., None]
+
+
+# ------------------------------------------------------------------------------------------------ blocks
+class ResnetBlockFC(nn.Module):
+    """Fully connected ResNet block ``x + fc1(relu(fc0(relu(x))))`` (a linear shortcut when widths differ)."""
+
+    def __init__(self, in_dim: int, out_dim: int | None = None, hidden: int | None = None) -> None:
+        super().__init__()
+        out_dim = in_dim if out_dim is None else out_dim
+        hidden = min(in_dim, out_dim) if hidden is None else hidden
+        self.fc0 = nn.Linear(in_dim, hidden)
+        self.fc1 = nn.Linear(hidden, out_dim)
+        self.shortcut = nn.Linear(in_dim, out_dim, bias=False) if in_dim != out_dim else None
+        nn.init.zeros_(self.fc1.weight)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        dx = self.fc1(F.relu(self.fc0(F.relu(x))))
+        return (x if self.shortcut is None else self.shortcut(x)) + dx
+
+
+class OccupancyDecoder(nn.Module):
+    r"""Occupancy logit from a per-point conditioning vector, :math:`(*, D) \to (*)`.
+
+    ``n_blocks`` :class:`ResnetBlockFC` of width ``hidden``; before each block the input vector is projected
+    and added (ConvONet's local decoder, with the concatenated inputs as its conditioning).
+    """
+
+    def __init__(self, in_dim: int, hidden: int = 64, n_blocks: int = 3) -> None:
+        super().__init__()
+        if n_blocks < 1 or hidden < 1:
+            raise ValueError(f"n_blocks and hidden: expected positive, got {n_blocks} and {hidden}")
+        self.fc_c = nn.ModuleList(nn.Linear(in_dim, hidden) for _ in range(n_blocks))
+        self.blocks = nn.ModuleList(ResnetBlockFC(hidden) for _ in range(n_blocks))
+        self.fc_out = nn.Linear(hidden, 1)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = self.fc_c[0](x)
+        for i, block in enumerate(self.blocks):
+            if i > 0:
+                h = h + self.fc_c[i](x)
+            h = block(h)
+        return self.fc_out(F.relu(h))[..., 0]
+
+
+class LocalPointNet(nn.Module):
+    r"""ConvONet's ResNet PointNet with local pooling: per-point features, after each block concatenated with
+    the mean of the block's features over the point's voxel, :math:`(B, N, 3) \to (B, N, C)`.
+
+    Args:
+        out_dim: features per point.
+        hidden: width of the blocks.
+        n_blocks: ResNet blocks.
+        resolution, size: the pooling grid.
+    """
+
+    def __init__(self, out_dim: int, hidden: int = 32, n_blocks: int = 3, resolution: int = 32, size: float = 1.1):
+        super().__init__()
+        self.resolution, self.size = int(resolution), float(size)
+        self.fc_pos = nn.Linear(3, 2 * hidden)
+        self.blocks = nn.ModuleList(ResnetBlockFC(2 * hidden, hidden) for _ in range(n_blocks))
+        self.fc_out = nn.Linear(hidden, out_dim)
+
+    def forward(self, points: torch.Tensor, valid: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+        B, N, _ = points.shape
+        if index is None:
+            index = voxel_index(points, self.resolution, self.size)
+        n_cells = self.resolution**3
+        h = self.fc_pos(points)
+        for i, block in enumerate(self.blocks):
+            if i > 0:
+                pooled = scatter_mean_to_grid(h, index, valid, n_cells)
+                h = torch.cat([h, torch.gather(pooled, 1, index[..., None].expand(B, N, h.shape[-1]))], -1)
+            h = block(h)
+        return self.fc_out(h)
+
+
+# ------------------------------------------------------------------------------------------------ F1
+class CompletionFeatures(NamedTuple):
+    r"""The encoded posterior node of one or more objects.
+
+    Attributes:
+        theta_t: :math:`(B, 32, R, R, R)` TSDF feature volume.
+        theta_c: :math:`(B, 1, R, R, R)` TSDF confidence volume.
+    """
+
+    theta_t: torch.Tensor
+    theta_c: torch.Tensor
+
+
+def _batch_volume(x: torch.Tensor, name: str, resolution: int) -> tuple[torch.Tensor, bool]:
+    """``(B, R, R, R)`` view of a ``(R, R, R)`` or ``(B, R, R, R)`` volume, and whether it was unbatched."""
+    check_floating(x, name)
+    if x.dim() == 3:
+        check_shape(x, [resolution] * 3, name)
+        return x[None], True
+    check_shape(x, ["B", resolution, resolution, resolution], name)
+    return x, False
+
+
+def _encoding(n_frequencies: int) -> tuple[nn.Module | None, int]:
+    if n_frequencies < 0:
+        raise ValueError(f"n_frequencies: expected >= 0, got {n_frequencies}")
+    if n_frequencies == 0:
+        return None, 3
+    enc = FourierFeatures(n_frequencies)
+    return enc, enc.out_dim
+
+
+class CompletionNet(nn.Module):
+    r""":math:`F_1`: occupancy of a canonical point from the fused TSDF, its weights and a latent code.
+
+    Args:
+        resolution: voxels a side of the input volumes (a multiple of ``2 ** (len(channels) - 1)``).
+        volume_size: side of the canonical cube the volumes cover (centred at the origin).
+        feature_dim: channels of :math:`\theta_t` (32 in the paper).
+        confidence_dim: channels of :math:`\theta_c` (1 in the paper).
+        latent_dim: size of :math:`z_1` (32 in the paper).
+        channels, convs_per_level: the TSDF UNet (see :class:`~objmap.networks.unet3d.UNet3D`).
+        weight_channels, weight_convs_per_level: the weight UNet.
+        hidden, n_blocks: the decoder (``n_blocks`` fully connected ResNet blocks of width ``hidden``).
+        n_frequencies: Fourier features of :math:`v` in the decoder input (0: :math:`v` itself).
+        weight_max: the weight enters as :math:`\min(w, w_{max}) / w_{max}`.
+        observed_channel: also give the TSDF UNet the observed mask (``weight > 0``) as a second channel
+            (off: the paper's split, where only :math:`\theta_c` sees the weights).
+        norm: normalisation of the UNets (``"group"``, ``"batch"``, ``"none"``).
+
+    Example:
+        >>> net = CompletionNet()
+        >>> feats = net.encode(tsdf, weight)  # doctest: +SKIP
+        >>> logits = net.decode(feats, points, z1)  # doctest: +SKIP
+    """
+
+    def __init__(
+        self,
+        resolution: int = 32,
+        volume_size: float = 1.1,
+        feature_dim: int = 32,
+        confidence_dim: int = 1,
+        latent_dim: int = 32,
+        channels: Sequence[int] = (16, 32, 64),
+        convs_per_level: int | Sequence[int] = (1, 2, 2),
+        weight_channels: Sequence[int] = (8, 16),
+        weight_convs_per_level: int | Sequence[int] = 1,
+        hidden: int = 64,
+        n_blocks: int = 3,
+        n_frequencies: int = 0,
+        weight_max: float = 10.0,
+        observed_channel: bool = False,
+        norm: str = "group",
+    ) -> None:
+        super().__init__()
+        if not volume_size > 0:
+            raise ValueError(f"volume_size: expected > 0, got {volume_size}")
+        if not weight_max > 0:
+            raise ValueError(f"weight_max: expected > 0, got {weight_max}")
+        if latent_dim < 0 or feature_dim < 1 or confidence_dim < 1:
+            raise ValueError(
+                f"feature_dim, confidence_dim, latent_dim: expected >= 1, >= 1, >= 0, got "
+                f"{feature_dim}, {confidence_dim}, {latent_dim}"
+            )
+        as_list = lambda c: c if isinstance(c, int) else [int(x) for x in c]  # noqa: E731
+        self.config = dict(
+            resolution=int(resolution),
+            volume_size=float(volume_size),
+            feature_dim=int(feature_dim),
+            confidence_dim=int(confidence_dim),
+            latent_dim=int(latent_dim),
+            channels=[int(c) for c in channels],
+            convs_per_level=as_list(convs_per_level),
+            weight_channels=[int(c) for c in weight_channels],
+            weight_convs_per_level=as_list(weight_convs_per_level),
+            hidden=int(hidden),
+            n_blocks=int(n_blocks),
+            n_frequencies=int(n_frequencies),
+            weight_max=float(weight_max),
+            observed_channel=bool(observed_channel),
+            norm=str(norm),
+        )
+        self.resolution, self.volume_size = int(resolution), float(volume_size)
+        self.latent_dim, self.weight_max, self.observed_channel = int(latent_dim), float(weight_max), observed_channel
+        self.tsdf_unet = UNet3D(2 if observed_channel else 1, feature_dim, channels, convs_per_level, norm)
+        self.weight_unet = UNet3D(1, confidence_dim, weight_channels, weight_convs_per_level, norm)
+        for unet in (self.tsdf_unet, self.weight_unet):
+            if self.resolution % unet.divisor:
+                raise ValueError(f"resolution: expected a multiple of {unet.divisor} for the UNets, got {resolution}")
+        self.encoding, pos_dim = _encoding(int(n_frequencies))
+        self.decoder = OccupancyDecoder(pos_dim + feature_dim + confidence_dim + self.latent_dim, hidden, n_blocks)
+
+    def encode(self, tsdf: torch.Tensor, weight: torch.Tensor) -> CompletionFeatures:
+        r"""Encode fused volumes into :math:`(\theta_t, \theta_c)`.
+
+        Args:
+            tsdf: :math:`(B, R, R, R)` or :math:`(R, R, R)` normalised TSDF (1 where unobserved).
+            weight: same shape, the fusion weights (0 where unobserved).
+
+        Returns:
+            :class:`CompletionFeatures` with a batch dimension (1 for unbatched input).
+        """
+        t, _ = _batch_volume(tsdf, "tsdf", self.resolution)
+        w, _ = _batch_volume(weight, "weight", self.resolution)
+        if t.shape[0] != w.shape[0]:
+            raise ValueError(f"weight: expected the batch size of tsdf ({t.shape[0]}), got {w.shape[0]}")
+        w = w.to(t.dtype)
+        wn = w.clamp(0, self.weight_max) / self.weight_max
+        x_t = torch.stack([t, (w > 0).to(t.dtype)], 1) if self.observed_channel else t[:, None]
+        return CompletionFeatures(self.tsdf_unet(x_t), self.weight_unet(wn[:, None]))
+
+    def decode(self, features: CompletionFeatures, points: torch.Tensor, z1: torch.Tensor | None = None) -> torch.Tensor:
+        r"""Occupancy logits at canonical points.
+
+        Args:
+            features: from :meth:`encode`, batch ``B``.
+            points: :math:`(B, N, 3)` canonical points (or :math:`(N, 3)` when ``B = 1``).
+            z1: :math:`(B, L)` latent codes (or :math:`(L,)`); ``None``: zeros.
+
+        Returns:
+            :math:`(B, N)` logits (:math:`(N,)` for unbatched ``points``); occupancy is their sigmoid.
+        """
+        theta_t, theta_c = features
+        B = theta_t.shape[0]
+        check_floating(points, "points")
+        unbatched = points.dim() == 2
+        p = points[None] if unbatched else points
+        check_shape(p, [B, "N", "3"], "points")
+        N = p.shape[1]
+        parts = [p if self.encoding is None else self.encoding(p)]
+        parts += [sample_volume(theta_t, p, self.volume_size), sample_volume(theta_c, p, self.volume_size)]
+        if self.latent_dim:
+            if z1 is None:
+                z = p.new_zeros(B, self.latent_dim)
+            else:
+                z = z1[None] if z1.dim() == 1 else z1
+                check_shape(z, [B, self.latent_dim], "z1")
+            parts.append(z[:, None, :].to(p.dtype).expand(B, N, self.latent_dim))
+        logits = self.decoder(torch.cat(parts, -1))
+        return logits[0] if unbatched else logits
+
+    def forward(
+        self, tsdf: torch.Tensor, weight: torch.Tensor, points: torch.Tensor, z1: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """:meth:`decode` of :meth:`encode`: logits :math:`(B, N)` (or :math:`(N,)` for unbatched input)."""
+        return self.decode(self.encode(tsdf, weight), points, z1)
+
+
+# ------------------------------------------------------------------------------------------------ baseline
+class ConvONet(nn.Module):
+    r"""ConvONet-style completion from a partial point cloud alone (the paper's learned baseline).
+
+    Args:
+        resolution, volume_size: the feature grid (the same cube as the TSDF volumes).
+        feature_dim: channels of the point features and of the UNet output.
+        point_hidden, point_blocks: the local-pooling PointNet.
+        channels, convs_per_level, norm: the UNet (see :class:`~objmap.networks.unet3d.UNet3D`).
+        hidden, n_blocks, n_frequencies: the decoder, as in :class:`CompletionNet`.
+    """
+
+    def __init__(
+        self,
+        resolution: int = 32,
+        volume_size: float = 1.1,
+        feature_dim: int = 32,
+        point_hidden: int = 32,
+        point_blocks: int = 3,
+        channels: Sequence[int] = (16, 32, 64),
+        convs_per_level: int | Sequence[int] = (1, 2, 2),
+        hidden: int = 64,
+        n_blocks: int = 3,
+        n_frequencies: int = 0,
+        norm: str = "group",
+    ) -> None:
+        super().__init__()
+        if not volume_size > 0:
+            raise ValueError(f"volume_size: expected > 0, got {volume_size}")
+        self.config = dict(
+            resolution=int(resolution),
+            volume_size=float(volume_size),
+            feature_dim=int(feature_dim),
+            point_hidden=int(point_hidden),
+            point_blocks=int(point_blocks),
+            channels=[int(c) for c in channels],
+            convs_per_level=convs_per_level if isinstance(convs_per_level, int) else [int(c) for c in convs_per_level],
+            hidden=int(hidden),
+            n_blocks=int(n_blocks),
+            n_frequencies=int(n_frequencies),
+            norm=str(norm),
+        )
+        self.resolution, self.volume_size = int(resolution), float(volume_size)
+        self.pointnet = LocalPointNet(feature_dim, point_hidden, point_blocks, resolution, volume_size)
+        self.unet = UNet3D(feature_dim, feature_dim, channels, convs_per_level, norm)
+        if self.resolution % self.unet.divisor:
+            raise ValueError(f"resolution: expected a multiple of {self.unet.divisor} for the UNet, got {resolution}")
+        self.encoding, pos_dim = _encoding(int(n_frequencies))
+        self.decoder = OccupancyDecoder(pos_dim + feature_dim, hidden, n_blocks)
+
+    def encode(self, cloud: torch.Tensor, cloud_valid: torch.Tensor) -> torch.Tensor:
+        r"""Feature volume :math:`(B, C, R, R, R)` of point clouds :math:`(B, M, 3)` (canonical) with a valid mask
+        :math:`(B, M)` bool; invalid points (padding) do not count."""
+        check_floating(cloud, "cloud")
+        dims = check_shape(cloud, ["B", "M", "3"], "cloud")
+        check_shape(cloud_valid, [dims["B"], dims["M"]], "cloud_valid")
+        if cloud_valid.dtype != torch.bool:
+            raise TypeError(f"cloud_valid: expected a bool tensor, got {cloud_valid.dtype}")
+        R = self.resolution
+        pts = torch.where(cloud_valid[..., None], cloud, torch.zeros((), dtype=cloud.dtype, device=cloud.device))
+        index = voxel_index(pts, R, self.volume_size)
+        feats = self.pointnet(pts, cloud_valid, index)
+        grid = scatter_mean_to_grid(feats, index, cloud_valid, R**3)  # (B, R^3, C)
+        B, _, C = grid.shape
+        return self.unet(grid.transpose(1, 2).reshape(B, C, R, R, R))
+
+    def decode(self, volume: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """Occupancy logits :math:`(B, N)` at canonical points :math:`(B, N, 3)` from :meth:`encode`'s volume."""
+        check_floating(points, "points")
+        check_shape(points, [volume.shape[0], "N", "3"], "points")
+        pos = points if self.encoding is None else self.encoding(points)
+        return self.decoder(torch.cat([pos, sample_volume(volume, points, self.volume_size)], -1))
+
+    def forward(self, cloud: torch.Tensor, cloud_valid: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """Logits :math:`(B, N)` at ``points`` :math:`(B, N, 3)` from ``cloud`` :math:`(B, M, 3)`, ``cloud_valid``."""
+        return self.decode(self.encode(cloud, cloud_valid), points)

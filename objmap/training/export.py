@@ -1,0 +1,157 @@
+r"""Turn a ``train.py`` checkpoint into a shipped weights file with its model card.
+
+::
+
+    python -m objmap.training.export ckpt=outputs/train/nocs/RUN/checkpoints/last.ckpt net=nocs \
+        [out=objmap/weights/nocs.pt] [eval=EVAL.json] [command="python train.py experiment=nocs_ship"]
+
+Writes ``out`` (the network only, see :mod:`objmap.networks.io`) and ``out`` with suffix ``.md``: the model
+card (network and config, training command and run config, data caches with their seeds, wall time, the
+validation metrics at the checkpoint, and the test metrics of ``python -m objmap.eval.nets`` when ``eval=``
+names its JSON).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import torch
+import yaml
+
+from objmap.networks.io import NETS, WeightsError, build_net, default_weights, load_weights, save_weights
+
+__all__ = ["export_checkpoint", "model_card", "main"]
+
+
+def _run_config(ckpt: Path) -> dict:
+    """The Hydra config of the run that wrote ``ckpt`` (``<run_dir>/.hydra/config.yaml``), if present."""
+    for parent in ckpt.resolve().parents[:3]:
+        f = parent / ".hydra" / "config.yaml"
+        if f.is_file():
+            return yaml.safe_load(f.read_text())
+    return {}
+
+
+def _caches(run_cfg: dict) -> list[dict]:
+    """Manifests (split, shapes, seeds, config hash) of the caches the run's data module read."""
+    data = run_cfg.get("data") or {}
+    root = data.get("root")
+    out = []
+    if not root:
+        return out
+    for manifest in sorted(Path(root).glob("*/*/manifest.json")):
+        m = json.loads(manifest.read_text())
+        if m.get("split") not in {data.get(k) for k in ("train_split", "val_split", "split")}:
+            continue
+        seeds = [f["shape_seed"] for f in m.get("files", [])]
+        out.append({"task": m["task"], "split": m["split"], "shapes": len(seeds),
+                    "samples": m["counts"]["samples"], "seeds": f"{min(seeds)}-{max(seeds)}" if seeds else "",
+                    "config_hash": m["config_hash"], "config": m["config"]})
+    return out
+
+
+def export_checkpoint(ckpt: str | Path, net: str, out: str | Path | None = None, eval_json: str | Path | None = None,
+                      command: str | None = None) -> Path:
+    """Write the weights file and model card of network ``net`` from a Lightning checkpoint; returns ``out``."""
+    ckpt = Path(ckpt)
+    out = default_weights(net) if out is None else Path(out)
+    model = load_weights(ckpt, net)  # checks the checkpoint is of `net` and its tensors fit
+    payload = torch.load(ckpt, map_location="cpu", weights_only=True)
+    spec = payload["objmap"]
+    run_cfg = _run_config(ckpt)
+    test_metrics = json.loads(Path(eval_json).read_text()) if eval_json else None
+    meta = {
+        "checkpoint": str(ckpt),
+        "epoch": int(payload.get("epoch", -1)),
+        "global_step": int(payload.get("global_step", -1)),
+        "train_seconds": float(spec.get("train_seconds", 0.0)),
+        "val_metrics": spec.get("metrics", {}),
+        "test_metrics": test_metrics,
+        "command": command,
+        "run_config": run_cfg,
+        "caches": _caches(run_cfg),
+        "lightning_version": payload.get("pytorch-lightning_version"),
+        "torch_version": torch.__version__,
+    }
+    save_weights(out, model, net, meta)
+    out.with_suffix(".md").write_text(model_card(net, spec, meta, out))
+    return out
+
+
+def _fmt(v) -> str:
+    return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+
+def _flatten(d: dict, prefix: str = "") -> list[tuple[str, object]]:
+    rows = []
+    for k, v in d.items():
+        if isinstance(v, dict):
+            rows += _flatten(v, f"{prefix}{k}.")
+        else:
+            rows.append((f"{prefix}{k}", v))
+    return rows
+
+
+def model_card(net: str, spec: dict, meta: dict, out: Path) -> str:
+    """The markdown model card of one weights file."""
+    n_params = sum(v.numel() for v in build_net(spec["class"], spec["config"]).state_dict().values())
+    lines = [
+        f"# Model card: `{net}` ({spec['class']})",
+        "",
+        f"Weights: `{out.name}` ({n_params:,} tensors' elements, float32). Trained in this repository on the procedural "
+        "chair world (no ShapeNet, no pretrained weights). Every number below was measured, not copied.",
+        "",
+        "## Network config",
+        "```json",
+        json.dumps(spec["config"], indent=2),
+        "```",
+        "## Training",
+        f"- command: `{meta.get('command') or 'python train.py ...'}`",
+        f"- epochs {meta['epoch'] + 1}, steps {meta['global_step']}, wall time {meta['train_seconds'] / 60:.1f} min "
+        "(2-core CPU machine, one thread per job)",
+        f"- torch {meta['torch_version']}, lightning {meta['lightning_version']}",
+    ]
+    for c in meta.get("caches", []):
+        lines.append(f"- data: `{c['task']}/{c['split']}` cache, {c['shapes']} shapes (seeds {c['seeds']}), "
+                     f"{c['samples']} samples, config hash `{c['config_hash']}`")
+    lines += ["", "## Validation metrics at this checkpoint", "", "| metric | value |", "|---|---|"]
+    lines += [f"| {k} | {_fmt(v)} |" for k, v in sorted(meta.get("val_metrics", {}).items())]
+    if meta.get("test_metrics"):
+        lines += ["", "## Test split (`python -m objmap.eval.nets`)", "", "| metric | value |", "|---|---|"]
+        lines += [f"| {k} | {_fmt(v)} |" for k, v in _flatten(meta["test_metrics"])]
+    run_cfg = meta.get("run_config") or {}
+    if run_cfg:
+        lines += ["", "## Run config", "```yaml", yaml.safe_dump(run_cfg, sort_keys=False).rstrip(), "```"]
+    return "\n".join(lines) + "\n"
+
+
+_USAGE = "usage: python -m objmap.training.export ckpt=PATH net=" + "|".join(NETS) + " [out=PATH] [eval=JSON] [command=...]"
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    args = {}
+    for a in argv:
+        if "=" not in a:
+            print(f"objmap.training.export: argument {a!r}: expected key=value\n{_USAGE}", file=sys.stderr)
+            return 2
+        k, v = a.split("=", 1)
+        args[k] = v
+    unknown = set(args) - {"ckpt", "net", "out", "eval", "command"}
+    if unknown or "ckpt" not in args or args.get("net") not in NETS:
+        print(f"objmap.training.export: need ckpt= and net= (one of {', '.join(NETS)}); unknown {sorted(unknown)}\n{_USAGE}",
+              file=sys.stderr)
+        return 2
+    try:
+        out = export_checkpoint(args["ckpt"], args["net"], args.get("out"), args.get("eval"), args.get("command"))
+    except WeightsError as e:
+        print(f"objmap.training.export: {e}", file=sys.stderr)
+        return 1
+    print(f"wrote {out} and {out.with_suffix('.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
