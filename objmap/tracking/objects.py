@@ -1,0 +1,343 @@
+r"""Object pose and shape estimation with the learned networks (Sec. III-C of the paper).
+
+The pose of an object in a frame is kept as :math:`P = (T_{C,O}\,\mathrm{diag}(s))^{-1}`, the Sim(3) map from
+camera points to the object's canonical frame, :math:`v = P x_C` (canonical shapes have a unit bounding-box
+diagonal, so :math:`s` is the object's metric diagonal). It is updated on the left,
+:math:`P \leftarrow \exp(\delta) P`, by :func:`objmap.optim.solve`: ``pose_dof=7`` estimates the scale too (a new
+object), ``pose_dof=6`` keeps it (an object already mapped: its scale is fixed, its rigid pose may move).
+
+- **Initialisation** (eq. nocs_regression, init loss): :math:`F_n` regresses canonical coordinates and confidences
+  of the back-projected mask points; weighted Umeyama gives :math:`s, R, t`; :math:`z_0 = z_1 = 0`.
+- **Coarse estimation** (eq. coarse_loss): pose and :math:`z_0` minimise
+  :math:`\lambda_s E_{SDF} + \lambda_{r0} E_{render} + \lambda_{z0}\lVert z_0\rVert^2` with :math:`F_0`:
+  SDF residuals :math:`F_0(P x, z_0)` on mask points, rendering residuals on sparse rays of the object's 2D box
+  (occupancy from the SDF, eq. sdf_to_occ), the code prior.
+- **Dense refinement** (eq. fine loss): pose and :math:`z_1` minimise
+  :math:`\lambda_o E_{occ} + \lambda_{r1} E_{render} + \lambda_{z1}\lVert z_1\rVert^2` with :math:`F_1`
+  conditioned on the object's fused TSDF: occupancy residuals on the mask points (target 0.5: the surface) and
+  on free-space samples in front of the measured depth (target 0), rendering residuals with :math:`F_1`'s
+  occupancy, the code prior.
+
+Gauss–Newton needs squared residuals, so :math:`E_{occ}` enters as :math:`(o_v - o^*_v)^2` rather than the
+binary cross-entropy the networks were trained with: both vanish at the same occupancy, and the squared form
+keeps the normal equations well posed. The sums of eq. sdf_loss and render_loss are taken as sums of squares,
+divided by the number of residuals, so that the paper's :math:`\lambda` s weigh mean errors whatever the number
+of sampled points and rays.
+
+Rays: for the rendering terms the measured depth of a pixel in the object's mask is the target; a pixel of the
+box outside the mask whose depth lies behind the object's box (background seen past it) is a free-space ray
+whose target is the far bound; other pixels (occluders in front) are not used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import torch
+
+from objmap.geometry.aabb import ray_aabb
+from objmap.geometry.camera import backproject_depth
+from objmap.optim.solver import ResidualBlock, SolverInfo, SolverParams, solve
+from objmap.rendering.occupancy import sdf_to_occupancy
+from objmap.rendering.raymarch import termination_weights
+
+__all__ = [
+    "ObjectEstimatorConfig",
+    "ObjectObservation",
+    "observe",
+    "ObjectEstimator",
+    "sim3_to_pose",
+    "pose_to_sim3",
+]
+
+#: Half side of the canonical cube the networks know (the completion volume is a cube of side 1.1).
+CANONICAL_HALF = 0.55
+
+
+@dataclass
+class ObjectEstimatorConfig:
+    """Settings of :class:`ObjectEstimator` (defaults: the paper's, Sec. IV-A, where it gives them).
+
+    Attributes:
+        sigma: SDF-to-occupancy transition :math:`\\sigma` (eq. sdf_to_occ), canonical units. The paper's 0.05
+            is for DeepSDF's unit-sphere normalisation and 10x denser GPU sampling; with 16 samples a ray, 0.05 of
+            our unit-diagonal frame biases the rendered depth by centimetres (measured in
+            ``tests/tracking/test_object_estimation.py``' scene), so the default is 0.01.
+        lambda_s, lambda_r0, lambda_z0: weights of the coarse cost (eq. coarse_loss).
+        lambda_o, lambda_r1, lambda_z1: weights of the dense cost (eq. fine loss).
+        n_points: mask points used by the SDF and occupancy residuals.
+        n_free: free-space samples (dense refinement).
+        free_margin: free samples end this far (metres) in front of the measured depth.
+        n_rays: sparse rays of the object's 2D box for the rendering residuals.
+        n_samples: samples per ray.
+        render_band: a ray with a measured depth :math:`\tilde D` is sampled in
+            :math:`[\tilde D - b, \tilde D + b]` (metres) and a ray the model misses renders :math:`\tilde D + b`,
+            so its residual is bounded by :math:`b`; free-space rays span the object's box.
+        box_pad: the rays' near/far come from the canonical cube padded by this factor.
+        coarse_iters, dense_iters: Gauss–Newton iterations.
+        init_points: points fed to :math:`F_n`.
+        min_points: fewer valid mask points than this: no estimate (the object is not observed).
+    """
+
+    sigma: float = 0.01
+    lambda_s: float = 100.0
+    lambda_r0: float = 2.5
+    lambda_z0: float = 5.0
+    lambda_o: float = 100.0
+    lambda_r1: float = 1.0
+    lambda_z1: float = 1.0
+    n_points: int = 256
+    n_free: int = 128
+    free_margin: float = 0.03
+    n_rays: int = 64
+    n_samples: int = 16
+    box_pad: float = 1.1
+    render_band: float = 0.1
+    coarse_iters: int = 5
+    dense_iters: int = 3
+    init_points: int = 1024
+    min_points: int = 50
+
+
+class ObjectObservation(NamedTuple):
+    r"""What one frame says about one object (camera frame, metres).
+
+    Attributes:
+        points: :math:`(N, 3)` back-projected points of the object's mask (valid depth only).
+        ray_dirs: :math:`(M, 3)` directions (unit z) of sampled pixels of the object's 2D box.
+        ray_depth: :math:`(M,)` target depth of each ray (measured depth, or ``inf`` for a free-space ray:
+            the far bound is used).
+        free: :math:`(F, 3)` free-space points in front of measured surfaces of the mask.
+    """
+
+    points: torch.Tensor
+    ray_dirs: torch.Tensor
+    ray_depth: torch.Tensor
+    free: torch.Tensor
+
+
+def sim3_to_pose(P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""``(T_C_O (4, 4) rigid, s)`` from :math:`P = (T_{C,O}\,\mathrm{diag}(s))^{-1}`."""
+    A = torch.linalg.inv(P)
+    s = torch.linalg.det(A[:3, :3]).abs() ** (1.0 / 3.0)
+    T = A.clone()
+    T[:3, :3] = A[:3, :3] / s
+    return T, s
+
+
+def pose_to_sim3(T_C_O: torch.Tensor, s: float | torch.Tensor) -> torch.Tensor:
+    r""":math:`P = (T_{C,O}\,\mathrm{diag}(s))^{-1}` (camera points to canonical points)."""
+    A = T_C_O.clone()
+    A[:3, :3] = A[:3, :3] * s
+    return torch.linalg.inv(A)
+
+
+def _subsample(x: torch.Tensor, n: int, g: torch.Generator) -> torch.Tensor:
+    if len(x) <= n:
+        return x
+    return x[torch.randperm(len(x), generator=g)[:n]]
+
+
+def observe(
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    mask: torch.Tensor,
+    cfg: ObjectEstimatorConfig,
+    P: torch.Tensor | None = None,
+    seed: int = 0,
+) -> ObjectObservation | None:
+    r"""Sample an :class:`ObjectObservation` of one object from a frame.
+
+    Args:
+        depth: :math:`(H, W)` metres (0 / NaN: no measurement).
+        K: :math:`(3, 3)` intrinsics.
+        mask: :math:`(H, W)` bool, the object's pixels.
+        cfg: sample counts.
+        P: the object's current camera-to-canonical Sim(3); with it, box pixels outside the mask whose depth
+            lies behind the object's box become free-space rays.
+        seed: sampling seed (deterministic per frame).
+
+    Returns:
+        ``None`` when the mask has fewer than ``cfg.min_points`` valid depths.
+    """
+    g = torch.Generator().manual_seed(seed)
+    d = torch.nan_to_num(depth.to(torch.float64), nan=0.0, posinf=0.0)
+    pts, valid = backproject_depth(d, K.to(torch.float64))
+    obj = mask & valid
+    n_obj = int(obj.sum())
+    if n_obj < cfg.min_points:
+        return None
+    points = _subsample(pts[obj], cfg.n_points, g)
+    # free space: along the rays of mask pixels, between 40% of the depth and the depth minus a margin
+    rays_obj = _subsample(pts[obj], cfg.n_free, g)
+    frac = torch.rand(len(rays_obj), 1, generator=g, dtype=torch.float64)
+    z = rays_obj[:, 2:3]
+    z_free = 0.4 * z + frac * (0.6 * z - cfg.free_margin).clamp_min(0)
+    free = rays_obj / z * z_free
+    # rays of the 2D box
+    vs, us = torch.nonzero(mask, as_tuple=True)
+    v0, v1, u0, u1 = int(vs.min()), int(vs.max()), int(us.min()), int(us.max())
+    box = torch.zeros_like(mask)
+    box[v0 : v1 + 1, u0 : u1 + 1] = True
+    Kinv = torch.linalg.inv(K.to(torch.float64))
+    target = torch.full(depth.shape, float("nan"), dtype=torch.float64)
+    target[obj] = d[obj]
+    if P is not None:
+        # background seen past the object: depth behind the far side of the object's (padded) box
+        cand = box & ~mask & valid
+        if cand.any():
+            vv, uu = torch.nonzero(cand, as_tuple=True)
+            dirs = torch.stack([uu.double(), vv.double(), torch.ones_like(uu, dtype=torch.float64)], -1) @ Kinv.T
+            _, far, hit = _box_bounds(P, dirs, cfg.box_pad)
+            behind = (~hit) | (d[vv, uu] > far)
+            t = target[vv, uu]
+            t[behind] = float("inf")
+            target[vv, uu] = t
+    usable = torch.nonzero(box & ~torch.isnan(target))
+    if len(usable) == 0:
+        return None
+    pick = usable[torch.randperm(len(usable), generator=g)[: cfg.n_rays]]
+    vv, uu = pick[:, 0], pick[:, 1]
+    ray_dirs = torch.stack([uu.double(), vv.double(), torch.ones_like(uu, dtype=torch.float64)], -1) @ Kinv.T
+    return ObjectObservation(points, ray_dirs, target[vv, uu], free)
+
+
+def _box_bounds(P: torch.Tensor, dirs: torch.Tensor, pad: float):
+    """Near/far camera depths (rays from the camera centre, unit z) through the canonical cube under ``P``."""
+    o = P[:3, 3].expand_as(dirs)
+    dv = dirs @ P[:3, :3].T
+    half = torch.full((3,), CANONICAL_HALF * pad, dtype=P.dtype)
+    near, far, hit = ray_aabb(o, dv, -half, half)
+    return near.clamp_min(1e-3), far, hit
+
+
+# ------------------------------------------------------------------------------------------------ residuals
+def _render(occ_fn, P, z, ray):
+    """Expected depth of one ray: ``ray = [dir (3), near, far, target]``."""
+    d, near, far = ray[:3], ray[3], ray[4]
+    n = _N_SAMPLES[0]
+    t = near + (far - near) * (torch.arange(n, dtype=ray.dtype) + 0.5) / n
+    x = d[None] * t[:, None]
+    v = x @ P[:3, :3].T + P[:3, 3]
+    occ = occ_fn(v, z)
+    w = termination_weights(occ)
+    return (w * t).sum() + (1 - w.sum()) * far
+
+
+_N_SAMPLES = [16]  # set per solve (the residual functions must be pure functions of (P, z, datum))
+
+
+class ObjectEstimator:
+    """Initialise, coarsely estimate and densely refine an object's pose and codes.
+
+    Args:
+        nocs: :math:`F_n` (``objmap.networks.nocs.NocsNet``).
+        deepsdf: :math:`F_0` (``objmap.networks.deepsdf.DeepSDF``).
+        completion: :math:`F_1` (``objmap.networks.completion.CompletionNet``).
+        cfg: :class:`ObjectEstimatorConfig`.
+    """
+
+    def __init__(self, nocs, deepsdf, completion, cfg: ObjectEstimatorConfig | None = None) -> None:
+        self.nocs, self.deepsdf, self.completion = nocs, deepsdf, completion
+        self.cfg = cfg or ObjectEstimatorConfig()
+        self.z0_dim = int(deepsdf.config.get("latent_dim", 64))
+        self.z1_dim = int(completion.config.get("latent_dim", 32))
+
+    # -------------------------------------------------------------------------------------- initialisation
+    @torch.no_grad()
+    def initialise(self, points: torch.Tensor, seed: int = 0) -> torch.Tensor:
+        r"""Camera-to-canonical Sim(3) :math:`P` :math:`(4, 4)` float64 from mask points :math:`(N, 3)` (F_n + Umeyama)."""
+        g = torch.Generator().manual_seed(seed)
+        x = _subsample(points, self.cfg.init_points, g).to(torch.float32)
+        s, R, t, _, _ = self.nocs.estimate_pose(x[None])
+        T = torch.eye(4, dtype=torch.float64)
+        T[:3, :3], T[:3, 3] = R[0].double(), t[0].double()
+        return pose_to_sim3(T, s[0].double())
+
+    def _ray_data(self, P: torch.Tensor, obs: ObjectObservation) -> torch.Tensor | None:
+        near, far, hit = _box_bounds(P, obs.ray_dirs, self.cfg.box_pad)
+        free = torch.isinf(obs.ray_depth)
+        target = torch.where(free, far, obs.ray_depth)
+        # rays with a measured surface are sampled in a band around it (unbiased enough with few samples)
+        band = self.cfg.render_band
+        near = torch.where(free, near, torch.maximum(near, target - band))
+        far = torch.where(free, far, target + band)
+        keep = hit & (far > near)
+        if not keep.any():
+            return None
+        return torch.cat([obs.ray_dirs, near[:, None], far[:, None], target[:, None]], -1)[keep]
+
+    # -------------------------------------------------------------------------------------- coarse
+    def coarse(
+        self, P: torch.Tensor, z0: torch.Tensor, obs: ObjectObservation, pose_dof: int = 6, iters: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, SolverInfo]:
+        """Coarse estimation (eq. coarse_loss) from ``P`` :math:`(4, 4)`, ``z0`` :math:`(D_0,)`; returns the new pair."""
+        cfg, net = self.cfg, self.deepsdf
+        _N_SAMPLES[0] = cfg.n_samples
+        dtype = torch.float32
+
+        def sdf(v, z):
+            return net(v.to(dtype)[None], z.to(dtype))[0].to(v.dtype)
+
+        n_pts = len(obs.points)
+        ws = (cfg.lambda_s / n_pts) ** 0.5
+
+        def r_sdf(P_, z_, x):
+            v = P_[:3, :3] @ x + P_[:3, 3]
+            return ws * sdf(v[None], z_)
+
+        blocks = [ResidualBlock(r_sdf, obs.points, name="sdf")]
+        rays = self._ray_data(P, obs)
+        if rays is not None and cfg.lambda_r0 > 0:
+            wr = (cfg.lambda_r0 / len(rays)) ** 0.5
+
+            def occ(v, z):
+                return sdf_to_occupancy(sdf(v, z), cfg.sigma)
+
+            def r_render(P_, z_, ray):
+                return wr * (_render(occ, P_, z_, ray) - ray[5])[None]
+
+            blocks.append(ResidualBlock(r_render, rays, name="render"))
+        wz = cfg.lambda_z0**0.5
+        blocks.append(ResidualBlock(lambda P_, z_, _: wz * z_, None, name="z0_prior"))
+        params = SolverParams(max_iters=iters or cfg.coarse_iters)
+        P_new, z_new, info = solve(blocks, P, z0.double(), pose_dof=pose_dof, params=params)
+        return P_new, z_new, info
+
+    # -------------------------------------------------------------------------------------- dense
+    def refine(
+        self, P: torch.Tensor, z1: torch.Tensor, features, obs: ObjectObservation, iters: int | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, SolverInfo]:
+        """Dense refinement (eq. fine loss) with :math:`F_1` features of the object's TSDF (fixed scale)."""
+        cfg, net = self.cfg, self.completion
+        _N_SAMPLES[0] = cfg.n_samples
+        dtype = torch.float32
+
+        def occ(v, z):
+            logits = net.decode(features, v.to(dtype)[None], z.to(dtype)[None])[0]
+            return torch.sigmoid(logits).to(v.dtype)
+
+        pts = torch.cat([obs.points, obs.free])
+        target = torch.cat([torch.full((len(obs.points),), 0.5), torch.zeros(len(obs.free))]).double()
+        data = torch.cat([pts, target[:, None]], -1)
+        wo = (cfg.lambda_o / len(data)) ** 0.5
+
+        def r_occ(P_, z_, datum):
+            v = P_[:3, :3] @ datum[:3] + P_[:3, 3]
+            return wo * (occ(v[None], z_) - datum[3])
+
+        blocks = [ResidualBlock(r_occ, data, name="occupancy")]
+        rays = self._ray_data(P, obs)
+        if rays is not None and cfg.lambda_r1 > 0:
+            wr = (cfg.lambda_r1 / len(rays)) ** 0.5
+
+            def r_render(P_, z_, ray):
+                return wr * (_render(occ, P_, z_, ray) - ray[5])[None]
+
+            blocks.append(ResidualBlock(r_render, rays, name="render"))
+        wz = cfg.lambda_z1**0.5
+        blocks.append(ResidualBlock(lambda P_, z_, _: wz * z_, None, name="z1_prior"))
+        params = SolverParams(max_iters=iters or cfg.dense_iters)
+        P_new, z_new, info = solve(blocks, P, z1.double(), pose_dof=6, params=params)
+        return P_new, z_new, info
