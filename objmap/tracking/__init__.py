@@ -1,0 +1,15 @@
+"""Tracking: the camera against the static background (frame-to-model ICP + photometric on a raycast TSDF),
+and the objects (see the submodules)."""
+
+from objmap.tracking.camera import CameraTracker, CameraTrackerConfig, TrackingInfo
+from objmap.tracking.raycast import RaycastResult, pixel_rays, raycast_rays, raycast_tsdf
+
+__all__ = [
+    "CameraTracker",
+    "CameraTrackerConfig",
+    "TrackingInfo",
+    "RaycastResult",
+    "pixel_rays",
+    "raycast_rays",
+    "raycast_tsdf",
+]

@@ -1,0 +1,856 @@
+r"""Camera tracking against the static background: frame-to-model ICP plus a photometric term, on a raycast TSDF.
+
+The paper tracks the camera against the static background with objects and people masked out (Sec. III,
+"camera tracking"). :class:`CameraTracker` does it KinectFusion-style, with a dense photometric term:
+
+1. **Background model.** A :class:`~objmap.fusion.tsdf.TSDFVolume` (a cube of ``volume_size`` metres at
+   ``volume_resolution``\ :sup:`3`, axes those of the world = the first camera, centred on the first frame's
+   background, see :attr:`CameraTrackerConfig.volume_center`) into which every tracked frame's depth is fused
+   at its estimated pose, **without** the pixels of ``exclude`` (objects and people, dilated by
+   ``exclude_dilation_px``) and without depth outside ``[min_depth, max_depth]``.
+2. **Prediction.** Constant velocity: :math:`T_{pred} = T_{k-1} (T_{k-2}^{-1} T_{k-1})` (``motion_model``).
+3. **Model view.** The volume is raycast (:func:`objmap.tracking.raycast.raycast_tsdf`) from the pose of the
+   last fused frame (normally :math:`T_{k-1}`) at ``raycast_scale`` of the image size, each ray starting near
+   the depth measured in that frame (``hint_depth``): vertex and normal maps in that camera's frame.
+4. **Alignment.** Coarse to fine over a ``pyramid_levels`` depth pyramid (2 x 2 block means of consistent
+   depths; the finest level is the input), Gauss-Newton on the relative pose :math:`T = T_{k-1}^{-1} T_k`
+   with two terms:
+
+   - *point-to-plane ICP*: each valid background pixel's point :math:`p` is moved, :math:`q = T p`, projected
+     into the model view (projective data association, nearest model pixel) and paired with the model vertex
+     :math:`m` and normal :math:`n` there if :math:`\lVert q - m \rVert` is below the level's ``max_distance``
+     and the angle between :math:`n` and the rotated data normal is below ``max_normal_angle_deg``;
+     :math:`r = n^\top (q - m)`, weighted by :math:`1/\sigma^2` with
+     :math:`\sigma^2 = \sigma_z(z)^2 + \sigma_{model}^2`, :math:`\sigma_z(z) = a + b (z - z_0)^2` (Nguyen et
+     al., the simulator's noise model), :math:`J = [n^\top, (q \times n)^\top]`
+     (:func:`objmap.optim.residuals.dx_point_to_plane`);
+   - *photometric* (with ``rgb``): the pixels of a keyframe with an intensity gradient, at their model
+     vertices, are warped into the current image; :math:`r = I_k(\pi(\cdot)) - I_{kf}`, weighted by
+     ``photometric_weight`` :math:`/\sigma_I^2`, only where the current pixel is usable background at the
+     predicted depth. Images are blurred by ``photometric_blur`` pixels first (the renders are aliased).
+
+   Both are robustly reweighted (Huber or Cauchy, ``robust``, threshold ``robust_k`` in standard deviations).
+   Each iteration solves the 6 x 6 normal equations :math:`(J^\top W J)\,\delta = -J^\top W r` (float64) and
+   updates :math:`T \leftarrow \exp(\delta) T`. Direct normal equations rather than
+   :func:`objmap.optim.solve`: one step on 61k correspondences took 13 ms vs 34 ms (its analytic-Jacobian
+   path) and 49 ms (torch.func Jacobians) here (``bench/bench_camera_tracking.py --compare-solver``).
+5. **Keyframes.** The photometric reference is a keyframe, replaced once the camera is
+   ``keyframe_translation`` / ``keyframe_rotation_deg`` away from it. Why: the TSDF surface carries its own
+   discretisation bias (projective distances, nearest-pixel integration: ~5 mm RMS at 6 cm voxels), which the
+   ICP term alone follows by ~1-2 mm per frame even for a static camera; a fixed photometric reference holds
+   it. And the demo room's background (floor + back wall) leaves the translation along the wall almost
+   unconstrained by geometry: depth only, the demo ATE is 5-6 cm.
+6. **Health.** The frame is *lost* when fewer than ``min_inliers`` pixels or a fraction below
+   ``min_inlier_fraction`` of the valid background pixels are ICP inliers at the finest level, when the
+   system is singular or non-finite, or when the estimate moved more than ``max_translation`` /
+   ``max_rotation_deg`` away from the prediction. A lost frame returns the prediction (constant velocity, or
+   the previous pose with ``motion_model="static"``) and is not fused. :attr:`CameraTracker.last_info` says
+   what happened.
+
+Measured (``OMP_NUM_THREADS=1 python bench/bench_camera_tracking.py``, default config, ground-truth masks
+excluding every instance, 320 x 240, one thread on a loaded 2-core machine): ``demo`` (60 frames) ATE
+0.29 cm RMSE / 0.45 cm max, ``tracking`` (200 frames, static camera) ATE 0.07 cm; 130-200 ms CPU per frame
+(raycast ~1/3, ICP ~1/2, fusion the rest).
+
+Conventions: depth in metres along the camera z axis, 0 / NaN / inf = no measurement; ``K`` the
+:math:`(3, 3)` pinhole matrix; poses ``T_world_camera`` :math:`(4, 4)` float64 with world = the first camera.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Optional
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from objmap.fusion.tsdf import TSDFVolume
+from objmap.geometry.checks import check_intrinsics, check_shape, check_transform
+from objmap.geometry.lie import se3_exp, so3_log
+from objmap.optim.robust import Cauchy, Huber
+from objmap.tracking.raycast import raycast_tsdf
+
+__all__ = ["CameraTrackerConfig", "CameraTracker", "TrackingInfo", "depth_pyramid", "scale_intrinsics"]
+
+
+@dataclass
+class CameraTrackerConfig:
+    """Settings of :class:`CameraTracker` (defaults measured on the ``demo`` sequence at 320 x 240).
+
+    Attributes:
+        volume_resolution: voxels along each axis of the background TSDF.
+        volume_size: side of the background cube in metres (the demo room is 6 x 6 x 3 m, seen from ~2.6 m
+            outside its centre: depths up to ~7 m).
+        volume_center: centre of the cube in world (= first camera) coordinates, metres; ``None`` places it
+            at the middle of the 2nd-98th percentile box of the first frame's background points.
+        truncation_voxels: TSDF truncation in voxels.
+        max_weight: cap of the TSDF weights (the model adapts at rate ``1 / (max_weight + 1)``).
+        min_depth, max_depth: depths outside this range (metres) are not used, neither for tracking nor fusion.
+        exclude_dilation_px: the caller's ``exclude`` mask is dilated by this many pixels (square).
+        raycast_scale: the model view is rendered at this fraction of the image size.
+        raycast_fallback: also march the model rays that have no depth hint (pixels excluded or invalid in the
+            previous frame) over the whole volume; adds background seen behind moving objects, but measured
+            slower and less accurate on the demo (ATE 0.37 vs 0.23 cm).
+        pyramid_levels: levels of the depth pyramid (1 = the input only).
+        iterations: ICP iterations per level, coarsest first (one entry per level).
+        max_distance: association gate in metres per level, coarsest first.
+        max_normal_angle_deg: association gate on the angle between model and data normals.
+        robust: ``"huber"`` or ``"cauchy"`` weight of the noise-normalised residual.
+        robust_k: its threshold, in units of the residual's standard deviation.
+        sigma_a, sigma_b, sigma_z0: the axial depth noise model :math:`\\sigma_z = a + b (z - z_0)^2` (metres).
+        sigma_model: standard deviation of the model surface (metres), added in quadrature.
+        min_normal_depth_pixels: data normals are computed on a copy of the depth smoothed by a box of
+            ``2 * this + 1`` pixels (normalised over valid pixels); 0 for none.
+        photometric_weight: weight of the photometric term relative to the geometric one (both are
+            normalised by their standard deviations); 0 switches it off. It needs ``rgb`` in :meth:`track`.
+        photometric_sigma: standard deviation of the intensity residual (intensities in [0, 1]).
+        photometric_min_gradient: reference pixels with an intensity gradient below this (per pixel of the
+            level) carry no photometric residual.
+        photometric_blur: Gaussian blur (pixels) of the intensity images before their pyramids (the renders
+            are aliased: one ray per pixel).
+        keyframe_translation, keyframe_rotation_deg: the photometric reference is a keyframe (an earlier
+            fused frame, its intensities and its model view), replaced by the newest fused frame once that is
+            this far from it; 0 and 0 make every frame the reference of the next. A fixed reference stops
+            the pose from creeping along the model's own discretisation bias (a static camera otherwise
+            drifts by ~1 mm per frame over the first frames).
+        step_tol: a level stops once the update is below this (metres / radians).
+        motion_model: ``"constant_velocity"`` or ``"static"`` (the prediction and the initial guess).
+        min_inliers: fewer inliers at the finest level -> lost.
+        min_inlier_fraction: fewer inliers than this fraction of the valid background pixels -> lost.
+        max_translation, max_rotation_deg: a correction of the prediction larger than this -> lost.
+        auto_integrate: :meth:`CameraTracker.track` fuses every frame it tracked (not the lost ones) at the
+            estimated pose; ``False`` leaves it to the caller (:meth:`CameraTracker.integrate`).
+        dtype: dtype of the volume and of the ICP data (the normal equations are float64).
+    """
+
+    volume_resolution: int = 128
+    volume_size: float = 7.6
+    volume_center: Optional[list] = None
+    truncation_voxels: float = 6.0
+    max_weight: float = 64.0
+    min_depth: float = 0.3
+    max_depth: float = 8.0
+    exclude_dilation_px: int = 2
+    raycast_scale: float = 0.5
+    raycast_fallback: bool = False
+    pyramid_levels: int = 3
+    iterations: list = field(default_factory=lambda: [6, 4, 2])
+    max_distance: list = field(default_factory=lambda: [0.3, 0.15, 0.08])
+    max_normal_angle_deg: float = 45.0
+    robust: str = "huber"
+    robust_k: float = 2.0
+    sigma_a: float = 0.0012
+    sigma_b: float = 0.0019
+    sigma_z0: float = 0.4
+    sigma_model: float = 0.005
+    min_normal_depth_pixels: int = 1
+    photometric_weight: float = 30.0
+    photometric_sigma: float = 0.02
+    photometric_min_gradient: float = 0.01
+    photometric_blur: float = 1.0
+    keyframe_translation: float = 0.1
+    keyframe_rotation_deg: float = 5.0
+    step_tol: float = 1e-5
+    motion_model: str = "constant_velocity"
+    min_inliers: int = 300
+    min_inlier_fraction: float = 0.2
+    max_translation: float = 0.3
+    max_rotation_deg: float = 20.0
+    auto_integrate: bool = True
+    dtype: str = "float32"
+
+    def __post_init__(self) -> None:
+        def bad(name: str, want: str) -> None:
+            raise ValueError(f"CameraTrackerConfig.{name}: expected {want}, got {getattr(self, name)!r}")
+
+        if not (int(self.volume_resolution) == self.volume_resolution >= 8):
+            bad("volume_resolution", "an int >= 8")
+        if self.photometric_weight < 0 or not self.photometric_sigma > 0 or self.photometric_min_gradient < 0:
+            bad("photometric_weight", ">= 0 (with photometric_sigma > 0, photometric_min_gradient >= 0)")
+        for name in ("volume_size", "truncation_voxels", "max_weight", "raycast_scale", "robust_k", "sigma_a"):
+            if not getattr(self, name) > 0:
+                bad(name, "> 0")
+        if not 0 < self.raycast_scale <= 1:
+            bad("raycast_scale", "in (0, 1]")
+        if not 0 <= self.min_depth < self.max_depth:
+            bad("min_depth", f"0 <= min_depth < max_depth = {self.max_depth}")
+        if self.volume_center is not None and len(self.volume_center) != 3:
+            bad("volume_center", "None or 3 numbers (metres)")
+        if not (int(self.pyramid_levels) == self.pyramid_levels >= 1):
+            bad("pyramid_levels", "an int >= 1")
+        if len(self.iterations) != self.pyramid_levels or min(self.iterations) < 0:
+            bad("iterations", f"{self.pyramid_levels} non-negative ints (one per level, coarsest first)")
+        if len(self.max_distance) != self.pyramid_levels or min(self.max_distance) <= 0:
+            bad("max_distance", f"{self.pyramid_levels} positive distances (one per level, coarsest first)")
+        if self.robust not in ("huber", "cauchy"):
+            bad("robust", "'huber' or 'cauchy'")
+        if self.motion_model not in ("constant_velocity", "static"):
+            bad("motion_model", "'constant_velocity' or 'static'")
+        if self.dtype not in ("float32", "float64"):
+            bad("dtype", "'float32' or 'float64'")
+        if not 0 <= self.min_inlier_fraction < 1:
+            bad("min_inlier_fraction", "in [0, 1)")
+        if self.keyframe_translation < 0 or self.keyframe_rotation_deg < 0:
+            bad("keyframe_translation", ">= 0 (and keyframe_rotation_deg >= 0)")
+        if self.exclude_dilation_px < 0 or self.min_normal_depth_pixels < 0:
+            bad("exclude_dilation_px", "non-negative pixel counts (also min_normal_depth_pixels)")
+
+
+@dataclass
+class TrackingInfo:
+    """What the last :meth:`CameraTracker.track` did.
+
+    Attributes:
+        frame: index of the frame (0 for the first call after construction or :meth:`CameraTracker.reset`).
+        status: ``"first_frame"``, ``"ok"``, ``"few_valid_pixels"``, ``"no_model"``, ``"low_inliers"``,
+            ``"solve_failed"`` or ``"large_motion"``.
+        lost: the estimate was rejected (every status but ``"first_frame"`` and ``"ok"``); the returned pose is
+            then the prediction, named by ``fallback``.
+        fallback: ``None``, ``"constant_velocity"`` or ``"previous_pose"``.
+        iterations: ICP iterations run, per level (coarsest first).
+        residual_rms: RMS of the point-to-plane residual of the inliers at the finest level, metres (0 if none).
+        inlier_fraction: inliers / valid background pixels at the finest level (0 if none).
+        n_inliers: inliers at the finest level.
+        n_valid: valid background pixels at the finest level.
+        integrated: the frame was fused into the background volume.
+        timing_ms: milliseconds per stage (``raycast``, ``icp``, ``integrate``, ``total``).
+    """
+
+    frame: int = 0
+    status: str = "first_frame"
+    lost: bool = False
+    fallback: Optional[str] = None
+    iterations: list = field(default_factory=list)
+    residual_rms: float = 0.0
+    inlier_fraction: float = 0.0
+    n_inliers: int = 0
+    n_valid: int = 0
+    integrated: bool = False
+    timing_ms: dict = field(default_factory=dict)
+
+
+def scale_intrinsics(K: torch.Tensor, sx: float, sy: float | None = None) -> torch.Tensor:
+    r"""Intrinsics of the image resized by ``(sx, sy)`` with pixel centres kept: :math:`c' = (c + 0.5) s - 0.5`."""
+    sy = sx if sy is None else sy
+    K2 = K.clone()
+    K2[0, 0] = K[0, 0] * sx
+    K2[0, 1] = K[0, 1] * sx
+    K2[1, 1] = K[1, 1] * sy
+    K2[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+    K2[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+    return K2
+
+
+def depth_pyramid(depth: torch.Tensor, mask: torch.Tensor, levels: int, rel_tol: float = 0.03) -> list:
+    r"""Depth pyramid by 2 x 2 block means of consistent valid depths, finest level first.
+
+    A coarse pixel is valid when at least two of its four fine pixels are valid (``mask``) and the spread
+    :math:`\max - \min` of the valid ones is at most ``rel_tol`` times their mean (no averaging across depth
+    edges); its depth is their mean. Odd sizes drop the last row / column.
+
+    Args:
+        depth: :math:`(H, W)` depth, finite where ``mask``.
+        mask: :math:`(H, W)` bool, the usable pixels.
+        levels: number of levels (1 = the input).
+        rel_tol: relative depth spread tolerated inside a block.
+
+    Returns:
+        A list of ``(depth, mask)`` pairs, level 0 the input, level ``l`` of size :math:`(H / 2^l, W / 2^l)`.
+    """
+    out = [(torch.where(mask, depth, torch.zeros_like(depth)), mask)]
+    for _ in range(1, levels):
+        d, m = out[-1]
+        H, W = (d.shape[0] // 2) * 2, (d.shape[1] // 2) * 2
+
+        db, mb = _blocks(d, H, W), _blocks(m, H, W)
+        n = mb.sum(-1)
+        mean = db.sum(-1) / n.clamp_min(1)  # invalid pixels hold 0
+        hi = torch.where(mb, db, torch.full_like(db, -math.inf)).amax(-1)
+        lo = torch.where(mb, db, torch.full_like(db, math.inf)).amin(-1)
+        ok = (n >= 2) & (hi - lo <= rel_tol * mean)
+        out.append((torch.where(ok, mean, torch.zeros_like(mean)), ok))
+    return out
+
+
+def _blocks(x: torch.Tensor, H: int, W: int) -> torch.Tensor:
+    """The 2 x 2 blocks of ``x[:H, :W]`` (``H``, ``W`` even) as :math:`(H / 2, W / 2, 4)`."""
+    return x[:H, :W].reshape(H // 2, 2, W // 2, 2).permute(0, 2, 1, 3).reshape(H // 2, W // 2, 4)
+
+
+def _box_smooth(depth: torch.Tensor, mask: torch.Tensor, radius: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Normalised box filter of the valid depths: ``(smoothed, valid)``, holes inside the box filled."""
+    if radius <= 0:
+        return depth, mask
+    k = 2 * radius + 1
+    m = mask.to(depth.dtype)[None, None]
+    num = F.avg_pool2d((depth * mask)[None, None], k, 1, radius, count_include_pad=False)[0, 0]
+    den = F.avg_pool2d(m, k, 1, radius, count_include_pad=False)[0, 0]
+    ok = den > 0.3
+    return torch.where(ok, num / den.clamp_min(1e-6), torch.zeros_like(depth)), ok
+
+
+def _backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """Camera points :math:`(H, W, 3)` of a depth map (no checks; 0 depth gives the origin)."""
+    H, W = depth.shape
+    v, u = torch.meshgrid(
+        torch.arange(H, dtype=depth.dtype, device=depth.device),
+        torch.arange(W, dtype=depth.dtype, device=depth.device),
+        indexing="ij",
+    )
+    x = (u - K[0, 2]) / K[0, 0] * depth
+    y = (v - K[1, 2]) / K[1, 1] * depth
+    return torch.stack([x, y, depth], -1)
+
+
+def _normals(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Normals :math:`(H, W, 3)` of a vertex map by central differences, oriented to the camera; valid where
+    the pixel and its 4 neighbours are (``mask``), zero elsewhere (the image border included)."""
+    H, W, _ = points.shape
+    n = torch.zeros_like(points)
+    ok = torch.zeros_like(mask)
+    if H < 3 or W < 3:
+        return n, ok
+    du = points[1:-1, 2:] - points[1:-1, :-2]  # (H - 2, W - 2, 3)
+    dv = points[2:, 1:-1] - points[:-2, 1:-1]
+    c = torch.linalg.cross(du, dv, dim=-1)
+    norm2 = (c * c).sum(-1)
+    inner = points[1:-1, 1:-1]
+    sign = torch.where((c * inner).sum(-1) > 0, -1.0, 1.0).to(points.dtype)
+    n[1:-1, 1:-1] = c * (sign * norm2.clamp_min(1e-24).rsqrt())[..., None]
+    ok[1:-1, 1:-1] = (
+        mask[1:-1, 1:-1] & mask[1:-1, 2:] & mask[1:-1, :-2] & mask[2:, 1:-1] & mask[:-2, 1:-1] & (norm2 > 0)
+    )
+    return n, ok
+
+
+def _gray(rgb: torch.Tensor) -> torch.Tensor:
+    """Luma in [0, 1] of an :math:`(H, W, 3)` uint8 or [0, 1] float image (ITU-R BT.601 weights)."""
+    x = rgb.float() / 255.0 if rgb.dtype == torch.uint8 else rgb.float()
+    return x[..., 0] * 0.299 + x[..., 1] * 0.587 + x[..., 2] * 0.114
+
+
+def _gaussian_blur(img: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Separable Gaussian blur of an :math:`(H, W)` image (radius ``ceil(2 sigma)``, replicated border)."""
+    if sigma <= 0:
+        return img
+    r = max(1, int(math.ceil(2 * sigma)))
+    x = torch.arange(-r, r + 1, dtype=img.dtype, device=img.device)
+    k = torch.exp(-0.5 * (x / sigma) ** 2)
+    k = k / k.sum()
+    p = F.pad(img[None, None], (r, r, r, r), mode="replicate")
+    p = F.conv2d(p, k.view(1, 1, 1, -1))
+    return F.conv2d(p, k.view(1, 1, -1, 1))[0, 0]
+
+
+def _image_pyramid(img: torch.Tensor, levels: int, blur: float = 0.0) -> list[torch.Tensor]:
+    """Blurred by ``blur`` pixels, then 2 x 2 block means, finest first: level ``l`` is :math:`(H/2^l, W/2^l)`."""
+    out = [_gaussian_blur(img, blur)]
+    for _ in range(1, levels):
+        out.append(F.avg_pool2d(out[-1][None, None], 2)[0, 0])
+    return out
+
+
+def _with_gradients(img: torch.Tensor) -> torch.Tensor:
+    """:math:`(3, H, W)`: the image and its central-difference gradients along u and v (per pixel)."""
+    p = F.pad(img[None, None], (1, 1, 1, 1), mode="replicate")[0, 0]
+    gx = 0.5 * (p[1:-1, 2:] - p[1:-1, :-2])
+    gy = 0.5 * (p[2:, 1:-1] - p[:-2, 1:-1])
+    return torch.stack([img, gx, gy])
+
+
+def _bilinear(img: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Sample :math:`(C, H, W)` at pixel coordinates ``u``, ``v`` :math:`(N,)` (border clamped): :math:`(N, C)`."""
+    C, H, W = img.shape
+    gx = (2 * u + 1) / W - 1
+    gy = (2 * v + 1) / H - 1
+    grid = torch.stack([gx, gy], -1).view(1, 1, -1, 2).to(img.dtype)
+    out = F.grid_sample(img[None], grid, mode="bilinear", padding_mode="border", align_corners=False)
+    return out[0, :, 0].T
+
+
+class _Reference:
+    """The last fused frame: its pose and the depth hint of the next raycast (model resolution)."""
+
+    def __init__(self, pose: torch.Tensor, hint: torch.Tensor):
+        self.pose = pose
+        self.hint = hint
+
+
+class _Keyframe:
+    """The photometric reference: pose, intensity pyramid and model view (vertices in its camera frame).
+
+    The model view is filled by the first raycast from its pose (the next frame's)."""
+
+    def __init__(self, pose: torch.Tensor, gray: list):
+        self.pose = pose
+        self.gray = gray  # per level, (3, H_l, W_l) image + gradients
+        self.vertices: torch.Tensor | None = None  # (Hm, Wm, 3)
+        self.valid: torch.Tensor | None = None  # (Hm, Wm)
+
+
+class CameraTracker:
+    """Frame-to-model camera tracking against the static background (module docstring for the method).
+
+    Args:
+        config: a :class:`CameraTrackerConfig` (default settings when ``None``).
+        device: where the volume and the ICP run.
+
+    Attributes:
+        volume: the background :class:`~objmap.fusion.tsdf.TSDFVolume` (frame: :attr:`T_world_volume`).
+        T_world_volume: :math:`(4, 4)` float64 pose of the volume's frame in the world, ``None`` before the
+            first frame.
+        poses: the ``T_world_camera`` returned for every frame so far.
+        last_info: the :class:`TrackingInfo` of the last :meth:`track`.
+
+    Example:
+        >>> tracker = CameraTracker()
+        >>> for frame in sequence:  # doctest: +SKIP
+        ...     T_world_camera = tracker.track(frame.depth, frame.K, frame.rgb, exclude=frame.masks > 0)
+        ...     if tracker.last_info.lost: ...
+    """
+
+    def __init__(self, config: CameraTrackerConfig | None = None, device: torch.device | str = "cpu") -> None:
+        self.config = config or CameraTrackerConfig()
+        self.device = torch.device(device)
+        self.dtype = getattr(torch, self.config.dtype)
+        c = self.config
+        self.volume = TSDFVolume(
+            c.volume_resolution,
+            c.volume_size,
+            c.truncation_voxels * c.volume_size / c.volume_resolution,
+            dtype=self.dtype,
+            device=self.device,
+        )
+        self._robust = Huber(c.robust_k) if c.robust == "huber" else Cauchy(c.robust_k)
+        self.reset()
+
+    # ------------------------------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Forget everything: the background volume, the poses, the velocity; the next frame is frame 0."""
+        self.volume.reset()
+        self.T_world_volume: torch.Tensor | None = None
+        self.poses: list[torch.Tensor] = []
+        self.last_info = TrackingInfo()
+        self._ref: _Reference | None = None
+        self._kf: _Keyframe | None = None
+
+    @property
+    def T_volume_world(self) -> torch.Tensor:
+        """:math:`(4, 4)` float64 transform from the world into the background volume's frame."""
+        if self.T_world_volume is None:
+            raise RuntimeError("T_volume_world: the tracker has not seen a frame yet")
+        return torch.linalg.inv(self.T_world_volume)
+
+    # ------------------------------------------------------------------------------------------ input
+    def _prepare(self, depth, K, exclude, rgb=None):
+        """``(depth, K, usable mask, gray or None)`` on the tracker's device and dtype, checked."""
+        if isinstance(depth, np.ndarray):
+            depth = torch.from_numpy(depth)
+        if isinstance(K, np.ndarray):
+            K = torch.from_numpy(K)
+        dims = check_shape(depth, ["H", "W"], "depth")
+        if not torch.is_floating_point(depth):
+            raise TypeError(f"depth: expected floating-point depth in metres, got {depth.dtype}")
+        check_shape(K, ["3", "3"], "K")
+        check_intrinsics(K, "K")
+        depth = depth.to(self.device, self.dtype)
+        if bool((depth < 0).any()):
+            raise ValueError("depth: expected depth >= 0 in metres (0 = no measurement), found negative values")
+        c = self.config
+        ok = torch.isfinite(depth) & (depth > max(c.min_depth, 0.0)) & (depth < c.max_depth)
+        if exclude is not None:
+            if isinstance(exclude, np.ndarray):
+                exclude = torch.from_numpy(exclude)
+            check_shape(exclude, [dims["H"], dims["W"]], "exclude")
+            if exclude.dtype != torch.bool:
+                raise TypeError(f"exclude: expected a bool mask (True = object or person), got {exclude.dtype}")
+            ex = exclude.to(self.device)
+            if c.exclude_dilation_px > 0:
+                r = int(c.exclude_dilation_px)
+                ex = F.max_pool2d(ex[None, None].float(), 2 * r + 1, 1, r)[0, 0] > 0
+            ok = ok & ~ex
+        depth = torch.where(ok, depth, torch.zeros_like(depth))
+        gray = None
+        if rgb is not None:
+            if isinstance(rgb, np.ndarray):
+                rgb = torch.from_numpy(rgb)
+            check_shape(rgb, [dims["H"], dims["W"], 3], "rgb")
+            if not (rgb.dtype == torch.uint8 or torch.is_floating_point(rgb)):
+                raise TypeError(f"rgb: expected uint8 or float in [0, 1], got {rgb.dtype}")
+            gray = _gray(rgb.to(self.device)).to(self.dtype)
+            if not bool(torch.isfinite(gray).all()):
+                raise ValueError("rgb: expected finite values")
+        return depth, K.to(self.device, torch.float64), ok, gray
+
+    def _init_volume(self, depth: torch.Tensor, K: torch.Tensor, ok: torch.Tensor) -> None:
+        c = self.config
+        if c.volume_center is not None:
+            centre = torch.tensor([float(x) for x in c.volume_center], dtype=torch.float64)
+        elif int(ok.sum()) >= 10:
+            pts = _backproject(depth.double(), K)[ok]
+            centre = 0.5 * (torch.quantile(pts, 0.02, dim=0) + torch.quantile(pts, 0.98, dim=0))
+        else:
+            centre = torch.tensor([0.0, 0.0, 0.5 * (c.min_depth + min(c.max_depth, c.volume_size))])
+        T = torch.eye(4, dtype=torch.float64)
+        T[:3, 3] = centre
+        self.T_world_volume = T.to(self.device)
+
+    def _model_size(self, H: int, W: int) -> tuple[int, int]:
+        s = self.config.raycast_scale
+        return max(1, int(round(H * s))), max(1, int(round(W * s)))
+
+    # ------------------------------------------------------------------------------------------ API
+    @torch.no_grad()
+    def integrate(
+        self,
+        depth: torch.Tensor,
+        K: torch.Tensor,
+        T_world_camera: torch.Tensor,
+        exclude: torch.Tensor | None = None,
+        rgb: torch.Tensor | None = None,
+    ) -> None:
+        r"""Fuse a frame's background into the volume at a given pose; it becomes the next frame's reference.
+
+        (With ``auto_integrate`` — the default — :meth:`track` already does this for every frame it tracked.)
+
+        Args:
+            depth: :math:`(H, W)` float depth in metres (0 / NaN / inf = none).
+            K: :math:`(3, 3)` intrinsics.
+            T_world_camera: :math:`(4, 4)` pose of the camera (world = the first camera).
+            exclude: :math:`(H, W)` bool, pixels of objects and people (dilated by the config's
+                ``exclude_dilation_px``); they are not fused.
+            rgb: :math:`(H, W, 3)` colour image, the photometric reference of the next frame.
+        """
+        depth, K, ok, gray = self._prepare(depth, K, exclude, rgb)
+        T = torch.as_tensor(T_world_camera, dtype=torch.float64, device=self.device)
+        check_shape(T, ["4", "4"], "T_world_camera")
+        check_transform(T, "T_world_camera")
+        if self.T_world_volume is None:
+            self._init_volume(depth, K, ok)
+        self._integrate(depth, K, T, ok, self._gray_pyramid(gray))
+
+    def _gray_pyramid(self, gray: torch.Tensor | None) -> list | None:
+        """Per level, the blurred intensity with its gradients :math:`(3, H_l, W_l)`; ``None`` without colour."""
+        c = self.config
+        if gray is None or c.photometric_weight <= 0:
+            return None
+        return [_with_gradients(g) for g in _image_pyramid(gray, c.pyramid_levels, c.photometric_blur)]
+
+    def _integrate(self, depth, K, T, ok, gray_pyr) -> None:
+        c = self.config
+        T_vol_cam = (self.T_volume_world @ T).to(self.dtype)
+        self.volume.integrate(depth, K.to(self.dtype), T_vol_cam, mask=ok, max_weight=c.max_weight)
+        H, W = depth.shape
+        Hm, Wm = self._model_size(H, W)
+        hint = depth if (Hm, Wm) == (H, W) else F.interpolate(depth[None, None], size=(Hm, Wm), mode="nearest")[0, 0]
+        self._ref = _Reference(T.clone(), hint)
+        if gray_pyr is not None:
+            kf = self._kf
+            if kf is None or kf.vertices is None or self._far_from(kf.pose, T):
+                self._kf = _Keyframe(self._ref.pose, gray_pyr)
+
+    def _far_from(self, T_a: torch.Tensor, T_b: torch.Tensor) -> bool:
+        c = self.config
+        dT = torch.linalg.inv(T_a) @ T_b
+        return bool(
+            float(dT[:3, 3].norm()) >= c.keyframe_translation
+            or math.degrees(float(so3_log(dT[:3, :3]).norm())) >= c.keyframe_rotation_deg
+        )
+
+    @torch.no_grad()
+    def track(
+        self,
+        depth: torch.Tensor,
+        K: torch.Tensor,
+        rgb: torch.Tensor | None = None,
+        exclude: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        r"""Estimate the pose of a new frame against the background model (and fuse it, see ``auto_integrate``).
+
+        Args:
+            depth: :math:`(H, W)` float32 depth in metres; 0, NaN and inf pixels are ignored.
+            K: :math:`(3, 3)` intrinsics.
+            rgb: :math:`(H, W, 3)` colour image (uint8, or float in [0, 1]); with it (and with it for the
+                previous frame) a photometric term joins the ICP (``photometric_weight``). ``None``: depth only.
+            exclude: :math:`(H, W)` bool, True on objects and people (the union of the instance masks); these
+                pixels are used neither for tracking nor for the background model.
+
+        Returns:
+            :math:`(4, 4)` float64 ``T_world_camera``; the identity for the first frame. Never NaN: a lost
+            frame returns the prediction (see :attr:`last_info`).
+
+        Raises:
+            ShapeError, TypeError, ValueError: malformed ``depth``, ``K``, ``rgb`` or ``exclude`` (named).
+        """
+        t_start = time.perf_counter()
+        c = self.config
+        depth, K, ok, gray = self._prepare(depth, K, exclude, rgb)
+        gray = self._gray_pyramid(gray)
+        frame = len(self.poses)
+        info = TrackingInfo(frame=frame)
+        info.n_valid = int(ok.sum())
+        if frame == 0:
+            T = torch.eye(4, dtype=torch.float64, device=self.device)
+            if self.T_world_volume is None:
+                self._init_volume(depth, K, ok)
+            info.status = "first_frame"
+            self._finish(T, depth, K, ok, gray, info, t_start)
+            return T.clone()
+
+        T_prev = self.poses[-1]
+        if c.motion_model == "constant_velocity" and len(self.poses) >= 2:
+            T_pred = T_prev @ (torch.linalg.inv(self.poses[-2]) @ T_prev)
+            fallback = "constant_velocity"
+        else:
+            T_pred = T_prev.clone()
+            fallback = "previous_pose"
+
+        # the model seen from the last fused frame (normally the previous frame)
+        t0 = time.perf_counter()
+        ref = self._ref
+        H, W = depth.shape
+        Hm, Wm = self._model_size(H, W)
+        Km = scale_intrinsics(K, Wm / W, Hm / H)
+        model = None
+        if ref is not None:
+            model = raycast_tsdf(
+                self.volume,
+                Km,
+                self.T_volume_world @ ref.pose,
+                Hm,
+                Wm,
+                hint_depth=ref.hint,
+                fallback=c.raycast_fallback,
+            )
+            kf = self._kf
+            if kf is not None and kf.vertices is None and kf.pose is ref.pose:
+                kf.vertices = _backproject(model.depth, Km.to(self.dtype))
+                kf.valid = model.valid
+        info.timing_ms["raycast"] = 1e3 * (time.perf_counter() - t0)
+
+        t0 = time.perf_counter()
+        if info.n_valid < c.min_inliers:
+            info.status = "few_valid_pixels"
+        elif model is None or int(model.valid.sum()) < c.min_inliers:
+            info.status = "no_model"
+        else:
+            T_rel0 = torch.linalg.inv(ref.pose) @ T_pred
+            photo = None
+            kf = self._kf
+            if gray is not None and kf is not None and kf.vertices is not None:
+                # keyframe vertices in the frame of the reference camera, where the ICP estimates T_rel
+                T_ref_kf = (torch.linalg.inv(ref.pose) @ kf.pose).to(self.dtype)
+                verts = kf.vertices @ T_ref_kf[:3, :3].T + T_ref_kf[:3, 3]
+                photo = (kf.gray, gray, verts, kf.valid)
+            T_rel, status = self._icp(depth, K, ok, model, Km, T_rel0, info, photo)
+            info.status = status
+            if status == "ok":
+                dT = torch.linalg.inv(T_pred) @ (ref.pose @ T_rel)
+                dt = float(dT[:3, 3].norm())
+                dr = math.degrees(float(so3_log(dT[:3, :3]).norm()))
+                if not (dt <= c.max_translation and dr <= c.max_rotation_deg):
+                    info.status = "large_motion"
+        info.timing_ms["icp"] = 1e3 * (time.perf_counter() - t0)
+
+        if info.status == "ok":
+            T = _orthonormalise(ref.pose @ T_rel)
+        else:
+            info.lost = True
+            info.fallback = fallback
+            T = T_pred
+        self._finish(T, depth, K, ok, gray, info, t_start)
+        return T.clone()
+
+    def _finish(self, T, depth, K, ok, gray, info: TrackingInfo, t_start: float) -> None:
+        self.poses.append(T.clone())
+        t0 = time.perf_counter()
+        if self.config.auto_integrate and not info.lost:
+            self._integrate(depth, K, T, ok, gray)
+            info.integrated = True
+        info.timing_ms["integrate"] = 1e3 * (time.perf_counter() - t0)
+        info.timing_ms["total"] = 1e3 * (time.perf_counter() - t_start)
+        self.last_info = info
+
+    # ------------------------------------------------------------------------------------------ ICP
+    def _icp(self, depth, K, ok, model, Km, T_rel0, info: TrackingInfo, photo=None) -> tuple[torch.Tensor, str]:
+        """Coarse-to-fine ICP (+ photometric) for :math:`T_{ref}^{-1} T_k`; returns ``(T_rel, status)``."""
+        c = self.config
+        dt = self.dtype
+        Hm, Wm = model.depth.shape
+        H, W = depth.shape
+        # model vertex, normal and validity per pixel, packed for one gather: (Hm * Wm + 1, 7); the extra last
+        # row (all zero: invalid) is the target of points that project outside the view
+        m_pts = _backproject(model.depth, Km.to(dt))
+        m_nrm = model.normals.to(dt)
+        ones = torch.ones_like(m_pts[..., :1])
+        packed = torch.where(model.valid[..., None], torch.cat([m_pts, m_nrm, ones], -1), torch.zeros(7, dtype=dt))
+        packed = torch.cat([packed.reshape(-1, 7), torch.zeros(1, 7, dtype=dt, device=packed.device)])
+        proj = (float(Km[0, 0]), float(Km[1, 1]), float(Km[0, 2]), float(Km[1, 2]), Hm, Wm, Hm * Wm)
+        cos_gate = math.cos(math.radians(c.max_normal_angle_deg))
+        pyr = depth_pyramid(depth, ok, c.pyramid_levels)
+        T = T_rel0.clone()
+        status = "ok"
+        info.iterations = []
+        for level in reversed(range(c.pyramid_levels)):
+            li = c.pyramid_levels - 1 - level  # index into the coarsest-first config lists
+            d_l, ok_l = pyr[level]
+            K_l = (scale_intrinsics(K, 0.5**level) if level else K).to(dt)
+            d_s, s_ok = _box_smooth(d_l, ok_l, c.min_normal_depth_pixels)
+            nrm, n_ok = _normals(_backproject(d_s, K_l), s_ok)
+            sel = (ok_l & n_ok).reshape(-1)
+            p = _backproject(d_l, K_l).reshape(-1, 3)[sel]
+            n_d = nrm.reshape(-1, 3)[sel]
+            z = p[:, 2]
+            sig2 = (c.sigma_a + c.sigma_b * (z - c.sigma_z0) ** 2) ** 2 + c.sigma_model**2
+            inv_sigma = sig2.rsqrt()
+            gate2 = c.max_distance[li] ** 2
+            ph = self._photo_level(photo, level, K_l, H, W, d_l, ok_l, c.max_distance[li])
+            it_done = 0
+            for _ in range(c.iterations[li]):
+                q, m, nm, hit = _associate(p, T, packed, proj)
+                diff = q - m
+                r = (diff * nm).sum(-1)
+                R = T[:3, :3].to(dt)
+                inl = hit & ((diff * diff).sum(-1) < gate2) & ((nm * (n_d @ R.T)).sum(-1) > cos_gate)
+                n_inl = int(inl.sum())
+                if n_inl < 6:
+                    break  # too little at this level: go on with the next (the finest level decides)
+                w = torch.where(inl, self._robust.weight(r * inv_sigma) / sig2, torch.zeros_like(r))
+                # [J | r] with J = [n, q x n]; one (7 x 7) product gives H = J^T W J and g = J^T W r
+                A = torch.cat([nm, torch.linalg.cross(q, nm, dim=-1), r[:, None]], -1)
+                M = ((A * w[:, None]).T @ A).double()
+                if ph is not None:
+                    M = M + self._photo_system(T, ph)
+                Hs, g = M[:6, :6], M[:6, 6]
+                Hs = Hs + torch.eye(6, dtype=torch.float64) * (1e-9 * float(Hs.diagonal().max()) + 1e-30)
+                try:
+                    delta = -torch.linalg.solve(Hs, g)
+                except RuntimeError:
+                    status = "solve_failed"
+                    break
+                if not bool(torch.isfinite(delta).all()):
+                    status = "solve_failed"
+                    break
+                T = se3_exp(delta) @ T
+                it_done += 1
+                if float(delta.abs().max()) < c.step_tol:
+                    break
+            info.iterations.append(it_done)
+            if status != "ok":
+                return T, status
+
+        # inliers and residuals of the final estimate at the finest level
+        d0, ok0 = pyr[0]
+        p = _backproject(d0, K.to(dt)).reshape(-1, 3)[ok0.reshape(-1)]
+        q, m, nm, hit = _associate(p, T, packed, proj)
+        diff = q - m
+        r = (diff * nm).sum(-1)
+        inl = hit & ((diff * diff).sum(-1) < c.max_distance[-1] ** 2)
+        n_inl = int(inl.sum())
+        info.n_inliers = n_inl
+        info.inlier_fraction = n_inl / max(1, int(ok0.sum()))
+        r2 = torch.where(inl, r, torch.zeros_like(r)).double().pow(2).sum()
+        info.residual_rms = float((r2 / max(n_inl, 1)).sqrt())
+        if n_inl < c.min_inliers or info.inlier_fraction < c.min_inlier_fraction:
+            status = "low_inliers"
+        return T, status
+
+    def _photo_level(self, photo, level, K_l, H, W, d_l, ok_l, gate):
+        """The reference pixels of the photometric term at one level, or ``None``.
+
+        Keyframe pixels at a stride of :math:`2^l` (in full-resolution pixels) with a valid model vertex and
+        an intensity gradient above ``photometric_min_gradient``: their vertices (in the reference camera's
+        frame), intensities, and the current level's image (with gradients), depth and mask.
+        """
+        if photo is None:
+            return None
+        c = self.config
+        ref_pyr, cur_pyr, m_pts, m_valid = photo
+        Hm, Wm = m_valid.shape
+        sx, sy = W / Wm, H / Hm  # full-resolution pixels per model pixel
+        stride = max(1, int(round((2**level) / sx)))
+        vm, um = torch.meshgrid(
+            torch.arange(0, Hm, stride, device=m_pts.device),
+            torch.arange(0, Wm, stride, device=m_pts.device),
+            indexing="ij",
+        )
+        keep = m_valid[vm, um]
+        vm, um = vm[keep], um[keep]
+        # model pixel centre -> full resolution -> level l pixel coordinates
+        s = 0.5**level
+        u_l = ((um.to(K_l.dtype) + 0.5) * sx) * s - 0.5
+        v_l = ((vm.to(K_l.dtype) + 0.5) * sy) * s - 0.5
+        ref = _bilinear(ref_pyr[level], u_l, v_l)  # (N, 3): intensity, gradient u, gradient v
+        strong = (ref[:, 1:] * ref[:, 1:]).sum(-1) > c.photometric_min_gradient**2
+        if int(strong.sum()) < 6:
+            return None
+        pts = m_pts[vm[strong], um[strong]]
+        return (pts, ref[strong, 0], cur_pyr[level], K_l, d_l, ok_l, gate)
+
+    def _photo_system(self, T: torch.Tensor, ph) -> torch.Tensor:
+        r"""The photometric part of the normal equations, :math:`(7, 7)` ``[[H, g], [g^T, r^T W r]]``.
+
+        A reference vertex :math:`m` lands at :math:`p = T^{-1} m` in the current camera; the residual is
+        :math:`I_k(\pi(p)) - I_{ref}(m)`. With the left update :math:`T \leftarrow \exp(\delta) T`,
+        :math:`\partial p / \partial \delta = R^\top [-I \mid [m]_\times]`, so with
+        :math:`b = R\,J_\pi^\top \nabla I_k`: :math:`J = [-b^\top, (b \times m)^\top]`.
+        """
+        c = self.config
+        pts, i_ref, cur, K_l, d_l, ok_l, gate = ph
+        dt = pts.dtype
+        R = T[:3, :3].to(dt)
+        t = T[:3, 3].to(dt)
+        p = (pts - t) @ R  # R^T (m - t)
+        z = p[:, 2].clamp_min(1e-6)
+        fx, fy, cx, cy = float(K_l[0, 0]), float(K_l[1, 1]), float(K_l[0, 2]), float(K_l[1, 2])
+        u = p[:, 0] / z * fx + cx
+        v = p[:, 1] / z * fy + cy
+        Hl, Wl = d_l.shape
+        inside = (p[:, 2] > 1e-6) & (u >= 0) & (u <= Wl - 1) & (v >= 0) & (v <= Hl - 1)
+        # visible in the current frame: the nearest current pixel is usable background at the predicted depth
+        ui = u.round().clamp(0, Wl - 1).long()
+        vi = v.round().clamp(0, Hl - 1).long()
+        d_cur = d_l[vi, ui]
+        vis = inside & ok_l[vi, ui] & ((d_cur - p[:, 2]).abs() < gate)
+        s = _bilinear(cur, u.clamp(0, Wl - 1), v.clamp(0, Hl - 1))  # (N, 3)
+        r = s[:, 0] - i_ref
+        gx, gy = s[:, 1], s[:, 2]
+        zi = 1.0 / z
+        a = torch.stack([gx * fx * zi, gy * fy * zi, -(gx * fx * p[:, 0] + gy * fy * p[:, 1]) * zi * zi], -1)
+        b = a @ R.T
+        A = torch.cat([-b, torch.linalg.cross(b, pts, dim=-1), r[:, None]], -1)
+        sigma = c.photometric_sigma
+        w = torch.where(vis, self._robust.weight(r / sigma) * (c.photometric_weight / sigma**2), torch.zeros_like(r))
+        return ((A * w[:, None]).T @ A).double()
+
+
+def _associate(p: torch.Tensor, T: torch.Tensor, packed: torch.Tensor, proj: tuple):
+    """Projective data association: ``(q, m, n, hit)`` for points ``p`` :math:`(N, 3)` moved by ``T``.
+
+    ``q = T p`` in the model camera's frame, ``m`` / ``n`` the model vertex and normal at the nearest pixel
+    of its projection (zeros and ``hit = False`` outside the view, behind the camera, or on an invalid pixel).
+    """
+    fx, fy, cx, cy, Hm, Wm, n_model = proj
+    R = T[:3, :3].to(p.dtype)
+    t = T[:3, 3].to(p.dtype)
+    q = torch.addmm(t, p, R.T)
+    zi = 1.0 / q[:, 2].clamp_min(1e-6)
+    u = torch.round(q[:, 0] * zi * fx + cx)
+    v = torch.round(q[:, 1] * zi * fy + cy)
+    inside = (q[:, 2] > 1e-6) & (u >= 0) & (u <= Wm - 1) & (v >= 0) & (v <= Hm - 1)
+    idx = torch.where(inside, v * Wm + u, torch.full_like(u, n_model)).long()
+    mn = packed.index_select(0, idx)
+    return q, mn[:, :3], mn[:, 3:6], mn[:, 6] > 0
+
+
+def _orthonormalise(T: torch.Tensor) -> torch.Tensor:
+    """Project the rotation block back onto SO(3) (SVD), removing round-off drift."""
+    U, _, Vh = torch.linalg.svd(T[:3, :3])
+    if float(torch.det(U @ Vh)) < 0:
+        U[:, -1] = -U[:, -1]
+    out = T.clone()
+    out[:3, :3] = U @ Vh
+    return out
