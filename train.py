@@ -37,6 +37,18 @@ def check_choices(argv: list[str]) -> None:
             raise SystemExit(f"train.py: unknown {key} {value!r}; expected one of: {', '.join(available(key))}")
 
 
+def _save_config(cfg: DictConfig) -> None:
+    """Write the resolved config to ``<run_dir>/config.yaml`` (the model card of an export reads it)."""
+    from omegaconf import OmegaConf
+
+    try:
+        run_dir = Path(cfg.run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
+    except Exception as e:  # an unresolvable interpolation must not stop training
+        log.warning("could not save the run config: %s", e)
+
+
 def train(cfg: DictConfig) -> dict:
     """Fit the task that ``cfg`` describes; returns the final logged metrics."""
     if cfg.get("data") is None or cfg.get("model") is None:
@@ -44,6 +56,7 @@ def train(cfg: DictConfig) -> dict:
     if cfg.ckpt_path is not None and not Path(cfg.ckpt_path).is_file():
         raise FileNotFoundError(f"ckpt_path: no checkpoint at {cfg.ckpt_path}")
     L.seed_everything(cfg.seed, workers=True)
+    _save_config(cfg)
     datamodule = instantiate(cfg.data)
     model = instantiate(cfg.model)
     logger = instantiate(cfg.logger) if cfg.get("logger") else None

@@ -1,5 +1,5 @@
-# python infer.py [key=value ...]
-# Until the object mapper lands, the main job fuses an analytic scene seen from known cameras into a TSDF
+# python -m objmap.pipeline.analytic_demo [key=value ...]
+# The foundation demo: fuses an analytic scene seen from known cameras into a TSDF
 # volume and reports the mesh error against the exact surface.
 defaults:
   - scene: toy_chair

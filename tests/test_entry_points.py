@@ -23,9 +23,9 @@ def compose_train(overrides):
         return compose("train", overrides=overrides)
 
 
-def compose_infer(overrides):
+def compose_infer(overrides, name="analytic_demo"):
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose("infer", overrides=overrides)
+        return compose(name, overrides=overrides)
 
 
 TASKS = sorted(p.stem for p in (ROOT / "conf" / "task").glob("*.yaml"))
@@ -107,10 +107,12 @@ class TestTrain:
         assert (tmp_path / "b" / "tensorboard").is_dir()
 
 
-class TestInfer:
+class TestAnalyticDemo:
     def test_demo_writes_outputs_and_measures_the_mesh(self, tmp_path):
+        from objmap.pipeline.analytic_demo import run
+
         cfg = compose_infer(["volume=tsdf64", "orbit.n_views=6"])
-        metrics = infer.run(cfg, tmp_path)
+        metrics = run(cfg, tmp_path)
         for name in ("mesh_tsdf.ply", "mesh_reference.ply", "metrics.json", "timing.json"):
             assert (tmp_path / name).is_file(), name
         written = json.loads((tmp_path / "metrics.json").read_text())

@@ -91,3 +91,54 @@ def fuse_analytic_scene(
         {k: float(v) if isinstance(v, (float, np.floating)) else v for k, v in metrics.items()},
         timing,
     )
+
+
+def run(cfg, out):
+    """Run the analytic fusion demo that ``cfg`` (``conf/analytic_demo.yaml``) describes; write into ``out``."""
+    import json
+    import logging
+    from pathlib import Path
+
+    from hydra.utils import instantiate
+    from tqdm import tqdm
+
+    log = logging.getLogger("objmap.analytic_demo")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = fuse_analytic_scene(
+        instantiate(cfg.scene),
+        instantiate(cfg.volume),
+        camera=instantiate(cfg.camera),
+        orbit=instantiate(cfg.orbit),
+        depth_noise=cfg.depth_noise,
+        seed=cfg.seed,
+        progress=lambda it: tqdm(it, desc="fusing frames", unit="frame"),
+    )
+    result.mesh.export(out / "mesh_tsdf.ply")
+    result.reference.export(out / "mesh_reference.ply")
+    (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2))
+    (out / "timing.json").write_text(json.dumps(result.timing, indent=2))
+    m = result.metrics
+    log.info("TSDF mesh vs exact surface: Chamfer-L1 %.2f mm (voxel %.1f mm); outputs in %s",
+             1e3 * m["chamfer_l1"], 1e3 * m["voxel_size"], out)
+    return m
+
+
+def main() -> None:
+    """``python -m objmap.pipeline.analytic_demo [hydra overrides]`` (config ``conf/analytic_demo.yaml``)."""
+    from pathlib import Path
+
+    import hydra
+    from hydra.core.hydra_config import HydraConfig
+
+    conf = str(Path(__file__).resolve().parents[2] / "conf")
+
+    @hydra.main(config_path=conf, config_name="analytic_demo", version_base="1.3")
+    def _main(cfg):
+        return run(cfg, Path(HydraConfig.get().runtime.output_dir))
+
+    _main()
+
+
+if __name__ == "__main__":
+    main()

@@ -330,7 +330,7 @@ class ObjectMapper:
             rec = self.state.add_object(ObjectRecord(obj.id, obj.cls, obj.scale))
         rec.add_pose(frame.index, frame.timestamp, obj.T_world_object)
         rec.status = obj.status
-        rec.extra.update({"first_frame": obj.first_frame, "last_frame": obj.last_frame, "n_fused": obj.n_fused,
+        rec.extra.update({"n_fused": obj.n_fused,
                           "z0_norm": float(obj.z0.norm()), "z1_norm": float(obj.z1.norm())})
 
     def finish(self) -> None:

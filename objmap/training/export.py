@@ -26,17 +26,27 @@ __all__ = ["export_checkpoint", "model_card", "main"]
 
 
 def _run_config(ckpt: Path) -> dict:
-    """The Hydra config of the run that wrote ``ckpt`` (``<run_dir>/.hydra/config.yaml``), if present."""
-    for parent in ckpt.resolve().parents[:3]:
-        f = parent / ".hydra" / "config.yaml"
+    """The config of the run that wrote ``ckpt``: ``<run_dir>/config.yaml`` (written by ``train.py``), or
+    ``<run_dir>/.hydra/config.yaml``, or a Hydra output folder under ``outputs/train`` whose ``run_dir`` is the
+    checkpoint's run folder."""
+    run_dir = ckpt.resolve().parent.parent
+    for f in (run_dir / "config.yaml", run_dir / ".hydra" / "config.yaml"):
         if f.is_file():
             return yaml.safe_load(f.read_text())
+    for f in sorted(Path("outputs/train").glob("*/*/.hydra/config.yaml")):
+        cfg = yaml.safe_load(f.read_text())
+        if cfg and str(Path(str(cfg.get("run_dir", ""))).resolve()) == str(run_dir):
+            return cfg
     return {}
 
 
 def _caches(run_cfg: dict) -> list[dict]:
     """Manifests (split, shapes, seeds, config hash) of the caches the run's data module read."""
-    data = run_cfg.get("data") or {}
+    from omegaconf import OmegaConf
+
+    oc = OmegaConf.create(run_cfg)
+    data = {k: OmegaConf.select(oc, f"data.{k}", throw_on_resolution_failure=False)
+            for k in ("root", "train_split", "val_split", "split")}
     root = data.get("root")
     out = []
     if not root:

@@ -1,0 +1,56 @@
+# python infer.py [key=value ...]
+# Maps an RGB-D sequence in the TUM layout with the object mapper (objmap.pipeline.mapper) and the shipped
+# networks. With no arguments: the demo sequence of the synthetic world (built once into the cache).
+# Outputs go to the Hydra run directory (hydra.run.dir=DIR moves it).
+defaults:
+  - segmentation: gt
+  - _self_
+
+data:
+  root: null            # a TUM-layout folder (rgb.txt, depth.txt, camera.json or a fr1/fr2/fr3 folder name)
+  demo:                 # used when root is null
+    preset: demo
+    seed: 0
+    cache: ${oc.env:OBJMAP_CACHE,.cache/objmap}/sequences
+  start: 0
+  stop: null
+  stride: 1
+  intrinsics: null      # fr1 | fr2 | fr3 | default: overrides camera.json
+  depth_factor: null    # depth PNG units per metre (default: camera.json's, else 5000)
+
+mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defaults)
+  mapped_classes: [chair]
+  ignored_classes: [person]
+  iou_threshold: 0.3
+  lost_iou: 0.2
+  min_pixels: 300
+  duplicate_distance: 0.5
+  mesh_every: 10
+  mesh_resolution: 48
+  coarse_every: 1
+  device: cpu
+  weights: {nocs: null, deepsdf: null, completion: null}   # null: the shipped weights
+  estimator:            # objmap.tracking.objects.ObjectEstimatorConfig
+    sigma: 0.01
+    lambda_s: 100.0
+    lambda_r0: 2.5
+    lambda_z0: 5.0
+    lambda_o: 100.0
+    lambda_r1: 1.0
+    lambda_z1: 1.0
+    coarse_iters: 5
+    dense_iters: 3
+  camera: {}            # objmap.tracking.camera.CameraTrackerConfig overrides
+
+output:
+  flush_every: 10       # frames between crash-safe writes of the outputs
+  summary: true         # summary.png
+  tensorboard: true
+
+seed: 0
+
+hydra:
+  run:
+    dir: outputs/infer/${now:%Y-%m-%d_%H-%M-%S}
+  job:
+    chdir: false

@@ -1,0 +1,271 @@
+r"""Map a whole RGB-D sequence and write the outputs: what ``python infer.py`` runs.
+
+:func:`run_sequence` reads a folder in the TUM layout (:class:`~objmap.data.tum.TUMSequence`; the embedded demo
+sequence of the synthetic world is built into the cache on first use when ``data.root`` is null), steps an
+:class:`~objmap.pipeline.mapper.ObjectMapper` through its frames with a progress bar, and writes, crash-safely
+(:class:`~objmap.pipeline.outputs.MapWriter`: a crash or Ctrl-C leaves the outputs of the frames done):
+``camera.txt``, ``objects/<id>/...``, ``timing.json``, ``summary.png``, TensorBoard events, and
+``metrics.json`` when the sequence has ground truth (:func:`evaluate_map`).
+
+Metrics, as the paper defines them (Sec. IV): camera ATE (RMSE, no alignment: both trajectories start at the
+first camera) and RPE; per ground-truth object, the mapped object associated with it (Hungarian on the mean
+distance of their centres over common frames) with ATE, RPE_t, RPE_R, R_err, t_err after aligning the first
+frame to the ground-truth canonical pose (:func:`objmap.eval.trajectory.object_metrics`), and IoU (100k points
+uniform in the ground-truth mesh's box), Chamfer-L1 and completeness (100k surface points each way) of the
+completed and of the TSDF mesh, both taken into the ground truth's canonical frame through the first tracked
+frame's poses. Objects mapped more than once (duplicates) are counted.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import trimesh
+from omegaconf import DictConfig, OmegaConf
+from scipy.optimize import linear_sum_assignment
+
+from objmap.data.frame import DataError
+from objmap.data.tum import TUMSequence
+from objmap.eval.metrics import chamfer_l1
+from objmap.eval.trajectory import ate, object_metrics, rpe
+from objmap.pipeline.mapper import MapperConfig, ObjectMapper
+from objmap.pipeline.outputs import MapWriter
+from objmap.tracking.camera import CameraTrackerConfig
+from objmap.tracking.objects import ObjectEstimatorConfig
+
+__all__ = ["mapper_config", "open_sequence", "run_sequence", "evaluate_map"]
+
+log = logging.getLogger("objmap.infer")
+
+
+def _dataclass_from(cls, values: dict | None, where: str):
+    values = dict(values or {})
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(values) - names)
+    if unknown:
+        raise ValueError(f"{where}: unknown settings {unknown}; valid: {sorted(names)}")
+    return cls(**values)
+
+
+def mapper_config(cfg: DictConfig | dict) -> MapperConfig:
+    """A :class:`MapperConfig` from the ``mapper`` node of ``conf/infer.yaml`` (unknown keys are an error)."""
+    d = OmegaConf.to_container(cfg, resolve=True) if isinstance(cfg, DictConfig) else dict(cfg)
+    est = _dataclass_from(ObjectEstimatorConfig, d.pop("estimator", None), "mapper.estimator")
+    cam = _dataclass_from(CameraTrackerConfig, d.pop("camera", None), "mapper.camera")
+    m = _dataclass_from(MapperConfig, d, "mapper")
+    m.estimator, m.camera = est, cam
+    return m
+
+
+def open_sequence(data: DictConfig | dict) -> TUMSequence:
+    """The sequence ``data.root`` names, or the demo sequence (built into ``data.demo.cache`` once)."""
+    root = data.get("root")
+    if root is None:
+        from objmap.data.sequence import PRESETS, write_sequence
+
+        demo = data["demo"]
+        folder = Path(demo["cache"]) / f"{demo['preset']}_seed{demo['seed']}"
+        if not (folder / "sequence.json").is_file():
+            log.info("building the demo sequence (once) in %s", folder)
+            cfg = PRESETS[demo["preset"]]()
+            cfg.seed = int(demo["seed"])
+            write_sequence(cfg, folder, overwrite=True)
+        root = folder
+    root = Path(root)
+    if not root.is_dir():
+        raise DataError(f"data.root: {root} is not a folder (expected a TUM-layout sequence)")
+    return TUMSequence(root, depth_factor=data.get("depth_factor"), intrinsics=data.get("intrinsics"))
+
+
+# ------------------------------------------------------------------------------------------------ metrics
+def _gt_object_poses(seq: TUMSequence, oid: int, frames: np.ndarray) -> np.ndarray:
+    info = seq.objects[oid]
+    out = np.full((len(frames), 4, 4), np.nan)
+    for k, f in enumerate(frames):
+        T = info.pose_at(float(seq.timestamps[f]))
+        if T is not None:
+            out[k] = T.numpy()
+    return out
+
+
+def _est_poses(rec, frames: np.ndarray) -> np.ndarray:
+    out = np.full((len(frames), 4, 4), np.nan)
+    for k, f in enumerate(frames):
+        if int(f) in rec.trajectory:
+            out[k] = rec.trajectory[int(f)][1]
+    return out
+
+
+def _to_gt_canonical(mesh: trimesh.Trimesh, s_est: float, T_est: np.ndarray, s_gt: float, T_gt: np.ndarray):
+    A = np.linalg.inv(T_gt) @ T_est
+    m = mesh.copy()
+    m.apply_scale(s_est)
+    m.apply_transform(A)
+    m.apply_scale(1.0 / s_gt)
+    return m
+
+
+def _shape_metrics(mapper: ObjectMapper, obj_id: int, gt_mesh: trimesh.Trimesh, s_gt: float, T_gt: np.ndarray,
+                   T_est: np.ndarray, n: int = 100_000) -> dict:
+    from objmap.eval.completion import tsdf_occupancy
+
+    obj = mapper.objects[obj_id]
+    rng = np.random.default_rng(0)
+    lo, hi = gt_mesh.bounds
+    pts = rng.uniform(lo, hi, (n, 3))
+    inside_gt = gt_mesh.contains(pts)
+    out: dict[str, Any] = {}
+    # points of the gt canonical frame -> our canonical frame
+    A = np.linalg.inv(T_est) @ T_gt
+    ours = ((pts * s_gt) @ A[:3, :3].T + A[:3, 3]) / obj.scale
+    for name, mesh in (("completed", obj.mesh_completed), ("tsdf", obj.mesh_tsdf)):
+        if mesh is None or len(mesh.faces) == 0:
+            out[name] = {"iou": 0.0, "chamfer_l1": float("nan"), "completeness": float("nan"), "empty": True}
+            continue
+        if name == "completed":
+            logits = mapper._completed_logits(obj)(torch.as_tensor(ours, dtype=torch.float32))
+            inside = (logits > 0).numpy()
+        else:
+            inside = tsdf_occupancy(obj.volume.tsdf, obj.volume.weight, torch.as_tensor(ours, dtype=torch.float32),
+                                    obj.volume.size).numpy()
+        union = np.logical_or(inside, inside_gt).sum()
+        iou = float(np.logical_and(inside, inside_gt).sum() / union) if union else 0.0
+        c = chamfer_l1(_to_gt_canonical(mesh, obj.scale, T_est, s_gt, T_gt), gt_mesh, n=n)
+        out[name] = {"iou": iou, "chamfer_l1": c["chamfer_l1"], "completeness": c["completeness"],
+                     "accuracy": c["accuracy"]}
+    return out
+
+
+def evaluate_map(mapper: ObjectMapper, seq: TUMSequence, frames: np.ndarray) -> dict | None:
+    """Metrics of the map against the sequence's ground truth (module docstring); ``None`` without any."""
+    if seq.gt_poses is None and not seq.objects:
+        return None
+    metrics: dict[str, Any] = {}
+    _, _, T_cam = mapper.state.camera_poses()
+    if seq.gt_poses is not None:
+        gt = seq.gt_poses[frames].numpy()
+        metrics["camera"] = {"ATE": ate(T_cam, gt, align="none")["rmse"], **{
+            f"RPE_{k}": v for k, v in rpe(T_cam, gt).items() if k in ("trans_rmse", "rot_rmse_deg")}}
+    gt_ids = [oid for oid, o in seq.objects.items() if o.cls in mapper.mapped or o.cls == "chair"]
+    ours = list(mapper.state.objects.values())
+    if not gt_ids:
+        return metrics
+    # associate mapped objects with ground-truth objects by the mean distance of their centres
+    cost = np.full((len(ours), len(gt_ids)), 1e6)
+    for i, rec in enumerate(ours):
+        E = _est_poses(rec, frames)
+        for j, oid in enumerate(gt_ids):
+            G = _gt_object_poses(seq, oid, frames)
+            both = ~np.isnan(E[:, 0, 0]) & ~np.isnan(G[:, 0, 0])
+            if both.any():
+                cost[i, j] = float(np.linalg.norm(E[both, :3, 3] - G[both, :3, 3], axis=-1).mean())
+    rows, cols = linear_sum_assignment(cost) if len(ours) else ([], [])
+    pairs = {gt_ids[c]: ours[r] for r, c in zip(rows, cols) if cost[r, c] < 0.5}
+    per = {}
+    for oid in gt_ids:
+        info = seq.objects[oid]
+        rec = pairs.get(oid)
+        entry: dict[str, Any] = {"class": info.cls, "mapped_id": None if rec is None else rec.id}
+        # duplicates: other mapped objects whose centre follows this ground-truth object
+        G = _gt_object_poses(seq, oid, frames)
+        entry["duplicates"] = 0
+        for i, other in enumerate(ours):
+            if rec is not None and other.id == rec.id:
+                continue
+            j = gt_ids.index(oid)
+            if cost[i, j] < 0.3 * info.scale and np.argmin(cost[i]) == j:
+                entry["duplicates"] += 1
+        if rec is not None:
+            E = _est_poses(rec, frames)
+            entry.update(object_metrics(E, G))
+            first = next(k for k in range(len(frames)) if not np.isnan(E[k, 0, 0]) and not np.isnan(G[k, 0, 0]))
+            # the first common frame, first-frame aligned as the trajectory metrics: take the estimate's
+            # canonical frame onto the ground truth's there
+            gt_mesh = trimesh.load(info.mesh_path, force="mesh")
+            try:
+                entry["shape"] = _shape_metrics(mapper, rec.id, gt_mesh, info.scale, G[first], E[first])
+            except Exception as e:  # a degenerate mesh must not lose the other metrics
+                entry["shape"] = {"error": f"{type(e).__name__}: {e}"}
+            entry["moving"] = bool(np.linalg.norm(G[-1, :3, 3] - G[0, :3, 3]) > 0.05) if not np.isnan(G).any() else None
+        per[str(oid)] = entry
+    metrics["objects"] = per
+    metrics["n_mapped"] = len(ours)
+    metrics["n_gt"] = len(gt_ids)
+    return metrics
+
+
+# ------------------------------------------------------------------------------------------------ run
+def run_sequence(cfg: DictConfig, out: Path, progress: bool = True) -> dict:
+    """Map the sequence ``cfg.data`` names with ``cfg.mapper`` and write every output into ``out``."""
+    from hydra.utils import instantiate
+    from tqdm import tqdm
+
+    out.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(int(cfg.get("seed", 0)))
+    seq = open_sequence(cfg.data)
+    segmenter = instantiate(cfg.segmentation)
+    if hasattr(segmenter, "check_sequence"):
+        segmenter.check_sequence(seq)
+    mapper = ObjectMapper(mapper_config(cfg.mapper), segmenter)
+    stop = len(seq) if cfg.data.get("stop") is None else min(int(cfg.data.stop), len(seq))
+    frames = np.arange(int(cfg.data.get("start", 0)), stop, int(cfg.data.get("stride", 1)))
+    if len(frames) == 0:
+        raise DataError(f"data: no frames in [{cfg.data.get('start', 0)}, {stop}) of {seq.root}")
+    writer = MapWriter(out, flush_every=int(cfg.output.get("flush_every", 10)))
+    tb = None
+    if cfg.output.get("tensorboard", True):
+        from torch.utils.tensorboard import SummaryWriter
+
+        tb = SummaryWriter(str(out / "tensorboard"))
+
+    def prepare(_state=None) -> None:
+        for obj in mapper.objects.values():
+            rec = mapper.state.objects.get(obj.id)
+            if rec is not None:
+                rec.mesh_completed, rec.mesh_tsdf = obj.mesh_completed, obj.mesh_tsdf
+        mapper.state.timing = mapper.timer
+
+    it = tqdm(frames, desc="mapping", unit="frame", disable=not progress)
+    with writer.autoflush(lambda: mapper.state, prepare):
+        for f in it:
+            r = mapper.step(seq[int(f)])
+            writer.step(mapper.state, prepare)
+            it.set_postfix(objects=len(mapper.objects), lost=len(r.lost))
+            if tb is not None:
+                tb.add_scalar("camera/lost", float(r.camera_lost), int(f))
+                tb.add_scalar("map/objects", len(mapper.objects), int(f))
+                tb.add_scalar("time/frame_s", mapper.timer.frame_total(mapper.frame_count - 1), int(f))
+        mapper.finish()
+        prepare()
+        metrics = evaluate_map(mapper, seq, frames)
+        mapper.state.metrics = metrics
+    writer.flush(mapper.state)
+    if cfg.output.get("summary", True) and mapper.last_frame is not None:
+        from objmap.pipeline.summary import summary_objects, write_summary_png
+
+        _, _, T_cam = mapper.state.camera_poses()
+        last = mapper.last_frame
+        write_summary_png(out / "summary.png", last.rgb.numpy(), mapper.last_detections,
+                          summary_objects(mapper.state.objects, last.index), last.K.numpy(), T_cam[-1], T_cam,
+                          title=f"{seq.root.name}: {len(mapper.objects)} objects, {len(frames)} frames")
+    if tb is not None:
+        tb.close()
+    log.info("timing per frame:\n%s", mapper.timer.table())
+    if metrics:
+        cam = metrics.get("camera", {})
+        if cam:
+            log.info("camera ATE %.2f cm", 100 * cam["ATE"])
+        for oid, e in (metrics.get("objects") or {}).items():
+            if e.get("mapped_id") is not None and not math.isnan(e.get("ATE", float("nan"))):
+                sh = e.get("shape", {})
+                log.info("gt object %s -> mapped %s: ATE %.2f cm, IoU completed %.3f / tsdf %.3f, duplicates %d",
+                         oid, e["mapped_id"], 100 * e["ATE"], sh.get("completed", {}).get("iou", float("nan")),
+                         sh.get("tsdf", {}).get("iou", float("nan")), e["duplicates"])
+    log.info("outputs in %s", out)
+    return metrics or {}
