@@ -69,8 +69,9 @@ def sample_volume(volume: torch.Tensor, points: torch.Tensor, size: float) -> to
     """
     B, C = volume.shape[:2]
     N = points.shape[1]
-    grid = (points.to(volume.dtype) * (2.0 / size)).flip(-1).reshape(B, N, 1, 1, 3)
-    out = F.grid_sample(volume, grid, mode="bilinear", padding_mode="border", align_corners=False)
+    dt = torch.promote_types(volume.dtype, torch.float32)  # never sample at bfloat16 coordinates (autocast)
+    grid = (points.to(dt) * (2.0 / size)).flip(-1).reshape(B, N, 1, 1, 3)
+    out = F.grid_sample(volume.to(dt), grid, mode="bilinear", padding_mode="border", align_corners=False)
     return out.reshape(B, C, N).transpose(1, 2)
 
 
@@ -80,8 +81,10 @@ def voxel_index(points: torch.Tensor, resolution: int, size: float) -> torch.Ten
     return (ijk[..., 0] * resolution + ijk[..., 1]) * resolution + ijk[..., 2]
 
 
-def scatter_mean_to_grid(features: torch.Tensor, index: torch.Tensor, valid: torch.Tensor, n_cells: int) -> torch.Tensor:
-    r"""Mean of the valid points' features per cell.
+def scatter_mean_to_grid(
+    features: torch.Tensor, index: torch.Tensor, valid: torch.Tensor, n_cells: int
+) -> torch.Tensor:
+    r"""Mean of the valid points' features per cell, channels first.
 
     Args:
         features: :math:`(B, N, C)`.
@@ -90,15 +93,38 @@ def scatter_mean_to_grid(features: torch.Tensor, index: torch.Tensor, valid: tor
         n_cells: number of cells.
 
     Returns:
-        :math:`(B, n\_cells, C)`, zero in cells without a valid point.
+        :math:`(B, C, n\_cells)`, zero in cells without a valid point.
     """
+    sums, counts = _scatter_sum(features, index, valid, n_cells)
+    return sums / counts.clamp_min(1.0)[:, None, :]
+
+
+def _scatter_sum(features: torch.Tensor, index: torch.Tensor, valid: torch.Tensor, n_cells: int):
+    r"""Per-cell sums :math:`(B, C, n\_cells)` of the valid points' features and counts :math:`(B, n\_cells)`."""
+    features = features.to(torch.promote_types(features.dtype, torch.float32))  # exact counts and sums
     B, N, C = features.shape
-    w = valid.to(features.dtype)
-    src = torch.where(valid[..., None], features, torch.zeros((), dtype=features.dtype, device=features.device))
+    zero = torch.zeros((), dtype=features.dtype, device=features.device)
+    src = torch.where(valid[..., None], features, zero).transpose(1, 2)  # (B, C, N)
     idx = torch.where(valid, index, torch.zeros_like(index))
-    sums = features.new_zeros(B, n_cells, C).scatter_add(1, idx[..., None].expand(B, N, C), src)
-    counts = features.new_zeros(B, n_cells).scatter_add(1, idx, w)
-    return sums / counts.clamp_min(1.0)[..., None]
+    sums = features.new_zeros(B, C, n_cells).scatter_add_(2, idx[:, None, :].expand(B, C, N), src)
+    counts = features.new_zeros(B, n_cells).scatter_add_(1, idx, valid.to(features.dtype))
+    return sums, counts
+
+
+def _local_mean(features: torch.Tensor, cell: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """:math:`(B, N, C)`: at each point, the mean of the valid points' features over its cell.
+
+    ``cell`` :math:`(B N,)` is a compact cell id per point (from ``torch.unique(..., return_inverse=True)``),
+    so the sums live in a table of the occupied cells only, not in a dense grid.
+    """
+    features = features.to(torch.promote_types(features.dtype, torch.float32))  # exact counts and sums
+    B, N, C = features.shape
+    n = int(cell.max()) + 1 if cell.numel() else 0
+    w = valid.reshape(-1, 1).to(features.dtype)
+    flat = torch.where(valid.reshape(-1, 1), features.reshape(-1, C), torch.zeros((), dtype=features.dtype))
+    sums = features.new_zeros(n, C).index_add_(0, cell, flat)
+    counts = features.new_zeros(n, 1).index_add_(0, cell, w)
+    return (sums / counts.clamp_min(1.0))[cell].reshape(B, N, C)
 
 
 # ------------------------------------------------------------------------------------------------ blocks
@@ -162,15 +188,18 @@ class LocalPointNet(nn.Module):
         self.fc_out = nn.Linear(hidden, out_dim)
 
     def forward(self, points: torch.Tensor, valid: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
-        B, N, _ = points.shape
+        """``points`` :math:`(B, N, 3)`, ``valid`` :math:`(B, N)` bool (invalid points are not pooled), optional
+        voxel ``index`` :math:`(B, N)` -> :math:`(B, N, C)`."""
         if index is None:
             index = voxel_index(points, self.resolution, self.size)
         n_cells = self.resolution**3
+        batch = torch.arange(points.shape[0], device=points.device)[:, None] * n_cells
+        cell = torch.where(valid, index + batch, torch.full_like(index, -1)).reshape(-1)
+        cell = torch.unique(cell, return_inverse=True)[1]  # compact ids of the occupied cells
         h = self.fc_pos(points)
         for i, block in enumerate(self.blocks):
             if i > 0:
-                pooled = scatter_mean_to_grid(h, index, valid, n_cells)
-                h = torch.cat([h, torch.gather(pooled, 1, index[..., None].expand(B, N, h.shape[-1]))], -1)
+                h = torch.cat([h, _local_mean(h, cell, valid)], -1)
             h = block(h)
         return self.fc_out(h)
 
@@ -216,8 +245,11 @@ class CompletionNet(nn.Module):
         feature_dim: channels of :math:`\theta_t` (32 in the paper).
         confidence_dim: channels of :math:`\theta_c` (1 in the paper).
         latent_dim: size of :math:`z_1` (32 in the paper).
-        channels, convs_per_level: the TSDF UNet (see :class:`~objmap.networks.unet3d.UNet3D`).
+        channels, convs_per_level, decoder_convs_per_level: the TSDF UNet (see
+            :class:`~objmap.networks.unet3d.UNet3D`).
         weight_channels, weight_convs_per_level: the weight UNet.
+        patch: space-to-depth stem of both UNets (2: their convolutions run at half the resolution, the
+            outputs keep the full one; 8 times cheaper than ``patch=1`` for the same channels).
         hidden, n_blocks: the decoder (``n_blocks`` fully connected ResNet blocks of width ``hidden``).
         n_frequencies: Fourier features of :math:`v` in the decoder input (0: :math:`v` itself).
         weight_max: the weight enters as :math:`\min(w, w_{max}) / w_{max}`.
@@ -240,8 +272,10 @@ class CompletionNet(nn.Module):
         latent_dim: int = 32,
         channels: Sequence[int] = (16, 32, 64),
         convs_per_level: int | Sequence[int] = (1, 2, 2),
+        decoder_convs_per_level: int | Sequence[int] | None = 1,
         weight_channels: Sequence[int] = (8, 16),
         weight_convs_per_level: int | Sequence[int] = 1,
+        patch: int = 2,
         hidden: int = 64,
         n_blocks: int = 3,
         n_frequencies: int = 0,
@@ -268,8 +302,10 @@ class CompletionNet(nn.Module):
             latent_dim=int(latent_dim),
             channels=[int(c) for c in channels],
             convs_per_level=as_list(convs_per_level),
+            decoder_convs_per_level=None if decoder_convs_per_level is None else as_list(decoder_convs_per_level),
             weight_channels=[int(c) for c in weight_channels],
             weight_convs_per_level=as_list(weight_convs_per_level),
+            patch=int(patch),
             hidden=int(hidden),
             n_blocks=int(n_blocks),
             n_frequencies=int(n_frequencies),
@@ -279,8 +315,16 @@ class CompletionNet(nn.Module):
         )
         self.resolution, self.volume_size = int(resolution), float(volume_size)
         self.latent_dim, self.weight_max, self.observed_channel = int(latent_dim), float(weight_max), observed_channel
-        self.tsdf_unet = UNet3D(2 if observed_channel else 1, feature_dim, channels, convs_per_level, norm)
-        self.weight_unet = UNet3D(1, confidence_dim, weight_channels, weight_convs_per_level, norm)
+        self.tsdf_unet = UNet3D(
+            2 if observed_channel else 1,
+            feature_dim,
+            channels,
+            convs_per_level,
+            norm,
+            decoder_convs_per_level=decoder_convs_per_level,
+            patch=patch,
+        )
+        self.weight_unet = UNet3D(1, confidence_dim, weight_channels, weight_convs_per_level, norm, patch=patch)
         for unet in (self.tsdf_unet, self.weight_unet):
             if self.resolution % unet.divisor:
                 raise ValueError(f"resolution: expected a multiple of {unet.divisor} for the UNets, got {resolution}")
@@ -306,7 +350,9 @@ class CompletionNet(nn.Module):
         x_t = torch.stack([t, (w > 0).to(t.dtype)], 1) if self.observed_channel else t[:, None]
         return CompletionFeatures(self.tsdf_unet(x_t), self.weight_unet(wn[:, None]))
 
-    def decode(self, features: CompletionFeatures, points: torch.Tensor, z1: torch.Tensor | None = None) -> torch.Tensor:
+    def decode(
+        self, features: CompletionFeatures, points: torch.Tensor, z1: torch.Tensor | None = None
+    ) -> torch.Tensor:
         r"""Occupancy logits at canonical points.
 
         Args:
@@ -349,9 +395,11 @@ class ConvONet(nn.Module):
 
     Args:
         resolution, volume_size: the feature grid (the same cube as the TSDF volumes).
-        feature_dim: channels of the point features and of the UNet output.
+        feature_dim: channels of the UNet output (the features the decoder samples).
+        point_dim: channels of the point features averaged into the grid (the UNet's input).
         point_hidden, point_blocks: the local-pooling PointNet.
-        channels, convs_per_level, norm: the UNet (see :class:`~objmap.networks.unet3d.UNet3D`).
+        channels, convs_per_level, decoder_convs_per_level, patch, norm: the UNet (see
+            :class:`~objmap.networks.unet3d.UNet3D` and :class:`CompletionNet`).
         hidden, n_blocks, n_frequencies: the decoder, as in :class:`CompletionNet`.
     """
 
@@ -360,10 +408,13 @@ class ConvONet(nn.Module):
         resolution: int = 32,
         volume_size: float = 1.1,
         feature_dim: int = 32,
+        point_dim: int = 8,
         point_hidden: int = 32,
         point_blocks: int = 3,
         channels: Sequence[int] = (16, 32, 64),
         convs_per_level: int | Sequence[int] = (1, 2, 2),
+        decoder_convs_per_level: int | Sequence[int] | None = 1,
+        patch: int = 2,
         hidden: int = 64,
         n_blocks: int = 3,
         n_frequencies: int = 0,
@@ -372,22 +423,34 @@ class ConvONet(nn.Module):
         super().__init__()
         if not volume_size > 0:
             raise ValueError(f"volume_size: expected > 0, got {volume_size}")
+        as_list = lambda c: c if isinstance(c, int) else [int(x) for x in c]  # noqa: E731
         self.config = dict(
             resolution=int(resolution),
             volume_size=float(volume_size),
             feature_dim=int(feature_dim),
+            point_dim=int(point_dim),
             point_hidden=int(point_hidden),
             point_blocks=int(point_blocks),
             channels=[int(c) for c in channels],
-            convs_per_level=convs_per_level if isinstance(convs_per_level, int) else [int(c) for c in convs_per_level],
+            convs_per_level=as_list(convs_per_level),
+            decoder_convs_per_level=None if decoder_convs_per_level is None else as_list(decoder_convs_per_level),
+            patch=int(patch),
             hidden=int(hidden),
             n_blocks=int(n_blocks),
             n_frequencies=int(n_frequencies),
             norm=str(norm),
         )
         self.resolution, self.volume_size = int(resolution), float(volume_size)
-        self.pointnet = LocalPointNet(feature_dim, point_hidden, point_blocks, resolution, volume_size)
-        self.unet = UNet3D(feature_dim, feature_dim, channels, convs_per_level, norm)
+        self.pointnet = LocalPointNet(point_dim, point_hidden, point_blocks, resolution, volume_size)
+        self.unet = UNet3D(
+            point_dim,
+            feature_dim,
+            channels,
+            convs_per_level,
+            norm,
+            decoder_convs_per_level=decoder_convs_per_level,
+            patch=patch,
+        )
         if self.resolution % self.unet.divisor:
             raise ValueError(f"resolution: expected a multiple of {self.unet.divisor} for the UNet, got {resolution}")
         self.encoding, pos_dim = _encoding(int(n_frequencies))
@@ -405,9 +468,8 @@ class ConvONet(nn.Module):
         pts = torch.where(cloud_valid[..., None], cloud, torch.zeros((), dtype=cloud.dtype, device=cloud.device))
         index = voxel_index(pts, R, self.volume_size)
         feats = self.pointnet(pts, cloud_valid, index)
-        grid = scatter_mean_to_grid(feats, index, cloud_valid, R**3)  # (B, R^3, C)
-        B, _, C = grid.shape
-        return self.unet(grid.transpose(1, 2).reshape(B, C, R, R, R))
+        grid = scatter_mean_to_grid(feats, index, cloud_valid, R**3)  # (B, C, R^3)
+        return self.unet(grid.reshape(*grid.shape[:2], R, R, R))
 
     def decode(self, volume: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
         """Occupancy logits :math:`(B, N)` at canonical points :math:`(B, N, 3)` from :meth:`encode`'s volume."""

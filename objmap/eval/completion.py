@@ -1,0 +1,350 @@
+r"""Shape completion on the held-out test chairs: :math:`F_1`, the ConvONet-style baseline and the raw TSDF.
+
+A test cache holds, per shape, one fused observation per view count (``python -m objmap.data.prepare
+task=completion out=ROOT split=test limit=50 views=1,2,5,10``). For every observation three reconstructions
+are compared with the ground-truth chair (:func:`~objmap.data.shapes.chairs.make_chair` of the shape's seed):
+
+- ``completion``: :math:`F_1` with :math:`z_1 = 0` (the mapper's starting code), occupancy ``logit > 0``;
+- ``conet``: the ConvONet-style baseline from the same views' partial point cloud;
+- ``tsdf``: the fused volume itself, occupied where observed (trilinear weight > 0) and ``tsdf < 0``
+  (trilinear, :func:`~objmap.fusion.tsdf.tsdf_sample`); its mesh is the observed zero level
+  (:func:`~objmap.fusion.tsdf.tsdf_extract_mesh`).
+
+Metrics, as the paper defines them (Sec. IV-A):
+
+- ``iou``: volumetric IoU from ``n_iou`` (100k) points uniform in the ground-truth bounding box, inside or
+  outside from the chair's exact SDF;
+- ``chamfer_l1`` = (``accuracy`` + ``completeness``) / 2 from ``n_surface`` (100k) surface samples each way,
+  nearest neighbours by KD-tree: ``accuracy`` the mean distance from the reconstruction to the truth,
+  ``completeness`` from the truth to the reconstruction (the definitions of
+  :func:`~objmap.eval.metrics.chamfer_l1`; here the ground truth's samples and KD-tree are built once per
+  shape and reused by the 12 reconstructions of that shape). The networks' meshes are marching cubes of the
+  logits at level 0 on a ``mesh_resolution``:sup:`3` grid of the cube.
+
+A reconstruction without surface (an empty mesh) has no Chamfer distance: it is left out of the Chamfer means
+and counted in ``n_empty``; its IoU still counts.
+
+Cost (measured, 5 test shapes x 4 view counts x 3 methods, one thread on a 2-core machine shared with ~5 other
+jobs): ~50 s a shape, of which ~45% the 12 Chamfer distances (KD-tree queries, 100k points each way), ~40% the
+networks (100k IoU points and the coarse-to-fine 64^3 mesh grid, ~80k points, per network and view count),
+the rest the ground-truth mesh and occupancy. ``n_surface`` trades the Chamfer's sampling noise for time.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import os
+import time
+from typing import Callable, Iterable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import trimesh
+from scipy.spatial import cKDTree
+
+from objmap.data.prepare import read_manifest
+from objmap.data.shapes.chairs import make_chair
+from objmap.fusion.tsdf import tsdf_extract_mesh, tsdf_sample
+from objmap.geometry.checks import check_shape
+
+__all__ = [
+    "METHODS",
+    "occupancy_iou",
+    "occupancy_grid",
+    "occupancy_mesh",
+    "chamfer_to_reference",
+    "tsdf_occupancy",
+    "evaluate_completion",
+]
+
+METHODS = ("completion", "conet", "tsdf")
+#: KD-tree settings: sliding-midpoint splits with unshrunk cells. scipy's default (median splits, cells shrunk
+#: to their points) was up to 13x slower here when most queries lie far from a compact set of points (the
+#: ground truth's samples against a one-view TSDF patch: 18 s against 1.4 s for 100k x 100k), same results.
+KDTREE = dict(balanced_tree=False, compact_nodes=False)
+
+
+@functools.lru_cache(maxsize=4)
+def _chair(seed: int):
+    """The ground-truth chair with its mesh built (1-4 s a chair here), kept for repeated evaluations."""
+    chair = make_chair(seed)
+    _ = chair.mesh
+    return chair
+
+
+def occupancy_iou(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
+    r"""Intersection over union of two occupancy labellings along the last dimension.
+
+    Args:
+        pred, gt: :math:`(*, N)` bool.
+
+    Returns:
+        :math:`(*)` float32, :math:`|p \cap g| / |p \cup g|`; 1 where both are empty (nothing to find, nothing
+        found).
+    """
+    if pred.shape != gt.shape:
+        raise ValueError(f"pred, gt: expected the same shape, got {tuple(pred.shape)} and {tuple(gt.shape)}")
+    if pred.dtype != torch.bool or gt.dtype != torch.bool:
+        raise TypeError(f"pred, gt: expected bool tensors, got {pred.dtype} and {gt.dtype}")
+    inter = (pred & gt).sum(-1).float()
+    union = (pred | gt).sum(-1).float()
+    return torch.where(union > 0, inter / union.clamp_min(1.0), torch.ones_like(union))
+
+
+def _grid_points(size: float, resolution: int, device=None) -> torch.Tensor:
+    """Centres :math:`(R^3, 3)` of an ``R``:sup:`3` grid over the cube of side ``size`` (first index along x)."""
+    g = (torch.arange(resolution, dtype=torch.float32, device=device) + 0.5) * (size / resolution) - size / 2
+    return torch.stack(torch.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+
+
+@torch.no_grad()
+def occupancy_grid(
+    logit_fn: Callable[[torch.Tensor], torch.Tensor],
+    size: float,
+    resolution: int = 64,
+    chunk: int = 65536,
+    device: torch.device | str | None = None,
+    coarse_to_fine: bool = True,
+    margin: float = 3.0,
+) -> torch.Tensor:
+    """Logits :math:`(R, R, R)` at the centres of an ``R``:sup:`3` grid over the cube (first index along x).
+
+    With ``coarse_to_fine`` (even ``R``) the field is first evaluated on every second grid point; a fine
+    point is evaluated only where the coarse points within two coarse steps hold a logit of magnitude below
+    ``margin`` or of both signs (near the surface); elsewhere it takes its nearest coarse value, whose sign
+    it shares with every point around it. The zero level set is that of the dense grid unless the field
+    crosses zero and comes back, with ``|logit| >= margin`` all around, between two coarse points
+    (a feature under two fine steps thick with steep logits on both sides); the test suite compares both.
+    """
+    R = int(resolution)
+    pts = _grid_points(size, R, device)
+
+    def run(p: torch.Tensor) -> torch.Tensor:
+        if len(p) == 0:
+            return torch.zeros(0)
+        return torch.cat([logit_fn(c).float().cpu() for c in p.split(chunk)])
+
+    if not coarse_to_fine or R % 2 or R < 8:
+        return run(pts).reshape(R, R, R)
+    grid = pts.reshape(R, R, R, 3)
+    coarse = run(grid[::2, ::2, ::2].reshape(-1, 3)).reshape(R // 2, R // 2, R // 2)
+    c = coarse[None, None]
+    near = (c.abs() < margin).float()
+    pos, neg = (c > 0).float(), (c <= 0).float()
+    k = dict(kernel_size=5, stride=1, padding=2)  # two coarse steps around each coarse point
+    mixed = (F.max_pool3d(pos, **k) > 0) & (F.max_pool3d(neg, **k) > 0)
+    active = (F.max_pool3d(near, **k) > 0) | mixed
+    up = lambda x: x[0, 0].repeat_interleave(2, 0).repeat_interleave(2, 1).repeat_interleave(2, 2)  # noqa: E731
+    vals = up(c).clone()
+    act = up(active.float()) > 0
+    vals[act] = run(grid[act.to(grid.device)].reshape(-1, 3))
+    return vals
+
+
+@torch.no_grad()
+def occupancy_mesh(
+    logit_fn: Callable[[torch.Tensor], torch.Tensor],
+    size: float,
+    resolution: int = 64,
+    chunk: int = 65536,
+    device: torch.device | str | None = None,
+    coarse_to_fine: bool = True,
+) -> trimesh.Trimesh:
+    """Marching cubes (level 0) of an occupancy logit field over the cube of side ``size`` centred at the origin.
+
+    The field is evaluated at the centres of a ``resolution``:sup:`3` grid (:func:`occupancy_grid`, coarse
+    to fine by default), padded by one layer of "outside" so the mesh closes where the shape reaches the
+    cube's border.
+
+    Args:
+        logit_fn: canonical points :math:`(N, 3)` -> logits :math:`(N,)`.
+        size: side of the cube.
+        resolution: grid points a side.
+        chunk: points per call of ``logit_fn``.
+        device: where the points are made.
+        coarse_to_fine: evaluate densely only near the surface (see :func:`occupancy_grid`).
+
+    Returns:
+        The mesh in canonical coordinates (outward normals); empty when the field does not cross 0.
+    """
+    from skimage.measure import marching_cubes
+
+    vals = occupancy_grid(logit_fn, size, resolution, chunk, device, coarse_to_fine).numpy()
+    vol = np.pad(vals, 1, constant_values=-1e3)
+    if not (vol.max() > 0 > vol.min()):
+        return trimesh.Trimesh()
+    step = size / resolution
+    verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(step,) * 3, gradient_direction="ascent")
+    verts = verts + (-size / 2 + step / 2 - step)  # index 0 of the padded grid is one step before the first centre
+    return trimesh.Trimesh(verts, faces, process=False)
+
+
+def chamfer_to_reference(
+    mesh: trimesh.Trimesh, ref_points: np.ndarray, ref_tree: cKDTree, n: int = 100_000, seed: int = 0
+) -> dict:
+    """Chamfer-L1 of ``mesh`` against a reference given by its surface samples and their KD-tree.
+
+    The same definitions as :func:`objmap.eval.metrics.chamfer_l1` (``accuracy``: reconstruction to
+    reference, ``completeness``: reference to reconstruction, ``chamfer_l1`` their mean) with ``n`` samples
+    of ``mesh``; the reference's samples and tree are computed once by the caller (build it with
+    ``cKDTree(points, **KDTREE)``: exact like any KD-tree, faster for far queries).
+
+    Raises:
+        ValueError: an empty ``mesh``.
+    """
+    if len(mesh.faces) == 0:
+        raise ValueError("mesh: expected a non-empty mesh")
+    pts, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
+    acc = float(ref_tree.query(pts)[0].mean())
+    comp = float(cKDTree(pts, **KDTREE).query(ref_points)[0].mean())
+    return {"accuracy": acc, "completeness": comp, "chamfer_l1": 0.5 * (acc + comp)}
+
+
+def tsdf_occupancy(tsdf: torch.Tensor, weight: torch.Tensor, points: torch.Tensor, size: float) -> torch.Tensor:
+    """The raw TSDF's occupancy at ``points`` :math:`(N, 3)`: observed (trilinear weight > 0) and trilinear
+    ``tsdf < 0``; bool :math:`(N,)`."""
+    check_shape(points, ["N", "3"], "points")
+    t, w = tsdf_sample(tsdf.float(), weight.float(), points.float(), size)
+    return (w > 0) & (t < 0)
+
+
+def _mean(values: list[float]) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+@torch.no_grad()
+def evaluate_completion(
+    completion_net: torch.nn.Module | None,
+    conet_net: torch.nn.Module | None,
+    root: str | os.PathLike,
+    split: str = "test",
+    views: Iterable[int] = (1, 2, 5, 10),
+    limit: int | None = None,
+    n_iou: int = 100_000,
+    n_surface: int = 100_000,
+    mesh_resolution: int = 64,
+    seed: int = 0,
+    device: torch.device | str | None = None,
+    progress: bool = False,
+) -> dict:
+    r"""IoU, Chamfer-L1 and completeness of :math:`F_1`, the ConvONet baseline and the raw TSDF per view count.
+
+    Args:
+        completion_net: a :class:`~objmap.networks.completion.CompletionNet` (``None``: skipped).
+        conet_net: a :class:`~objmap.networks.completion.ConvONet` (``None``: skipped).
+        root: the cache root holding ``completion/<split>`` built with ``views=1,2,5,10``.
+        split: the split (``test``).
+        views: view counts to evaluate (each must be in the cache's ``views``).
+        limit: the first ``limit`` shapes (``None``: all).
+        n_iou: uniform points in the ground-truth box for the IoU.
+        n_surface: surface samples each way for the Chamfer distance.
+        mesh_resolution: marching-cubes grid of the networks' meshes.
+        seed: seed of the IoU points and of the surface samples.
+        device: where the networks run (default: the device of their parameters).
+        progress: print one line per shape.
+
+    Returns:
+        ``{"views_<n>": {method: {"iou", "chamfer_l1", "completeness", "accuracy", "n_empty", "n_shapes"}}}``
+        (plain floats and ints, means over shapes) plus ``"meta"`` (split, shapes, settings, seconds).
+
+    Raises:
+        objmap.data.frame.DataError: a missing or incomplete cache (the message names the command).
+        ValueError: a view count the cache does not hold.
+    """
+    t0 = time.perf_counter()
+    directory, manifest = read_manifest(root, "completion", split)
+    views = tuple(int(v) for v in views)
+    files = manifest["files"][: limit if limit is not None else None]
+    size = float(manifest["config"]["volume_size"])
+    nets = {"completion": completion_net, "conet": conet_net}
+    for name, net in nets.items():
+        if net is not None:
+            net.eval()
+            if not math.isclose(float(net.volume_size), size, rel_tol=1e-6):
+                raise ValueError(f"{name}: the network covers a cube of {net.volume_size}, the cache's volumes {size}")
+    methods = [m for m in METHODS if m == "tsdf" or nets[m] is not None]
+    rows: dict[int, dict[str, dict[str, list]]] = {
+        n: {m: {"iou": [], "chamfer_l1": [], "completeness": [], "accuracy": []} for m in methods} for n in views
+    }
+    empty = {n: {m: 0 for m in methods} for n in views}
+    for si, f in enumerate(files):
+        ts = time.perf_counter()
+        with np.load(directory / f["file"]) as z:
+            a = {k: z[k] for k in ("tsdf", "weight", "n_views", "cloud", "cloud_valid", "shape_seed")}
+        have = [int(v) for v in a["n_views"]]
+        missing = [n for n in views if n not in have]
+        if missing:
+            raise ValueError(
+                f"views: {directory / f['file']} holds observations of {have} views, not {missing}; build the "
+                f"cache with views=1,2,5,10"
+            )
+        chair = _chair(int(a["shape_seed"]))
+        gt_mesh = chair.mesh
+        lo, hi = chair.bounds
+        rng = np.random.default_rng([seed, int(a["shape_seed"])])
+        q = torch.as_tensor(rng.uniform(lo, hi, (n_iou, 3)))
+        gt_occ = chair.occupancy(q)
+        q = q.float()
+        ref_pts, _ = trimesh.sample.sample_surface(gt_mesh, n_surface, seed=seed + 1)
+        ref_tree = cKDTree(ref_pts, **KDTREE)
+        for n in views:
+            j = have.index(n)
+            tsdf = torch.from_numpy(a["tsdf"][j].astype(np.float32))
+            weight = torch.from_numpy(a["weight"][j].astype(np.float32))
+            for m in methods:
+                if m == "tsdf":
+                    pred = tsdf_occupancy(tsdf, weight, q, size)
+                    mesh = tsdf_extract_mesh(tsdf, weight, size)
+                else:
+                    net = nets[m]
+                    dev = device if device is not None else next(net.parameters()).device
+                    if m == "completion":
+                        feats = net.encode(tsdf.to(dev)[None], weight.to(dev)[None])
+                        fn = lambda p, net=net, feats=feats, dev=dev: net.decode(feats, p.to(dev)[None])[0]  # noqa: E731
+                    else:
+                        cloud = torch.from_numpy(a["cloud"][j]).to(dev)[None]
+                        valid = torch.from_numpy(a["cloud_valid"][j]).to(dev)[None]
+                        vol = net.encode(cloud, valid)
+                        fn = lambda p, net=net, vol=vol, dev=dev: net.decode(vol, p.to(dev)[None])[0]  # noqa: E731
+                    pred = torch.cat([fn(c).cpu() > 0 for c in q.split(65536)])
+                    mesh = occupancy_mesh(fn, size, mesh_resolution, device=dev)
+                r = rows[n][m]
+                r["iou"].append(float(occupancy_iou(pred, gt_occ)))
+                if len(mesh.faces):
+                    cd = chamfer_to_reference(mesh, ref_pts, ref_tree, n_surface, seed=seed + 2)
+                    for k in ("chamfer_l1", "completeness", "accuracy"):
+                        r[k].append(cd[k])
+                else:
+                    empty[n][m] += 1
+        if progress:
+            print(
+                f"[completion eval] {si + 1}/{len(files)} shape {int(a['shape_seed'])}: "
+                + ", ".join(f"{m} {rows[views[0]][m]['iou'][-1]:.3f}" for m in methods)
+                + f" (IoU at {views[0]} view{'s' if views[0] > 1 else ''}) {time.perf_counter() - ts:.1f} s",
+                flush=True,
+            )
+    out: dict = {}
+    for n in views:
+        out[f"views_{n}"] = {
+            m: {
+                **{k: _mean(v) for k, v in rows[n][m].items()},
+                "n_empty": int(empty[n][m]),
+                "n_shapes": len(rows[n][m]["iou"]),
+            }
+            for m in methods
+        }
+    out["meta"] = {
+        "split": split,
+        "root": str(root),
+        "shapes": len(files),
+        "views": list(views),
+        "n_iou": int(n_iou),
+        "n_surface": int(n_surface),
+        "mesh_resolution": int(mesh_resolution),
+        "z1": "zeros",
+        "seconds": time.perf_counter() - t0,
+    }
+    return out

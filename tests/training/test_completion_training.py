@@ -1,0 +1,160 @@
+"""Training F1 and the ConvONet-style baseline (objmap.training.completion) on a tiny completion cache."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning as L
+import pytest
+import torch
+
+from objmap.data.frame import DataError
+from objmap.data.prepare import CompletionConfig, prepare
+from objmap.networks.completion import CompletionNet, ConvONet
+from objmap.networks.io import load_weights
+from objmap.training.completion import (
+    CompletionDataModule,
+    CompletionModule,
+    CompletionQueries,
+    ConvONetModule,
+    occupancy_bce,
+)
+
+TINY = dict(
+    limit=2,
+    samples_per_shape=2,
+    width=64,
+    height=48,
+    resolution=16,
+    n_query=500,
+    view_pool=4,
+    max_views=3,
+    cloud_points=256,
+    mesh_voxel=1.0 / 64,
+)
+F1 = dict(resolution=16, channels=(8, 16), convs_per_level=1, weight_channels=(4, 8), hidden=32, patch=2)
+CONET = dict(resolution=16, channels=(8, 16), convs_per_level=1, point_hidden=16, hidden=32, patch=2)
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory) -> Path:
+    r = tmp_path_factory.mktemp("completion_cache")
+    prepare(CompletionConfig(split="train", **TINY), r)
+    prepare(CompletionConfig(split="val", **{**TINY, "limit": 1}), r)
+    return r
+
+
+def _dm(root, **kw) -> CompletionDataModule:
+    dm = CompletionDataModule(root, n_points=256, batch_size=2, val_batch_size=2, **kw)
+    dm.setup("fit")
+    return dm
+
+
+def _trainer(tmp_path, **kw) -> L.Trainer:
+    return L.Trainer(
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=tmp_path,
+        **kw,
+    )
+
+
+def test_data_module_items(root):
+    dm = _dm(root)
+    assert dm.n_shapes == 2 and dm.volume_size == pytest.approx(1.1)
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["tsdf"].shape == (2, 16, 16, 16) and batch["points"].shape == (2, 256, 3)
+    assert batch["cloud"].shape == (2, 256, 3) and batch["cloud_valid"].dtype == torch.bool
+    val = dm.val_set[0]
+    assert val["points"].shape == (500, 3) and int(val["uniform"].sum()) == 250
+    # the uniform queries fill the cube, the others hug the surface: many more of those are occupied
+    occ = val["occ"] > 0.5
+    assert occ[~val["uniform"]].float().mean() > 2 * occ[val["uniform"]].float().mean()
+    assert len(CompletionQueries(root, "val", limit=1)) == 1
+
+
+def test_missing_cache_is_a_clear_error(tmp_path):
+    with pytest.raises(DataError, match="objmap.data.prepare task=completion"):
+        CompletionDataModule(tmp_path).setup("fit")
+
+
+def test_latent_dropout_and_codes(root):
+    model = CompletionModule(CompletionNet(**F1), n_shapes=2, latent_dropout=1.0, code_init_std=0.1)
+    idx = torch.tensor([0, 1, 1])
+    assert torch.equal(model.batch_codes(idx, train=True), torch.zeros(3, 32))
+    model.hparams.latent_dropout = 0.0
+    torch.testing.assert_close(model.batch_codes(idx, train=True), model.codes.weight[idx])
+    assert torch.equal(model.batch_codes(idx, train=False), torch.zeros(3, 32))  # validation: z1 = 0
+    with pytest.raises(ValueError, match="shape_index"):
+        model.batch_codes(torch.tensor([5]), train=True)
+    with pytest.raises(ValueError, match="latent_dropout"):
+        CompletionModule(CompletionNet(**F1), n_shapes=2, latent_dropout=1.5)
+
+
+def test_bce_is_the_paper_occupancy_loss():
+    logits = torch.tensor([[2.0, -1.0, 0.5]])
+    occ = torch.tensor([[1.0, 0.0, 0.0]])
+    o = torch.sigmoid(logits)
+    want = -(occ * o.log() + (1 - occ) * (1 - o).log()).mean()
+    torch.testing.assert_close(occupancy_bce(logits, occ), want)
+
+
+def test_fit_validates_and_checkpoints_the_network(root, tmp_path):
+    torch.manual_seed(0)
+    dm = CompletionDataModule(root, n_points=256, batch_size=2, val_batch_size=2)
+    model = CompletionModule(CompletionNet(**F1))  # n_shapes from the data module
+    trainer = _trainer(tmp_path, max_epochs=1, limit_train_batches=2, num_sanity_val_steps=0)
+    trainer.fit(model, datamodule=dm)
+    m = trainer.callback_metrics
+    for key in ("train/loss", "train/bce", "train/code_reg", "val/loss", "val/iou", "val/iou_uniform"):
+        assert key in m and torch.isfinite(m[key])
+    assert model.codes.num_embeddings == 2
+    ckpt = tmp_path / "f1.ckpt"
+    trainer.save_checkpoint(ckpt)
+    net = load_weights(ckpt, "completion")
+    batch = next(iter(dm.val_dataloader()))
+    with torch.no_grad():
+        torch.testing.assert_close(
+            net(batch["tsdf"], batch["weight"], batch["points"]),
+            model.net(batch["tsdf"], batch["weight"], batch["points"]),
+        )
+
+
+def test_volume_size_mismatch_is_a_clear_error(root, tmp_path):
+    dm = CompletionDataModule(root, n_points=64, batch_size=2)
+    model = CompletionModule(CompletionNet(**{**F1, "volume_size": 1.5}))
+    with pytest.raises(ValueError, match="volume_size"):
+        _trainer(tmp_path, fast_dev_run=True).fit(model, datamodule=dm)
+
+
+@pytest.mark.parametrize("kind", ["completion", "conet"])
+def test_overfitting_one_batch_lowers_the_loss(root, kind):
+    torch.manual_seed(0)
+    dm = _dm(root)
+    batch = next(iter(dm.train_dataloader()))
+    if kind == "completion":
+        model = CompletionModule(CompletionNet(**F1), n_shapes=2, latent_dropout=0.0)
+    else:
+        model = ConvONetModule(ConvONet(**CONET))
+    opt = torch.optim.Adam(model.parameter_groups(), lr=3e-3)
+    losses = []
+    for _ in range(40):
+        logits, extra = model.logits(batch, train=True)
+        loss = occupancy_bce(logits, batch["occ"]) + sum(extra.values())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.6 * losses[0], losses[::8]
+
+
+def test_conet_fast_dev_run(root, tmp_path):
+    dm = CompletionDataModule(root, n_points=128, batch_size=2, val_batch_size=2)
+    model = ConvONetModule(ConvONet(**CONET))
+    trainer = _trainer(tmp_path, fast_dev_run=True)
+    trainer.fit(model, datamodule=dm)
+    assert torch.isfinite(trainer.callback_metrics["train/loss"])
+    assert "val/iou" in trainer.callback_metrics
