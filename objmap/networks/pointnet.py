@@ -240,7 +240,9 @@ class PointNetEncoder(nn.Module):
             global feature).
     """
 
-    def __init__(self, in_dim: int = 3, local_widths: Sequence[int] = (64, 64), global_widths: Sequence[int] = (128, 256)):
+    def __init__(
+        self, in_dim: int = 3, local_widths: Sequence[int] = (64, 64), global_widths: Sequence[int] = (128, 256)
+    ) -> None:
         super().__init__()
         self.local = PointMLP(in_dim, local_widths)
         self.glob = PointMLP(self.local.out_dim, global_widths)

@@ -19,8 +19,9 @@ still random); degenerate Umeyama problems are masked out of it; gradient clippi
 (``trainer.gradient_clip_val``).
 
 Validation logs ``val/loss`` and its terms, ``val/rot_median_deg``, ``val/trans_median`` (fraction of the
-object's size), ``val/scale_median`` (:math:`|s/s_{gt} - 1|`), ``val/success_10deg_5cm``, the mean ``w``
-of inliers and of outliers, and TensorBoard histograms of the pose errors.
+object's size), ``val/scale_median`` (:math:`|s/s_{gt} - 1|`), ``val/success_10deg_5cm``, the same with the
+outliers removed (suffix ``_0pct``), the mean ``w`` of inliers and of outliers, and TensorBoard histograms of
+the pose errors.
 
 ``python train.py task=nocs`` trains it (``experiment=nocs_ship`` for the shipped weights).
 """
@@ -29,12 +30,12 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Callable
+from typing import Callable, Sequence
 
 import lightning as L
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import ConcatDataset, DataLoader, Dataset
 
 from objmap.data.training_sets import NocsDataset
 from objmap.networks.nocs import pose_errors, pose_from_correspondences, rotation_angle
@@ -69,7 +70,10 @@ class NocsDataModule(L.LightningDataModule):
         train_split, val_split: the splits to fit on and to validate on.
         batch_size: clouds per batch.
         num_workers: DataLoader workers.
-        in_memory: read each split once into memory (a few hundred MB at most) instead of per item.
+        in_memory: read each split once into memory (~27 KB a sample) instead of per item.
+        extra_train_roots: further cache roots whose ``train_split`` is trained on too, e.g. a cache made with
+            other outlier settings (``outlier_fraction=0 seed=1``) so the net does not come to rely on the
+            outliers of the main cache being there.
     """
 
     def __init__(
@@ -80,23 +84,26 @@ class NocsDataModule(L.LightningDataModule):
         batch_size: int = 16,
         num_workers: int = 0,
         in_memory: bool = True,
+        extra_train_roots: Sequence[str | os.PathLike] = (),
     ) -> None:
         super().__init__()
         if batch_size < 1:
             raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
         self.root, self.train_split, self.val_split = root, train_split, val_split
         self.batch_size, self.num_workers, self.in_memory = int(batch_size), int(num_workers), bool(in_memory)
+        self.extra_train_roots = [str(r) for r in (extra_train_roots or ())]
         self.train_set = self.val_set = None
 
-    def _load(self, split: str) -> Dataset:
-        ds = NocsDataset(self.root, split)
+    def _load(self, root: str | os.PathLike, split: str) -> Dataset:
+        ds = NocsDataset(root, split)
         return InMemoryNocs(ds) if self.in_memory else ds
 
     def setup(self, stage: str | None = None) -> None:
         if stage in (None, "fit") and self.train_set is None:
-            self.train_set = self._load(self.train_split)
+            parts = [self._load(r, self.train_split) for r in [self.root, *self.extra_train_roots]]
+            self.train_set = parts[0] if len(parts) == 1 else ConcatDataset(parts)
         if stage in (None, "fit", "validate") and self.val_set is None:
-            self.val_set = self._load(self.val_split)
+            self.val_set = self._load(self.root, self.val_split)
 
     def train_dataloader(self) -> DataLoader:
         return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=True, drop_last=True,
@@ -143,7 +150,8 @@ def augment_batch(
         for k in ("points", "canonical", "valid", "is_outlier"):
             if k in out:
                 x = out[k]
-                out[k] = torch.gather(x, 1, idx[..., None].expand(-1, -1, 3)) if x.dim() == 3 else torch.gather(x, 1, idx)
+                ix = idx[..., None].expand(-1, -1, 3) if x.dim() == 3 else idx
+                out[k] = torch.gather(x, 1, ix)
     return out
 
 
@@ -168,7 +176,8 @@ def nocs_losses(
     """
     valid = batch["valid"]
     m = valid.to(v.dtype)
-    per_point = nn.functional.smooth_l1_loss(v, batch["canonical"].to(v.dtype), beta=corr_beta, reduction="none").sum(-1)
+    target = batch["canonical"].to(v.dtype)
+    per_point = nn.functional.smooth_l1_loss(v, target, beta=corr_beta, reduction="none").sum(-1)
     corr = ((per_point * m).sum(1) / m.sum(1).clamp_min(1.0)).mean()
     s, R, t, ok = pose_from_correspondences(v, batch["points"], w)
     s_gt, R_gt, t_gt = batch["s"].to(s.dtype), batch["R"].to(R.dtype), batch["t"].to(t.dtype)
@@ -233,7 +242,9 @@ class NocsModule(NetModule):
         super().__init__(net, optimizer, scheduler, scheduler_interval)
         self.save_hyperparameters(logger=False, ignore=["net", "optimizer", "scheduler"])
         if min_points < 3 or (max_points is not None and max_points < min_points):
-            raise ValueError(f"min_points, max_points: expected 3 <= min_points <= max_points, got {min_points}, {max_points}")
+            raise ValueError(
+                f"min_points, max_points: expected 3 <= min_points <= max_points, got {min_points}, {max_points}"
+            )
         if pose_warmup_start < 0 or pose_warmup_steps < 0:
             raise ValueError("pose_warmup_start, pose_warmup_steps: expected >= 0")
         self._val_errors: list[dict[str, torch.Tensor]] = []
@@ -275,12 +286,16 @@ class NocsModule(NetModule):
     def validation_step(self, batch, batch_idx):
         out = self._step(batch, self.hparams.lambda_pose)
         bs = len(batch["points"])
-        self.log_dict({f"val/{k}": out[k] for k in ("loss", "corr", "rot", "trans", "scale", "pose")}, batch_size=bs)
+        self.log_dict({f"val/{k}": out[k] for k in ("loss", "corr", "rot", "trans", "scale", "pose")},
+                      batch_size=bs, sync_dist=True)
         e = dict(out["errors"])
         inl = batch["valid"] & ~batch["is_outlier"]  # evaluation only
         outl = batch["valid"] & batch["is_outlier"]
         e["w_in_sum"], e["w_in_n"] = (out["w"] * inl).sum()[None], inl.sum()[None]
         e["w_out_sum"], e["w_out_n"] = (out["w"] * outl).sum()[None], outl.sum()[None]
+        # the same clouds with their outliers removed (evaluation only)
+        clean = {**batch, "valid": inl}
+        e.update({f"{k}_0pct": x for k, x in self._step(clean, self.hparams.lambda_pose)["errors"].items()})
         self._val_errors.append({k: x.detach().cpu() for k, x in e.items()})
 
     def on_validation_epoch_end(self) -> None:
@@ -289,19 +304,23 @@ class NocsModule(NetModule):
         e = {k: torch.cat([d[k] for d in self._val_errors]) for k in self._val_errors[0]}
         self._val_errors.clear()
         hp = self.hparams
-        success = ((e["rot_deg"] < hp.success_deg) & (e["trans"] < hp.success_m)).float().mean()
         metrics = {
-            "val/rot_median_deg": e["rot_deg"].median(),
-            "val/trans_median": e["trans_rel"].median(),
-            "val/scale_median": e["scale_rel"].median(),
-            "val/rot_mean_deg": e["rot_deg"].mean(),
-            "val/success_10deg_5cm": success,
             "val/w_inlier": e["w_in_sum"].sum() / e["w_in_n"].sum().clamp_min(1),
             "val/w_outlier": e["w_out_sum"].sum() / e["w_out_n"].sum().clamp_min(1),
         }
-        self.log_dict({k: float(v) for k, v in metrics.items()})
+        for suffix in ("", "_0pct"):
+            rot, tr, tr_m, sc = (e[k + suffix] for k in ("rot_deg", "trans_rel", "trans", "scale_rel"))
+            metrics.update({
+                f"val/rot_median_deg{suffix}": rot.median(),
+                f"val/trans_median{suffix}": tr.median(),
+                f"val/scale_median{suffix}": sc.median(),
+                f"val/rot_mean_deg{suffix}": rot.mean(),
+                f"val/success_10deg_5cm{suffix}": ((rot < hp.success_deg) & (tr_m < hp.success_m)).float().mean(),
+            })
+        self.log_dict({k: float(v) for k, v in metrics.items()}, sync_dist=True)  # DDP: the mean over ranks
         writer = self.tb()
         if writer is not None and not self.trainer.sanity_checking:
             writer.add_histogram("val/rot_err_deg", e["rot_deg"], self.global_step)
             writer.add_histogram("val/trans_err_rel", e["trans_rel"], self.global_step)
             writer.add_histogram("val/scale_err_rel", e["scale_rel"], self.global_step)
+            writer.add_histogram("val/rot_err_deg_0pct", e["rot_deg_0pct"], self.global_step)
