@@ -6,23 +6,29 @@ For each width (128, 192, 256), activation (relu, softplus beta 100) and precisi
 it times one training step's forward and backward (clamped L1 loss, gradients for the network and the
 codes; no optimizer step) on a batch of ``--points`` points split over 16 codes, for ``--seconds`` per
 configuration, in ``--rounds`` interleaved rounds (so a change of machine load hits every configuration),
-and prints the best round per configuration as a markdown table. torch runs with one intra-op thread.
+and prints the best round per configuration as a markdown table. torch runs with one intra-op thread; the
+clock is the process's CPU time (``time.process_time``), so other jobs sharing the machine change the
+numbers less than they change wall time.
 
-Measured on this 2-core Xeon (AMX-bf16 capable) with other jobs loading the machine (3 CPU-bound processes
-on 2 cores, so absolute numbers are ~1/2 of a quiet core; the ratios hold):
+Measured here (2-core Xeon with AMX-bf16, 2026-12-15, load average 5-6 from other jobs; ``--seconds 2
+--rounds 2``; CPU-time clock):
 
 | width | activation | float32 pts/s | bf16 pts/s | bf16 speed-up |
 |---|---|---|---|---|
-| 128 | relu | 61k | 133k | 2.2x |
-| 128 | softplus | 25k | 42k | 1.7x |
-| 192 | relu | 36k | 103k | 2.9x |
-| 192 | softplus | 17k | 32k | 1.9x |
-| 256 | relu | 22k | 83k | 3.8x |
-| 256 | softplus | 12k | 26k | 2.2x |
+| 128 | relu | 90k | 187k | 2.1x |
+| 128 | softplus | 72k | 139k | 1.9x |
+| 192 | relu | 48k | 122k | 2.5x |
+| 192 | softplus | 44k | 93k | 2.1x |
+| 256 | relu | 30k | 79k | 2.7x |
+| 256 | softplus | 28k | 65k | 2.3x |
 
-(16384 points a step, 8 hidden layers, skip at layer 4, no weight norm.) Softplus costs 2.5-3x ReLU in
-float32 and more under bf16 (its elementwise work is not accelerated), so ReLU; bf16 autocast makes width 256
-about as cheap as float32 width 128, so width 256 with bf16 autocast is what ``conf/model/deepsdf.yaml`` trains.
+(16384 points a step, 8 hidden layers, skip at layer 4, no weight norm.) An earlier wall-clock run at load
+average ~3 gave 256/relu 33k f32 and 113k bf16 (3.5x), 256/softplus 27k and 49k. Softplus (beta 100) costs
+1.1-1.3x ReLU here (up to 2x in the wall-clock run); bf16 autocast gives 2.1-3.5x, most at width 256. The
+shipped F0 is width 256, ReLU, bf16 autocast (``conf/model/deepsdf.yaml``): 256 keeps DeepSDF's capacity
+closest (it uses 512) for thin chair parts, and at ~0.54 CPU-s per training step (16 shapes x 2048 samples,
+measured in ``train.py``) 3760 steps fit ~35 min of one core; evaluating the same network in float32 or
+bf16 gave the same test Chamfer-L1 (0.0080 vs 0.0080 on 5 shapes).
 """
 
 from __future__ import annotations
@@ -51,11 +57,11 @@ def rate(net: DeepSDF, n_points: int, bf16: bool, seconds: float) -> float:
     z = (0.01 * torch.randn(16, 64, generator=g)).requires_grad_(True)
     for _ in range(2):
         step(net, points, z, sdf, bf16)
-    n, t0 = 0, time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
+    n, t0 = 0, time.process_time()
+    while time.process_time() - t0 < seconds:
         step(net, points, z, sdf, bf16)
         n += 1
-    return n * points.shape[0] * points.shape[1] / (time.perf_counter() - t0)
+    return n * points.shape[0] * points.shape[1] / (time.process_time() - t0)
 
 
 def main() -> None:
@@ -66,7 +72,8 @@ def main() -> None:
     ap.add_argument("--widths", type=str, default="128,192,256")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    configs = [(w, a, bf) for w in map(int, args.widths.split(",")) for a in ("relu", "softplus") for bf in (False, True)]
+    widths = [int(w) for w in args.widths.split(",")]
+    configs = [(w, a, bf) for w in widths for a in ("relu", "softplus") for bf in (False, True)]
     nets = {(w, a): DeepSDF(hidden=w, activation=a) for w, a, _ in configs}
     best: dict = {}
     for r in range(args.rounds):

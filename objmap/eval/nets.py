@@ -69,15 +69,16 @@ def _above_baselines(metrics: dict, views: tuple[int, ...]) -> tuple[bool, str]:
 TARGETS: dict[str, list[tuple[str, Callable[[dict], tuple[bool, str]]]]] = {
     "nocs": [
         ("median rotation error <= 10 deg at 10% outliers",
-         lambda m: (_get(m, "outliers_10.rot_deg_median") <= 10, f"{_get(m, 'outliers_10.rot_deg_median'):.2f} deg")),
+         lambda m: (_get(m, "outliers_10pct.rot_median_deg") <= 10, f"{_get(m, 'outliers_10pct.rot_median_deg'):.2f} deg")),
         ("median translation error <= 3% of size at 10% outliers",
-         lambda m: (_get(m, "outliers_10.trans_frac_median") <= 0.03, f"{_get(m, 'outliers_10.trans_frac_median'):.4f}")),
+         lambda m: (_get(m, "outliers_10pct.trans_median") <= 0.03, f"{_get(m, 'outliers_10pct.trans_median'):.4f}")),
         ("median scale error <= 5% at 10% outliers",
-         lambda m: (_get(m, "outliers_10.scale_err_median") <= 0.05, f"{_get(m, 'outliers_10.scale_err_median'):.4f}")),
+         lambda m: (_get(m, "outliers_10pct.scale_median") <= 0.05, f"{_get(m, 'outliers_10pct.scale_median'):.4f}")),
     ],
     "deepsdf": [
         ("Chamfer-L1 <= 0.01 from full samples",
-         lambda m: (_get(m, "full.chamfer_l1_mean") <= 0.01, f"{_get(m, 'full.chamfer_l1_mean'):.4f}")),
+         lambda m: (_get(m, "full.chamfer_l1.mean") <= 0.01 and _get(m, "full.chamfer_l1.n_empty") == 0,
+                    f"{_get(m, 'full.chamfer_l1.mean'):.4f} (empty meshes: {_get(m, 'full.chamfer_l1.n_empty')})")),
     ],
     "completion": [
         ("F1 IoU at 1 view >= 0.6",
@@ -107,7 +108,9 @@ def evaluate(net: str, root: str | os.PathLike, split: str = "test", weights: st
         from objmap.eval.nocs import evaluate_nocs
 
         model = load_weights(weights, "nocs", device)
-        return evaluate_nocs(model, root, split=split, limit=limit)
+        if limit is not None:
+            raise ValueError("limit: the nocs evaluation uses the whole cached split (build a smaller one instead)")
+        return evaluate_nocs(model, root, split=split)
     if net == "deepsdf":
         from objmap.eval.deepsdf import evaluate_deepsdf
 

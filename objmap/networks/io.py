@@ -16,6 +16,7 @@ its network without the training code. Shipped files live in ``objmap/weights/<n
 from __future__ import annotations
 
 import importlib
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -74,7 +75,8 @@ def save_weights(path: str | os.PathLike, net: nn.Module, name: str, meta: dict 
         "net": name,
         **net_spec(net),
         "state_dict": {k: v.detach().cpu().contiguous() for k, v in net.state_dict().items()},
-        "meta": dict(meta or {}),
+        # plain JSON types only, so that the file loads with weights_only=True
+        "meta": json.loads(json.dumps(dict(meta or {}), default=str)),
     }
     tmp = path.with_name(path.name + ".tmp")
     torch.save(payload, tmp)

@@ -40,25 +40,33 @@ def _run_config(ckpt: Path) -> dict:
     return {}
 
 
-def _caches(run_cfg: dict) -> list[dict]:
-    """Manifests (split, shapes, seeds, config hash) of the caches the run's data module read."""
+_TASK_OF_NET = {"nocs": "nocs", "deepsdf": "deepsdf", "completion": "completion", "conet": "completion"}
+
+
+def _caches(run_cfg: dict, net: str) -> list[dict]:
+    """Manifests (split, shapes, seeds, config hash) of the caches of ``net``'s task that the run read."""
     from omegaconf import OmegaConf
 
     oc = OmegaConf.create(run_cfg)
-    data = {k: OmegaConf.select(oc, f"data.{k}", throw_on_resolution_failure=False)
-            for k in ("root", "train_split", "val_split", "split")}
-    root = data.get("root")
+
+    def get(key):
+        return OmegaConf.select(oc, f"data.{key}", throw_on_resolution_failure=False)
+
+    task = _TASK_OF_NET[net]
+    splits = {get(k) for k in ("train_split", "val_split", "split")} - {None}
+    roots = [(get("root"), splits)] + [(r, {get("train_split") or "train"}) for r in (get("extra_train_roots") or [])]
     out = []
-    if not root:
-        return out
-    for manifest in sorted(Path(root).glob("*/*/manifest.json")):
-        m = json.loads(manifest.read_text())
-        if m.get("split") not in {data.get(k) for k in ("train_split", "val_split", "split")}:
+    for root, wanted in roots:
+        if not root:
             continue
-        seeds = [f["shape_seed"] for f in m.get("files", [])]
-        out.append({"task": m["task"], "split": m["split"], "shapes": len(seeds),
-                    "samples": m["counts"]["samples"], "seeds": f"{min(seeds)}-{max(seeds)}" if seeds else "",
-                    "config_hash": m["config_hash"], "config": m["config"]})
+        for manifest in sorted(Path(str(root)).glob(f"{task}/*/manifest.json")):
+            m = json.loads(manifest.read_text())
+            if m.get("split") not in wanted:
+                continue
+            seeds = [f["shape_seed"] for f in m.get("files", [])]
+            out.append({"task": m["task"], "split": m["split"], "root": str(root), "shapes": len(seeds),
+                        "samples": m["counts"]["samples"], "seeds": f"{min(seeds)}-{max(seeds)}" if seeds else "",
+                        "config_hash": m["config_hash"], "config": m["config"]})
     return out
 
 
@@ -81,7 +89,7 @@ def export_checkpoint(ckpt: str | Path, net: str, out: str | Path | None = None,
         "test_metrics": test_metrics,
         "command": command,
         "run_config": run_cfg,
-        "caches": _caches(run_cfg),
+        "caches": _caches(run_cfg, net),
         "lightning_version": payload.get("pytorch-lightning_version"),
         "torch_version": torch.__version__,
     }
@@ -124,8 +132,8 @@ def model_card(net: str, spec: dict, meta: dict, out: Path) -> str:
         f"- torch {meta['torch_version']}, lightning {meta['lightning_version']}",
     ]
     for c in meta.get("caches", []):
-        lines.append(f"- data: `{c['task']}/{c['split']}` cache, {c['shapes']} shapes (seeds {c['seeds']}), "
-                     f"{c['samples']} samples, config hash `{c['config_hash']}`")
+        lines.append(f"- data: `{c['task']}/{c['split']}` cache ({Path(c['root']).name}), {c['shapes']} shapes "
+                     f"(seeds {c['seeds']}), {c['samples']} samples, config hash `{c['config_hash']}`")
     lines += ["", "## Validation metrics at this checkpoint", "", "| metric | value |", "|---|---|"]
     lines += [f"| {k} | {_fmt(v)} |" for k, v in sorted(meta.get("val_metrics", {}).items())]
     if meta.get("test_metrics"):

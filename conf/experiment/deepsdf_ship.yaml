@@ -1,0 +1,30 @@
+# @package _global_
+# The shipped F0 weights (objmap/weights/deepsdf.pt):
+#   OMP_NUM_THREADS=1 python train.py experiment=deepsdf_ship
+# Needs the deepsdf caches (300 train shapes, 20 val shapes) under ${cache_root}:
+#   python -m objmap.data.prepare task=deepsdf out=${cache_root} split=train limit=300
+#   python -m objmap.data.prepare task=deepsdf out=${cache_root} split=val limit=20
+# 20 epochs x 10 passes over the 300 shapes = 3760 steps of 16 shapes x 2048 samples under bf16 autocast,
+# cosine-decayed learning rates; ~0.54 CPU-s a step measured here (2 cores shared with other jobs), i.e.
+# ~35 min on one core with the 5 validations.
+defaults:
+  - override /task: deepsdf
+data:
+  n_points_per_item: 2048
+  shapes_per_batch: 16
+  epoch_repeats: 10
+  n_val_shapes: 4
+model:
+  lr_net: 5.0e-4
+  lr_codes: 1.0e-3
+  code_reg: 1.0e-4
+  scheduler:
+    _target_: torch.optim.lr_scheduler.CosineAnnealingLR
+    _partial_: true
+    T_max: ${trainer.max_epochs}
+    eta_min: 1.0e-5
+  scheduler_interval: epoch
+trainer:
+  max_epochs: 20
+  check_val_every_n_epoch: 4
+  precision: bf16-mixed
