@@ -5,8 +5,10 @@
 #   python -m objmap.data.prepare task=deepsdf out=${cache_root} split=train limit=300
 #   python -m objmap.data.prepare task=deepsdf out=${cache_root} split=val limit=20
 # 20 epochs x 10 passes over the 300 shapes = 3760 steps of 16 shapes x 2048 samples under bf16 autocast,
-# cosine-decayed learning rates; ~0.54 CPU-s a step measured here (2 cores shared with other jobs), i.e.
-# ~35 min on one core with the 5 validations.
+# cosine-decayed learning rates, 5 validations (4 val shapes each). Measured 2026-12-15 with
+# OMP_NUM_THREADS=1 on the 2-core machine shared with other jobs: 36.6 min wall; val/chamfer_l1 0.0153,
+# 0.0071, 0.0063, 0.0062, 0.0061 at epochs 4-20; test split (50 shapes, objmap.eval.deepsdf.evaluate_deepsdf):
+# Chamfer-L1 from full samples mean 0.0068 / median 0.0055, from one partial view 0.0141 / 0.0113.
 defaults:
   - override /task: deepsdf
 data:

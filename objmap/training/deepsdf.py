@@ -19,7 +19,7 @@ band, the legs and slats (0.02-0.05 thick) are resolved with room to spare, and 
 mapper (the rendering residuals turn the SDF into occupancy over a transition of a few centimetres, and
 free-space hinges see SDFs up to the band) needs a field that is metric some way off the surface. DeepSDF
 uses 0.1 for shapes in the unit sphere (twice our size), so this is a slightly wider band relative to the
-shape; a narrower band did not reconstruct better in our trials (see the model card).
+shape (a narrower band was not tried: the shipped run reaches the Chamfer-L1 target with this one).
 
 Validation reconstructs ``n_val_shapes`` shapes of the ``val`` cache by latent optimisation
 (:func:`objmap.eval.deepsdf.fit_latent`), logs ``val/sdf_l1`` (the clamped L1 of the fit) and
