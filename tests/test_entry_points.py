@@ -14,7 +14,6 @@ ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "conf")
 sys.path.insert(0, str(ROOT))
 
-import infer  # noqa: E402
 import train  # noqa: E402
 
 
@@ -125,14 +124,16 @@ class TestCommandLine:
     def test_unknown_task_lists_the_tasks(self):
         import subprocess
 
-        r = subprocess.run([sys.executable, str(ROOT / "train.py"), "task=nope"], capture_output=True, text=True,
-                           cwd=ROOT)
+        r = subprocess.run(
+            [sys.executable, str(ROOT / "train.py"), "task=nope"], capture_output=True, text=True, cwd=ROOT
+        )
         assert r.returncode != 0
         assert "unknown task 'nope'" in r.stderr and "render_fit" in r.stderr
 
     def test_missing_checkpoint_is_named(self, tmp_path):
-        cfg = compose_train(["task=render_fit", f"run_dir={tmp_path}", "task_name=render_fit",
-                             f"ckpt_path={tmp_path}/none.ckpt"])
+        cfg = compose_train(
+            ["task=render_fit", f"run_dir={tmp_path}", "task_name=render_fit", f"ckpt_path={tmp_path}/none.ckpt"]
+        )
         with pytest.raises(FileNotFoundError, match="ckpt_path: no checkpoint at .*none.ckpt"):
             train.train(cfg)
 
@@ -141,15 +142,31 @@ class TestCommandLine:
         import subprocess
 
         args = [
-            "task=render_fit", "trainer.strategy=ddp", "trainer.devices=2", "trainer.accelerator=cpu",
-            "trainer.max_epochs=1", "data.train_batches=4", "data.val_batches=1", "data.rays_per_batch=64",
-            "data.orbit.n_views=2", "model.n_samples=16", "model.mesh_resolution=16",
-            "trainer.check_val_every_n_epoch=1", "trainer.enable_progress_bar=false",
-            f"run_dir={tmp_path}", f"hydra.run.dir={tmp_path}",
+            "task=render_fit",
+            "trainer.strategy=ddp",
+            "trainer.devices=2",
+            "trainer.accelerator=cpu",
+            "trainer.max_epochs=1",
+            "data.train_batches=4",
+            "data.val_batches=1",
+            "data.rays_per_batch=64",
+            "data.orbit.n_views=2",
+            "model.n_samples=16",
+            "model.mesh_resolution=16",
+            "trainer.check_val_every_n_epoch=1",
+            "trainer.enable_progress_bar=false",
+            f"run_dir={tmp_path}",
+            f"hydra.run.dir={tmp_path}",
         ]
         env = {**__import__("os").environ, "OMP_NUM_THREADS": "1"}
-        r = subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True, text=True, cwd=ROOT,
-                           env=env, timeout=600)
+        r = subprocess.run(
+            [sys.executable, str(ROOT / "train.py"), *args],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+            env=env,
+            timeout=600,
+        )
         out = r.stdout + r.stderr
         assert r.returncode == 0, out[-3000:]
         assert "GLOBAL_RANK: 0, MEMBER: 1/2" in out and "GLOBAL_RANK: 1, MEMBER: 2/2" in out

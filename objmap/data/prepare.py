@@ -424,7 +424,9 @@ def _fixed_views(cfg: CompletionConfig) -> list[int]:
     except ValueError:
         counts = []
     if not counts or any(not 1 <= n <= cfg.view_pool for n in counts):
-        raise ValueError(f"views: expected comma-separated view counts in [1, view_pool={cfg.view_pool}], got {cfg.views!r}")
+        raise ValueError(
+            f"views: expected comma-separated view counts in [1, view_pool={cfg.view_pool}], got {cfg.views!r}"
+        )
     return counts
 
 

@@ -68,21 +68,36 @@ def _above_baselines(metrics: dict, views: tuple[int, ...]) -> tuple[bool, str]:
 #: The issue's targets: (description, check(metrics) -> (passed, measured)).
 TARGETS: dict[str, list[tuple[str, Callable[[dict], tuple[bool, str]]]]] = {
     "nocs": [
-        ("median rotation error <= 10 deg at 10% outliers",
-         lambda m: (_get(m, "outliers_10pct.rot_median_deg") <= 10, f"{_get(m, 'outliers_10pct.rot_median_deg'):.2f} deg")),
-        ("median translation error <= 3% of size at 10% outliers",
-         lambda m: (_get(m, "outliers_10pct.trans_median") <= 0.03, f"{_get(m, 'outliers_10pct.trans_median'):.4f}")),
-        ("median scale error <= 5% at 10% outliers",
-         lambda m: (_get(m, "outliers_10pct.scale_median") <= 0.05, f"{_get(m, 'outliers_10pct.scale_median'):.4f}")),
+        (
+            "median rotation error <= 10 deg at 10% outliers",
+            lambda m: (
+                _get(m, "outliers_10pct.rot_median_deg") <= 10,
+                f"{_get(m, 'outliers_10pct.rot_median_deg'):.2f} deg",
+            ),
+        ),
+        (
+            "median translation error <= 3% of size at 10% outliers",
+            lambda m: (_get(m, "outliers_10pct.trans_median") <= 0.03, f"{_get(m, 'outliers_10pct.trans_median'):.4f}"),
+        ),
+        (
+            "median scale error <= 5% at 10% outliers",
+            lambda m: (_get(m, "outliers_10pct.scale_median") <= 0.05, f"{_get(m, 'outliers_10pct.scale_median'):.4f}"),
+        ),
     ],
     "deepsdf": [
-        ("Chamfer-L1 <= 0.01 from full samples",
-         lambda m: (_get(m, "full.chamfer_l1.mean") <= 0.01 and _get(m, "full.chamfer_l1.n_empty") == 0,
-                    f"{_get(m, 'full.chamfer_l1.mean'):.4f} (empty meshes: {_get(m, 'full.chamfer_l1.n_empty')})")),
+        (
+            "Chamfer-L1 <= 0.01 from full samples",
+            lambda m: (
+                _get(m, "full.chamfer_l1.mean") <= 0.01 and _get(m, "full.chamfer_l1.n_empty") == 0,
+                f"{_get(m, 'full.chamfer_l1.mean'):.4f} (empty meshes: {_get(m, 'full.chamfer_l1.n_empty')})",
+            ),
+        ),
     ],
     "completion": [
-        ("F1 IoU at 1 view >= 0.6",
-         lambda m: (_get(m, "views_1.completion.iou") >= 0.6, f"{_get(m, 'views_1.completion.iou'):.3f}")),
+        (
+            "F1 IoU at 1 view >= 0.6",
+            lambda m: (_get(m, "views_1.completion.iou") >= 0.6, f"{_get(m, 'views_1.completion.iou'):.3f}"),
+        ),
         ("F1 IoU above the TSDF and ConvONet at 1, 5, 10 views", lambda m: _above_baselines(m, (1, 5, 10))),
     ],
 }
@@ -100,9 +115,16 @@ def check_targets(net: str, metrics: dict) -> list[dict]:
     return rows
 
 
-def evaluate(net: str, root: str | os.PathLike, split: str = "test", weights: str | None = None,
-             conet_weights: str | None = None, limit: int | None = None, partial: bool = True,
-             device: str = "cpu") -> dict:
+def evaluate(
+    net: str,
+    root: str | os.PathLike,
+    split: str = "test",
+    weights: str | None = None,
+    conet_weights: str | None = None,
+    limit: int | None = None,
+    partial: bool = True,
+    device: str = "cpu",
+) -> dict:
     """Metrics of ``net`` on ``root/<task>/<split>`` (see the module docstring)."""
     if net == "nocs":
         from objmap.eval.nocs import evaluate_nocs
@@ -125,8 +147,10 @@ def evaluate(net: str, root: str | os.PathLike, split: str = "test", weights: st
     raise ValueError(f"net: expected one of {', '.join(TEST_CACHES)}, got {net!r}")
 
 
-_USAGE = ("usage: python -m objmap.eval.nets net=nocs|deepsdf|completion [weights=PATH] [conet_weights=PATH] "
-          "[root=DIR] [split=test] [limit=N] [partial=true|false] [out=JSON]")
+_USAGE = (
+    "usage: python -m objmap.eval.nets net=nocs|deepsdf|completion [weights=PATH] [conet_weights=PATH] "
+    "[root=DIR] [split=test] [limit=N] [partial=true|false] [out=JSON]"
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -141,8 +165,11 @@ def main(argv: list[str] | None = None) -> int:
     allowed = {"net", "weights", "conet_weights", "root", "split", "limit", "partial", "out"}
     if set(args) - allowed or args.get("net") not in TEST_CACHES:
         bad = sorted(set(args) - allowed)
-        print(f"objmap.eval.nets: need net= one of {', '.join(TEST_CACHES)}"
-              f"{'; unknown ' + ', '.join(bad) if bad else ''}\n{_USAGE}", file=sys.stderr)
+        print(
+            f"objmap.eval.nets: need net= one of {', '.join(TEST_CACHES)}"
+            f"{'; unknown ' + ', '.join(bad) if bad else ''}\n{_USAGE}",
+            file=sys.stderr,
+        )
         return 2
     net = args["net"]
     root = args.get("root", os.environ.get("OBJMAP_CACHE", ".cache/objmap"))
@@ -159,16 +186,26 @@ def main(argv: list[str] | None = None) -> int:
     try:
         metrics = evaluate(net, root, split, args.get("weights"), args.get("conet_weights"), limit, partial)
     except DataError as e:
-        print(f"objmap.eval.nets: {e}\n  the {split} cache is built with: "
-              f"{TEST_CACHES[net].format(root=root, split=split)}", file=sys.stderr)
+        print(
+            f"objmap.eval.nets: {e}\n  the {split} cache is built with: "
+            f"{TEST_CACHES[net].format(root=root, split=split)}",
+            file=sys.stderr,
+        )
         return 1
     except WeightsError as e:
         print(f"objmap.eval.nets: {e}", file=sys.stderr)
         return 1
     seconds = time.perf_counter() - t0
     targets = check_targets(net, metrics)
-    result = {"net": net, "split": split, "root": str(root), "weights": args.get("weights") or "shipped",
-              "seconds": seconds, "metrics": metrics, "targets": targets}
+    result = {
+        "net": net,
+        "split": split,
+        "root": str(root),
+        "weights": args.get("weights") or "shipped",
+        "seconds": seconds,
+        "metrics": metrics,
+        "targets": targets,
+    }
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(json.dumps(result, indent=2))

@@ -110,8 +110,15 @@ def _from_lightning(payload: dict, path: Path) -> dict:
         raise WeightsError(f"{path}: a Lightning checkpoint without objmap's network record (not from train.py?)")
     prefix = "net."
     state = {k[len(prefix) :]: v for k, v in payload["state_dict"].items() if k.startswith(prefix)}
-    return {"format": FORMAT, "version": VERSION, "net": spec["net"], "class": spec["class"],
-            "config": spec["config"], "state_dict": state, "meta": {"lightning_checkpoint": str(path)}}
+    return {
+        "format": FORMAT,
+        "version": VERSION,
+        "net": spec["net"],
+        "class": spec["class"],
+        "config": spec["config"],
+        "state_dict": state,
+        "meta": {"lightning_checkpoint": str(path)},
+    }
 
 
 def load_weights(
@@ -143,8 +150,11 @@ def load_weights(
     theirs = payload["state_dict"]
     missing = sorted(set(own) - set(theirs))
     unexpected = sorted(set(theirs) - set(own))
-    shapes = [f"{k}: file {tuple(theirs[k].shape)} vs net {tuple(own[k].shape)}"
-              for k in own if k in theirs and own[k].shape != theirs[k].shape]
+    shapes = [
+        f"{k}: file {tuple(theirs[k].shape)} vs net {tuple(own[k].shape)}"
+        for k in own
+        if k in theirs and own[k].shape != theirs[k].shape
+    ]
     if missing or unexpected or shapes:
         parts = []
         if missing:

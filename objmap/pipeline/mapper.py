@@ -179,9 +179,10 @@ class ObjectMapper:
                 nets[name] = load_weights((cfg.weights or {}).get(name), name, cfg.device)
         self.nets = nets
         comp = nets["completion"].config
-        if int(comp.get("resolution", cfg.volume_resolution)) != cfg.volume_resolution or abs(
-            float(comp.get("volume_size", cfg.volume_size)) - cfg.volume_size
-        ) > 1e-9:
+        if (
+            int(comp.get("resolution", cfg.volume_resolution)) != cfg.volume_resolution
+            or abs(float(comp.get("volume_size", cfg.volume_size)) - cfg.volume_size) > 1e-9
+        ):
             raise ValueError(
                 f"volume_resolution/volume_size ({cfg.volume_resolution}, {cfg.volume_size}) must match the "
                 f"completion network's ({comp.get('resolution')}, {comp.get('volume_size')})"
@@ -263,7 +264,9 @@ class ObjectMapper:
         for i, obj in enumerate(objs):
             m = self._render_mesh(obj)
             if m is not None:
-                scene.append(SceneObject(m, obj.T_world_object.numpy(), scale=obj.scale, instance_id=i + 1, cls=obj.cls))
+                scene.append(
+                    SceneObject(m, obj.T_world_object.numpy(), scale=obj.scale, instance_id=i + 1, cls=obj.cls)
+                )
         masks = torch.zeros(len(objs), H, W, dtype=torch.bool)
         if scene:
             out = render(None, scene, [], K.numpy(), T_wc.numpy(), W, H)
@@ -330,8 +333,7 @@ class ObjectMapper:
             rec = self.state.add_object(ObjectRecord(obj.id, obj.cls, obj.scale))
         rec.add_pose(frame.index, frame.timestamp, obj.T_world_object)
         rec.status = obj.status
-        rec.extra.update({"n_fused": obj.n_fused,
-                          "z0_norm": float(obj.z0.norm()), "z1_norm": float(obj.z1.norm())})
+        rec.extra.update({"n_fused": obj.n_fused, "z0_norm": float(obj.z0.norm()), "z1_norm": float(obj.z1.norm())})
 
     def finish(self) -> None:
         """Extract every object's meshes now (call at the end of a sequence, before writing)."""
@@ -369,9 +371,15 @@ class ObjectMapper:
                 for obj in self.objects.values():
                     if obj.status != "lost":
                         obj.T_world_object = obj.T_world_object @ obj.velocity
-                visible = [o for o in self.objects.values() if o.status != "lost" and self._visible(o, T_wc, frame.K, H, W)]
+                visible = [
+                    o for o in self.objects.values() if o.status != "lost" and self._visible(o, T_wc, frame.K, H, W)
+                ]
                 model_masks = self._render_masks(visible, T_wc, frame.K, H, W)
-                iou = mask_iou(det_masks, model_masks) if len(visible) and len(keep) else torch.zeros(len(keep), len(visible))
+                iou = (
+                    mask_iou(det_masks, model_masks)
+                    if len(visible) and len(keep)
+                    else torch.zeros(len(keep), len(visible))
+                )
                 assoc = associate_iou(iou, det_classes, [o.cls for o in visible], cfg.iou_threshold)
 
             matched, created, relocalised, lost = [], [], [], []
@@ -397,8 +405,11 @@ class ObjectMapper:
                     continue
                 T_wo, s, z0 = est
                 cands = [o for o in self.objects.values() if o.id not in taken and o.cls == det_classes[di]]
-                near = [o for o in cands
-                        if float((o.centre_world() - T_wo[:3, 3]).norm()) < cfg.duplicate_distance * max(o.scale, s)]
+                near = [
+                    o
+                    for o in cands
+                    if float((o.centre_world() - T_wo[:3, 3]).norm()) < cfg.duplicate_distance * max(o.scale, s)
+                ]
                 if near:
                     obj = min(near, key=lambda o: float((o.centre_world() - T_wo[:3, 3]).norm()))
                     obj.T_world_object, obj.velocity = T_wo, torch.eye(4, dtype=torch.float64)
@@ -409,13 +420,20 @@ class ObjectMapper:
                         self._record(obj, frame)
                     taken.add(obj.id)
                     continue
-                obj = MappedObject(self._next_id, det_classes[di], s, T_wo, z0,
-                                   torch.zeros(self.estimator.z1_dim, dtype=torch.float64), self._new_volume(),
-                                   first_frame=frame.index, last_frame=frame.index)
+                obj = MappedObject(
+                    self._next_id,
+                    det_classes[di],
+                    s,
+                    T_wo,
+                    z0,
+                    torch.zeros(self.estimator.z1_dim, dtype=torch.float64),
+                    self._new_volume(),
+                    first_frame=frame.index,
+                    last_frame=frame.index,
+                )
                 self._next_id += 1
                 with self.timer("fusion"):
-                    obj.volume.integrate(frame.depth, frame.K.to(torch.float64), self._P(obj, T_wc),
-                                         mask=det_masks[di])
+                    obj.volume.integrate(frame.depth, frame.K.to(torch.float64), self._P(obj, T_wc), mask=det_masks[di])
                     obj.n_fused = 1
                 self.objects[obj.id] = obj
                 self._update_meshes(obj)

@@ -111,8 +111,15 @@ def _to_gt_canonical(mesh: trimesh.Trimesh, s_est: float, T_est: np.ndarray, s_g
     return m
 
 
-def _shape_metrics(mapper: ObjectMapper, obj_id: int, gt_mesh: trimesh.Trimesh, s_gt: float, T_gt: np.ndarray,
-                   T_est: np.ndarray, n: int = 100_000) -> dict:
+def _shape_metrics(
+    mapper: ObjectMapper,
+    obj_id: int,
+    gt_mesh: trimesh.Trimesh,
+    s_gt: float,
+    T_gt: np.ndarray,
+    T_est: np.ndarray,
+    n: int = 100_000,
+) -> dict:
     from objmap.eval.completion import tsdf_occupancy
 
     obj = mapper.objects[obj_id]
@@ -132,13 +139,18 @@ def _shape_metrics(mapper: ObjectMapper, obj_id: int, gt_mesh: trimesh.Trimesh, 
             logits = mapper._completed_logits(obj)(torch.as_tensor(ours, dtype=torch.float32))
             inside = (logits > 0).numpy()
         else:
-            inside = tsdf_occupancy(obj.volume.tsdf, obj.volume.weight, torch.as_tensor(ours, dtype=torch.float32),
-                                    obj.volume.size).numpy()
+            inside = tsdf_occupancy(
+                obj.volume.tsdf, obj.volume.weight, torch.as_tensor(ours, dtype=torch.float32), obj.volume.size
+            ).numpy()
         union = np.logical_or(inside, inside_gt).sum()
         iou = float(np.logical_and(inside, inside_gt).sum() / union) if union else 0.0
         c = chamfer_l1(_to_gt_canonical(mesh, obj.scale, T_est, s_gt, T_gt), gt_mesh, n=n)
-        out[name] = {"iou": iou, "chamfer_l1": c["chamfer_l1"], "completeness": c["completeness"],
-                     "accuracy": c["accuracy"]}
+        out[name] = {
+            "iou": iou,
+            "chamfer_l1": c["chamfer_l1"],
+            "completeness": c["completeness"],
+            "accuracy": c["accuracy"],
+        }
     return out
 
 
@@ -150,8 +162,10 @@ def evaluate_map(mapper: ObjectMapper, seq: TUMSequence, frames: np.ndarray) -> 
     _, _, T_cam = mapper.state.camera_poses()
     if seq.gt_poses is not None:
         gt = seq.gt_poses[frames].numpy()
-        metrics["camera"] = {"ATE": ate(T_cam, gt, align="none")["rmse"], **{
-            f"RPE_{k}": v for k, v in rpe(T_cam, gt).items() if k in ("trans_rmse", "rot_rmse_deg")}}
+        metrics["camera"] = {
+            "ATE": ate(T_cam, gt, align="none")["rmse"],
+            **{f"RPE_{k}": v for k, v in rpe(T_cam, gt).items() if k in ("trans_rmse", "rot_rmse_deg")},
+        }
     gt_ids = [oid for oid, o in seq.objects.items() if o.cls in mapper.mapped or o.cls == "chair"]
     ours = list(mapper.state.objects.values())
     if not gt_ids:
@@ -251,9 +265,16 @@ def run_sequence(cfg: DictConfig, out: Path, progress: bool = True) -> dict:
 
         _, _, T_cam = mapper.state.camera_poses()
         last = mapper.last_frame
-        write_summary_png(out / "summary.png", last.rgb.numpy(), mapper.last_detections,
-                          summary_objects(mapper.state.objects, last.index), last.K.numpy(), T_cam[-1], T_cam,
-                          title=f"{seq.root.name}: {len(mapper.objects)} objects, {len(frames)} frames")
+        write_summary_png(
+            out / "summary.png",
+            last.rgb.numpy(),
+            mapper.last_detections,
+            summary_objects(mapper.state.objects, last.index),
+            last.K.numpy(),
+            T_cam[-1],
+            T_cam,
+            title=f"{seq.root.name}: {len(mapper.objects)} objects, {len(frames)} frames",
+        )
     if tb is not None:
         tb.close()
     log.info("timing per frame:\n%s", mapper.timer.table())
@@ -264,8 +285,14 @@ def run_sequence(cfg: DictConfig, out: Path, progress: bool = True) -> dict:
         for oid, e in (metrics.get("objects") or {}).items():
             if e.get("mapped_id") is not None and not math.isnan(e.get("ATE", float("nan"))):
                 sh = e.get("shape", {})
-                log.info("gt object %s -> mapped %s: ATE %.2f cm, IoU completed %.3f / tsdf %.3f, duplicates %d",
-                         oid, e["mapped_id"], 100 * e["ATE"], sh.get("completed", {}).get("iou", float("nan")),
-                         sh.get("tsdf", {}).get("iou", float("nan")), e["duplicates"])
+                log.info(
+                    "gt object %s -> mapped %s: ATE %.2f cm, IoU completed %.3f / tsdf %.3f, duplicates %d",
+                    oid,
+                    e["mapped_id"],
+                    100 * e["ATE"],
+                    sh.get("completed", {}).get("iou", float("nan")),
+                    sh.get("tsdf", {}).get("iou", float("nan")),
+                    e["duplicates"],
+                )
     log.info("outputs in %s", out)
     return metrics or {}

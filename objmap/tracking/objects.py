@@ -247,7 +247,7 @@ class ObjectEstimator:
     # -------------------------------------------------------------------------------------- initialisation
     @torch.no_grad()
     def initialise(self, points: torch.Tensor, seed: int = 0) -> torch.Tensor:
-        r"""Camera-to-canonical Sim(3) :math:`P` :math:`(4, 4)` float64 from mask points :math:`(N, 3)` (F_n + Umeyama)."""
+        r"""Camera-to-canonical Sim(3) :math:`P` (4, 4) float64 from mask points (N, 3): F_n + Umeyama."""
         g = torch.Generator().manual_seed(seed)
         x = _subsample(points, self.cfg.init_points, g).to(torch.float32)
         s, R, t, _, _ = self.nocs.estimate_pose(x[None])
@@ -272,7 +272,7 @@ class ObjectEstimator:
     def coarse(
         self, P: torch.Tensor, z0: torch.Tensor, obs: ObjectObservation, pose_dof: int = 6, iters: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, SolverInfo]:
-        """Coarse estimation (eq. coarse_loss) from ``P`` :math:`(4, 4)`, ``z0`` :math:`(D_0,)`; returns the new pair."""
+        """Coarse estimation (eq. coarse_loss) from ``P`` (4, 4) and ``z0`` (D0,); returns ``(P, z0, info)``."""
         cfg, net = self.cfg, self.deepsdf
         _N_SAMPLES[0] = cfg.n_samples
         dtype = torch.float32

@@ -65,8 +65,10 @@ class NetModule(L.LightningModule):
         opt = self.optimizer_factory(self.parameter_groups())
         if self.scheduler_factory is None:
             return opt
-        return {"optimizer": opt, "lr_scheduler": {"scheduler": self.scheduler_factory(opt),
-                                                    "interval": self.scheduler_interval}}
+        return {
+            "optimizer": opt,
+            "lr_scheduler": {"scheduler": self.scheduler_factory(opt), "interval": self.scheduler_interval},
+        }
 
     def on_fit_start(self) -> None:
         self._fit_t0 = time.perf_counter()

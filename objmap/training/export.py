@@ -64,14 +64,28 @@ def _caches(run_cfg: dict, net: str) -> list[dict]:
             if m.get("split") not in wanted:
                 continue
             seeds = [f["shape_seed"] for f in m.get("files", [])]
-            out.append({"task": m["task"], "split": m["split"], "root": str(root), "shapes": len(seeds),
-                        "samples": m["counts"]["samples"], "seeds": f"{min(seeds)}-{max(seeds)}" if seeds else "",
-                        "config_hash": m["config_hash"], "config": m["config"]})
+            out.append(
+                {
+                    "task": m["task"],
+                    "split": m["split"],
+                    "root": str(root),
+                    "shapes": len(seeds),
+                    "samples": m["counts"]["samples"],
+                    "seeds": f"{min(seeds)}-{max(seeds)}" if seeds else "",
+                    "config_hash": m["config_hash"],
+                    "config": m["config"],
+                }
+            )
     return out
 
 
-def export_checkpoint(ckpt: str | Path, net: str, out: str | Path | None = None, eval_json: str | Path | None = None,
-                      command: str | None = None) -> Path:
+def export_checkpoint(
+    ckpt: str | Path,
+    net: str,
+    out: str | Path | None = None,
+    eval_json: str | Path | None = None,
+    command: str | None = None,
+) -> Path:
     """Write the weights file and model card of network ``net`` from a Lightning checkpoint; returns ``out``."""
     ckpt = Path(ckpt)
     out = default_weights(net) if out is None else Path(out)
@@ -118,7 +132,7 @@ def model_card(net: str, spec: dict, meta: dict, out: Path) -> str:
     lines = [
         f"# Model card: `{net}` ({spec['class']})",
         "",
-        f"Weights: `{out.name}` ({n_params:,} tensors' elements, float32). Trained in this repository on the procedural "
+        f"Weights: `{out.name}` ({n_params:,} parameters, float32). Trained in this repository on the procedural "
         "chair world (no ShapeNet, no pretrained weights). Every number below was measured, not copied.",
         "",
         "## Network config",
@@ -132,8 +146,10 @@ def model_card(net: str, spec: dict, meta: dict, out: Path) -> str:
         f"- torch {meta['torch_version']}, lightning {meta['lightning_version']}",
     ]
     for c in meta.get("caches", []):
-        lines.append(f"- data: `{c['task']}/{c['split']}` cache ({Path(c['root']).name}), {c['shapes']} shapes "
-                     f"(seeds {c['seeds']}), {c['samples']} samples, config hash `{c['config_hash']}`")
+        lines.append(
+            f"- data: `{c['task']}/{c['split']}` cache ({Path(c['root']).name}), {c['shapes']} shapes "
+            f"(seeds {c['seeds']}), {c['samples']} samples, config hash `{c['config_hash']}`"
+        )
     lines += ["", "## Validation metrics at this checkpoint", "", "| metric | value |", "|---|---|"]
     lines += [f"| {k} | {_fmt(v)} |" for k, v in sorted(meta.get("val_metrics", {}).items())]
     if meta.get("test_metrics"):
@@ -145,7 +161,9 @@ def model_card(net: str, spec: dict, meta: dict, out: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-_USAGE = "usage: python -m objmap.training.export ckpt=PATH net=" + "|".join(NETS) + " [out=PATH] [eval=JSON] [command=...]"
+_USAGE = (
+    "usage: python -m objmap.training.export ckpt=PATH net=" + "|".join(NETS) + " [out=PATH] [eval=JSON] [command=...]"
+)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -159,8 +177,11 @@ def main(argv: list[str] | None = None) -> int:
         args[k] = v
     unknown = set(args) - {"ckpt", "net", "out", "eval", "command"}
     if unknown or "ckpt" not in args or args.get("net") not in NETS:
-        print(f"objmap.training.export: need ckpt= and net= (one of {', '.join(NETS)}); unknown {sorted(unknown)}\n{_USAGE}",
-              file=sys.stderr)
+        print(
+            f"objmap.training.export: need ckpt= and net= (one of {', '.join(NETS)}); "
+            f"unknown {sorted(unknown)}\n{_USAGE}",
+            file=sys.stderr,
+        )
         return 2
     try:
         out = export_checkpoint(args["ckpt"], args["net"], args.get("out"), args.get("eval"), args.get("command"))

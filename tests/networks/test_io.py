@@ -71,3 +71,48 @@ def test_missing_tensors_are_reported(tmp_path):
 def test_unknown_name_is_a_value_error(tmp_path):
     with pytest.raises(ValueError, match="name: expected one of"):
         save_weights(tmp_path / "w.pt", _net(), "resnet")
+
+
+def _lightning_checkpoint(tmp_path, net, name="deepsdf"):
+    from objmap.networks.io import net_spec
+
+    payload = {
+        "pytorch-lightning_version": "2.6.6",
+        "epoch": 3,
+        "global_step": 40,
+        "state_dict": {f"net.{k}": v for k, v in net.state_dict().items()} | {"latents.weight": torch.zeros(5, 4)},
+        "objmap": {"net": name, **net_spec(net), "train_seconds": 90.0, "metrics": {"val/chamfer_l1": 0.0123}},
+    }
+    path = tmp_path / "run" / "checkpoints" / "last.ckpt"
+    path.parent.mkdir(parents=True)
+    torch.save(payload, path)
+    return path
+
+
+def test_lightning_checkpoint_loads_as_its_network(tmp_path):
+    net = _net()
+    ckpt = _lightning_checkpoint(tmp_path, net)
+    x = torch.randn(7, 3)
+    assert torch.equal(load_weights(ckpt, "deepsdf")(x), net(x))
+    with pytest.raises(WeightsError, match="holds the 'deepsdf' network, expected 'nocs'"):
+        load_weights(ckpt, "nocs")
+
+
+def test_export_writes_weights_and_a_model_card(tmp_path):
+    import json
+
+    from objmap.training.export import export_checkpoint
+
+    net = _net()
+    ckpt = _lightning_checkpoint(tmp_path, net)
+    (ckpt.parent.parent / "config.yaml").write_text("data:\n  root: null\nseed: 0\n")
+    ev = tmp_path / "eval.json"
+    ev.write_text(json.dumps({"metrics": {"full": {"chamfer_l1": {"mean": 0.0068}}}}))
+    out = export_checkpoint(ckpt, "deepsdf", tmp_path / "deepsdf.pt", ev, command="python train.py experiment=x")
+    loaded, meta = load_weights(out, "deepsdf", with_meta=True)
+    x = torch.randn(7, 3)
+    assert torch.equal(loaded(x), net(x))
+    assert meta["epoch"] == 3 and meta["train_seconds"] == 90.0 and meta["val_metrics"]["val/chamfer_l1"] == 0.0123
+    card = (tmp_path / "deepsdf.md").read_text()
+    assert "python train.py experiment=x" in card and "1.5 min" in card
+    assert "| val/chamfer_l1 | 0.0123 |" in card and "0.0068" in card
