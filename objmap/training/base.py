@@ -18,7 +18,7 @@ from torch import nn
 
 from objmap.networks.io import NETS, net_spec
 
-__all__ = ["NetModule", "make_grid_image"]
+__all__ = ["NetModule", "LatentTable", "make_grid_image"]
 
 
 class NetModule(L.LightningModule):
@@ -112,6 +112,37 @@ class NetModule(L.LightningModule):
         """The TensorBoard ``SummaryWriter`` when the logger is TensorBoard, else ``None``."""
         exp = getattr(self.logger, "experiment", None)
         return exp if hasattr(exp, "add_image") else None
+
+
+class LatentTable:
+    """Mixin of the auto-decoder modules (F0, F1): one latent code per training shape, ``self.codes``.
+
+    The table is built from ``n_shapes`` when given, else at :meth:`setup_codes` from the data module's
+    ``n_shapes``; the modules need ``self.net.latent_dim`` and ``hparams.code_init_std``.
+    """
+
+    codes: nn.Embedding | None
+
+    def _make_codes(self, n: int) -> None:
+        if n < 1:
+            raise ValueError(f"n_shapes: expected >= 1, got {n}")
+        self.codes = nn.Embedding(n, self.net.latent_dim)
+        nn.init.normal_(self.codes.weight, 0.0, self.hparams.code_init_std)
+
+    def setup_codes(self):
+        """Build or check the table against the data module; returns the data module (or ``None``)."""
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        n = getattr(dm, "n_shapes", None)
+        if self.codes is None:
+            if n is None:
+                raise ValueError("n_shapes: not given and the data module has no `n_shapes`; pass model.n_shapes")
+            self._make_codes(int(n))
+        elif n is not None and int(n) > self.codes.num_embeddings:
+            raise ValueError(
+                f"n_shapes: the latent table has {self.codes.num_embeddings} codes but the training cache has "
+                f"{n} shapes; set model.n_shapes={n} (or null)"
+            )
+        return dm
 
 
 def make_grid_image(slices: torch.Tensor, vmin: float, vmax: float) -> torch.Tensor:

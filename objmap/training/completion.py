@@ -45,7 +45,7 @@ from objmap.data.shapes.chairs import make_chair
 from objmap.data.training_sets import CompletionDataset
 from objmap.eval.completion import occupancy_iou, occupancy_mesh
 from objmap.fusion.tsdf import tsdf_sample
-from objmap.training.base import NetModule, make_grid_image
+from objmap.training.base import LatentTable, NetModule, make_grid_image
 
 __all__ = [
     "ResidentCompletionDataset",
@@ -190,7 +190,7 @@ def occupancy_bce(logits: torch.Tensor, occ: torch.Tensor) -> torch.Tensor:
 class _OccupancyModule(NetModule):
     """What :class:`CompletionModule` and :class:`ConvONetModule` share: the loss, validation and pictures.
 
-    Subclasses implement ``logits(batch, train)`` (:math:`(B, N)`) and ``decode_grid(batch, i, points)``.
+    Subclasses implement ``logits(batch, train)`` (:math:`(B, N)`) and ``decode_one(batch, i, points)``.
     """
 
     def __init__(self, net, optimizer=None, scheduler=None, scheduler_interval="epoch"):
@@ -198,11 +198,12 @@ class _OccupancyModule(NetModule):
         self._val: dict[str, list] = {}
 
     def logits(self, batch: dict, train: bool) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        raise NotImplementedError
+        """Logits :math:`(B, N)` of the batch's query points and the extra loss terms (abstract)."""
+        raise NotImplementedError(f"{type(self).__name__} must implement logits")
 
     def decode_one(self, batch: dict, i: int, points: torch.Tensor) -> torch.Tensor:
         """Logits :math:`(N,)` of observation ``i`` of ``batch`` at ``points`` :math:`(N, 3)` (z1 = 0)."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__} must implement decode_one")
 
     def training_step(self, batch, batch_idx):
         logits, extra = self.logits(batch, train=True)
@@ -272,7 +273,7 @@ class _OccupancyModule(NetModule):
             )
 
 
-class CompletionModule(_OccupancyModule):
+class CompletionModule(LatentTable, _OccupancyModule):
     r"""Training of :class:`~objmap.networks.completion.CompletionNet` with its latent table.
 
     Args:
@@ -311,24 +312,8 @@ class CompletionModule(_OccupancyModule):
         if n_shapes is not None:
             self._make_codes(int(n_shapes))
 
-    def _make_codes(self, n: int) -> None:
-        if n < 1:
-            raise ValueError(f"n_shapes: expected >= 1, got {n}")
-        self.codes = nn.Embedding(n, self.net.latent_dim)
-        nn.init.normal_(self.codes.weight, 0.0, self.hparams.code_init_std)
-
     def setup(self, stage: str | None = None) -> None:
-        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
-        n = getattr(dm, "n_shapes", None)
-        if self.codes is None:
-            if n is None:
-                raise ValueError("n_shapes: not given and the data module has no `n_shapes`; pass model.n_shapes")
-            self._make_codes(int(n))
-        elif n is not None and int(n) > self.codes.num_embeddings:
-            raise ValueError(
-                f"n_shapes: the latent table has {self.codes.num_embeddings} codes but the training cache has "
-                f"{n} shapes; set model.n_shapes={n} (or null)"
-            )
+        dm = self.setup_codes()
         size = getattr(dm, "volume_size", None)
         if size is not None and not math.isclose(float(size), float(self.net.volume_size), rel_tol=1e-6):
             raise ValueError(

@@ -45,7 +45,7 @@ from objmap.data.shapes.chairs import make_chair
 from objmap.data.training_sets import SdfSamplesDataset
 from objmap.eval.deepsdf import clamped_l1, fit_latent, sdf_mesh
 from objmap.eval.metrics import chamfer_l1
-from objmap.training.base import NetModule, make_grid_image
+from objmap.training.base import LatentTable, NetModule, make_grid_image
 
 __all__ = ["ResidentSdfSamples", "DeepSDFDataModule", "DeepSDFModule", "deepsdf_loss"]
 
@@ -163,7 +163,7 @@ def deepsdf_loss(
     return {"loss": sdf_l1 + reg, "sdf_l1": sdf_l1, "code_reg": reg}
 
 
-class DeepSDFModule(NetModule):
+class DeepSDFModule(LatentTable, NetModule):
     """Auto-decoder training of :class:`~objmap.networks.deepsdf.DeepSDF` with its latent table.
 
     Args:
@@ -213,24 +213,8 @@ class DeepSDFModule(NetModule):
         self._val_meshes: dict[int, object] = {}
 
     # ------------------------------------------------------------------ latent table
-    def _make_codes(self, n: int) -> None:
-        if n < 1:
-            raise ValueError(f"n_shapes: expected >= 1, got {n}")
-        self.codes = nn.Embedding(n, self.net.latent_dim)
-        nn.init.normal_(self.codes.weight, 0.0, self.hparams.code_init_std)
-
     def setup(self, stage: str | None = None) -> None:
-        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
-        n = getattr(dm, "n_shapes", None)
-        if self.codes is None:
-            if n is None:
-                raise ValueError("n_shapes: not given and the data module has no `n_shapes`; pass model.n_shapes")
-            self._make_codes(int(n))
-        elif n is not None and int(n) > self.codes.num_embeddings:
-            raise ValueError(
-                f"n_shapes: the latent table has {self.codes.num_embeddings} codes but the training cache has "
-                f"{n} shapes; set model.n_shapes={n} (or null)"
-            )
+        self.setup_codes()
 
     def parameter_groups(self):
         if self.codes is None:
