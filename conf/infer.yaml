@@ -15,6 +15,7 @@ data:
   start: 0
   stop: null
   stride: 1
+  downsample: 1         # map every n-th pixel (2: a 640x480 TUM sequence at 320x240; intrinsics follow)
   intrinsics: null      # fr1 | fr2 | fr3 | default: overrides camera.json
   depth_factor: null    # depth PNG units per metre (default: camera.json's, else 5000)
 
@@ -40,7 +41,10 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
     lambda_z1: 1.0
     coarse_iters: 5
     dense_iters: 3
+    f0_autocast: bf16   # F0 under bfloat16 autocast in coarse estimation (none: float32)
   camera: {}            # objmap.tracking.camera.CameraTrackerConfig overrides
+
+viz: null               # rerun: also record <run dir>/map.rrd (pip install 'objmap[viz]'; open with: rerun map.rrd)
 
 output:
   flush_every: 10       # frames between crash-safe writes of the outputs

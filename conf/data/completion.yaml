@@ -9,3 +9,4 @@ batch_size: 16
 val_batch_size: 4
 val_limit: null          # validation observations (null: the whole val cache)
 num_workers: 0
+mirror_prob: 0.0          # probability of mirroring a training item across x = 0 (the chairs are symmetric)

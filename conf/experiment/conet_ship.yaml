@@ -10,10 +10,11 @@ defaults:
 data:
   n_points: 1024
   batch_size: 16
+  mirror_prob: 0.5      # mirrored across x = 0 half the time (the chairs are symmetric)
 model:
   lr_net: 2.0e-3
 trainer:
-  max_epochs: 12
-  check_val_every_n_epoch: 2
+  max_epochs: 70
+  check_val_every_n_epoch: 5
   precision: bf16-mixed
-  max_time: "00:00:42:00"
+  max_time: "00:00:58:00"

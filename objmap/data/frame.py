@@ -70,3 +70,27 @@ class Frame(NamedTuple):
             T_world_camera=move(self.T_world_camera),
             masks=move(self.masks),
         )
+
+    def downsample(self, factor: int) -> Frame:
+        r"""The frame at ``1 / factor`` of its size: every ``factor``-th pixel of each image, from the first.
+
+        Every image keeps the same pixels (no averaging, so no depth mixed across an edge and no mask label
+        invented), and the intrinsics follow exactly: pixel :math:`(i', j')` is the old :math:`(f i', f j')`,
+        so :math:`f_x, f_y, c_x, c_y` are divided by :math:`f` (pixel centres at integer coordinates).
+
+        Raises:
+            ValueError: ``factor`` is not an integer >= 1.
+        """
+        if isinstance(factor, bool) or not isinstance(factor, int) or factor < 1:
+            raise ValueError(f"factor: expected an integer >= 1, got {factor!r}")
+        if factor == 1:
+            return self
+        f = factor
+        K = self.K.clone()
+        K[:2] = K[:2] / f
+        K[2] = self.K[2]
+
+        def sub(x: torch.Tensor | None) -> torch.Tensor | None:
+            return None if x is None else x[::f, ::f].contiguous()
+
+        return self._replace(rgb=sub(self.rgb), depth=sub(self.depth), K=K, masks=sub(self.masks))

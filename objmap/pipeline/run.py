@@ -7,8 +7,9 @@ sequence of the synthetic world is built into the cache on first use when ``data
 ``camera.txt``, ``objects/<id>/...``, ``timing.json``, ``summary.png``, TensorBoard events, and
 ``metrics.json`` when the sequence has ground truth (:func:`evaluate_map`).
 
-Metrics, as the paper defines them (Sec. IV): camera ATE (RMSE, no alignment: both trajectories start at the
-first camera) and RPE; per ground-truth object, the mapped object associated with it (Hungarian on the mean
+Metrics, as the paper defines them (Sec. IV): camera ATE (RMSE, the first poses aligned: the map's world is the
+first mapped camera, and the ground truth, a motion-capture world for real TUM data, is taken into it through
+that frame's ground-truth pose; object ground truth too) and RPE; per ground-truth object, the mapped object associated with it (Hungarian on the mean
 distance of their centres over common frames) with ATE, RPE_t, RPE_R, R_err, t_err after aligning the first
 frame to the ground-truth canonical pose (:func:`objmap.eval.trajectory.object_metrics`), and IoU (100k points
 uniform in the ground-truth mesh's box), Chamfer-L1 and completeness (100k surface points each way) of the
@@ -63,6 +64,14 @@ def mapper_config(cfg: DictConfig | dict) -> MapperConfig:
     return m
 
 
+def data_downsample(data: DictConfig | dict) -> int:
+    """``data.downsample`` (default 1), checked: an integer >= 1."""
+    f = data.get("downsample", 1)
+    if isinstance(f, bool) or not isinstance(f, int) or f < 1:
+        raise ValueError(f"data.downsample: expected an integer >= 1 (2 maps 640x480 at 320x240), got {f!r}")
+    return f
+
+
 def open_sequence(data: DictConfig | dict) -> TUMSequence:
     """The sequence ``data.root`` names, or the demo sequence (built into ``data.demo.cache`` once)."""
     root = data.get("root")
@@ -84,13 +93,14 @@ def open_sequence(data: DictConfig | dict) -> TUMSequence:
 
 
 # ------------------------------------------------------------------------------------------------ metrics
-def _gt_object_poses(seq: TUMSequence, oid: int, frames: np.ndarray) -> np.ndarray:
+def _gt_object_poses(seq: TUMSequence, oid: int, frames: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """Ground-truth ``T_world_object`` at ``frames``, in the map's world (``W @ T``), NaN where unknown."""
     info = seq.objects[oid]
     out = np.full((len(frames), 4, 4), np.nan)
     for k, f in enumerate(frames):
         T = info.pose_at(float(seq.timestamps[f]))
         if T is not None:
-            out[k] = T.numpy()
+            out[k] = W @ T.numpy()
     return out
 
 
@@ -160,10 +170,15 @@ def evaluate_map(mapper: ObjectMapper, seq: TUMSequence, frames: np.ndarray) -> 
         return None
     metrics: dict[str, Any] = {}
     _, _, T_cam = mapper.state.camera_poses()
+    # the map's world is the first mapped camera; ground truth (a motion-capture world for real TUM data) is
+    # taken into it through the first frame's ground-truth camera pose, where there is one
+    W = np.eye(4)
     if seq.gt_poses is not None:
         gt = seq.gt_poses[frames].numpy()
+        if np.isfinite(gt[0]).all():
+            W = np.linalg.inv(gt[0])
         metrics["camera"] = {
-            "ATE": ate(T_cam, gt, align="none")["rmse"],
+            "ATE": ate(T_cam, gt, align="first")["rmse"],
             **{f"RPE_{k}": v for k, v in rpe(T_cam, gt).items() if k in ("trans_rmse", "rot_rmse_deg")},
         }
     gt_ids = [oid for oid, o in seq.objects.items() if o.cls in mapper.mapped or o.cls == "chair"]
@@ -175,7 +190,7 @@ def evaluate_map(mapper: ObjectMapper, seq: TUMSequence, frames: np.ndarray) -> 
     for i, rec in enumerate(ours):
         E = _est_poses(rec, frames)
         for j, oid in enumerate(gt_ids):
-            G = _gt_object_poses(seq, oid, frames)
+            G = _gt_object_poses(seq, oid, frames, W)
             both = ~np.isnan(E[:, 0, 0]) & ~np.isnan(G[:, 0, 0])
             if both.any():
                 cost[i, j] = float(np.linalg.norm(E[both, :3, 3] - G[both, :3, 3], axis=-1).mean())
@@ -187,7 +202,7 @@ def evaluate_map(mapper: ObjectMapper, seq: TUMSequence, frames: np.ndarray) -> 
         rec = pairs.get(oid)
         entry: dict[str, Any] = {"class": info.cls, "mapped_id": None if rec is None else rec.id}
         # duplicates: other mapped objects whose centre follows this ground-truth object
-        G = _gt_object_poses(seq, oid, frames)
+        G = _gt_object_poses(seq, oid, frames, W)
         entry["duplicates"] = 0
         for i, other in enumerate(ours):
             if rec is not None and other.id == rec.id:
@@ -220,6 +235,15 @@ def run_sequence(cfg: DictConfig, out: Path, progress: bool = True) -> dict:
     from hydra.utils import instantiate
     from tqdm import tqdm
 
+    viz = cfg.get("viz")
+    if viz not in (None, "rerun"):
+        raise ValueError(f"viz: expected null or 'rerun', got {viz!r}")
+    if viz == "rerun":
+        from objmap.viz.recording import RerunRecorder, rerun_available
+
+        if not rerun_available():
+            raise ImportError("viz=rerun needs rerun-sdk: pip install 'objmap[viz]' (or pip install rerun-sdk)")
+    downsample = data_downsample(cfg.data)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(int(cfg.get("seed", 0)))
     seq = open_sequence(cfg.data)
@@ -232,6 +256,7 @@ def run_sequence(cfg: DictConfig, out: Path, progress: bool = True) -> dict:
     if len(frames) == 0:
         raise DataError(f"data: no frames in [{cfg.data.get('start', 0)}, {stop}) of {seq.root}")
     writer = MapWriter(out, flush_every=int(cfg.output.get("flush_every", 10)))
+    recorder = RerunRecorder(out / "map.rrd") if viz == "rerun" else None
     tb = None
     if cfg.output.get("tensorboard", True):
         from torch.utils.tensorboard import SummaryWriter
@@ -246,19 +271,27 @@ def run_sequence(cfg: DictConfig, out: Path, progress: bool = True) -> dict:
         mapper.state.timing = mapper.timer
 
     it = tqdm(frames, desc="mapping", unit="frame", disable=not progress)
-    with writer.autoflush(lambda: mapper.state, prepare):
-        for f in it:
-            r = mapper.step(seq[int(f)])
-            writer.step(mapper.state, prepare)
-            it.set_postfix(objects=len(mapper.objects), lost=len(r.lost))
-            if tb is not None:
-                tb.add_scalar("camera/lost", float(r.camera_lost), int(f))
-                tb.add_scalar("map/objects", len(mapper.objects), int(f))
-                tb.add_scalar("time/frame_s", mapper.timer.frame_total(mapper.frame_count - 1), int(f))
-        mapper.finish()
-        prepare()
-        metrics = evaluate_map(mapper, seq, frames)
-        mapper.state.metrics = metrics
+    try:
+        with writer.autoflush(lambda: mapper.state, prepare):
+            for f in it:
+                r = mapper.step(seq[int(f)].downsample(downsample))
+                writer.step(mapper.state, prepare)
+                it.set_postfix(objects=len(mapper.objects), lost=len(r.lost))
+                if recorder is not None:
+                    recorder.log_frame(mapper.last_frame, r.T_world_camera, mapper.last_detections, mapper.objects)
+                if tb is not None:
+                    tb.add_scalar("camera/lost", float(r.camera_lost), int(f))
+                    tb.add_scalar("map/objects", len(mapper.objects), int(f))
+                    tb.add_scalar("time/frame_s", mapper.timer.frame_total(mapper.frame_count - 1), int(f))
+            mapper.finish()
+            if recorder is not None:
+                recorder.log_meshes(mapper.objects)
+            prepare()
+            metrics = evaluate_map(mapper, seq, frames)
+            mapper.state.metrics = metrics
+    finally:
+        if recorder is not None:
+            recorder.close()  # also after a crash or Ctrl-C: the recording of the frames done stays readable
     writer.flush(mapper.state)
     if cfg.output.get("summary", True) and mapper.last_frame is not None:
         from objmap.pipeline.summary import summary_objects, write_summary_png

@@ -1,4 +1,5 @@
-"""Instance segmentation behind one interface: ``Segmenter(frame) -> Detections``; backends ``gt``, ``maskrcnn``.
+"""Instance segmentation behind one interface: ``Segmenter(frame) -> Detections``; backends ``gt``, ``maskrcnn``,
+``none``.
 
 Importing this package registers the shipped backends; ``maskrcnn`` imports torchvision only when it builds
 its model.
@@ -17,6 +18,7 @@ from objmap.segmentation.base import (
 )
 from objmap.segmentation.gt import GTSegmenter
 from objmap.segmentation.maskrcnn import COCO_CATEGORIES, MaskRCNNSegmenter, detections_from_torchvision
+from objmap.segmentation.none import NoSegmenter
 
 __all__ = [
     "CLASS_ALIASES",
@@ -26,6 +28,7 @@ __all__ = [
     "Detections",
     "GTSegmenter",
     "MaskRCNNSegmenter",
+    "NoSegmenter",
     "Segmenter",
     "available_segmenters",
     "canonical_class",

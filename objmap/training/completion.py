@@ -50,6 +50,7 @@ from objmap.training.base import LatentTable, NetModule, make_grid_image
 __all__ = [
     "ResidentCompletionDataset",
     "CompletionQueries",
+    "mirror_item",
     "CompletionDataModule",
     "CompletionModule",
     "ConvONetModule",
@@ -62,13 +63,41 @@ class ResidentCompletionDataset(CompletionDataset):
 
     The base class keeps 8 files open; an epoch visits the shapes in random order, so each item would
     decompress its file again (~10 ms). 400 shapes at 32^3 take ~300 MB.
+
+    With ``mirror_prob > 0`` an item is mirrored across the plane :math:`x = 0` with that probability: the
+    volumes flipped along their first (x) index, the query points and the cloud with :math:`x \to -x`. The
+    procedural chairs are mirror-symmetric in x (:mod:`objmap.data.shapes.chairs`) and the grid's voxel
+    centres are symmetric about 0, so the mirrored item is exactly the observation of the same chair from the
+    mirrored cameras: twice the distinct observations for free, the same latent code.
     """
+
+    def __init__(self, root, split, n_points, config=None, mirror_prob: float = 0.0):
+        super().__init__(root, split, n_points, config)
+        if not 0.0 <= mirror_prob <= 1.0:
+            raise ValueError(f"mirror_prob: expected a probability in [0, 1], got {mirror_prob}")
+        self.mirror_prob = float(mirror_prob)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        item = super().__getitem__(i)
+        if self.mirror_prob > 0 and torch.rand(()).item() < self.mirror_prob:
+            item = mirror_item(item)
+        return item
 
     def _arrays(self, name: str) -> dict:
         if name not in self._open:
             with np.load(self.directory / name) as z:
                 self._open[name] = {k: z[k] for k in z.files}
         return self._open[name]
+
+
+def mirror_item(item: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The item mirrored across :math:`x = 0`: ``tsdf`` / ``weight`` flipped along x, ``points`` and ``cloud``
+    with x negated (other entries unchanged)."""
+    out = dict(item)
+    out["tsdf"], out["weight"] = item["tsdf"].flip(0), item["weight"].flip(0)
+    flip = torch.tensor([-1.0, 1.0, 1.0])
+    out["points"], out["cloud"] = item["points"] * flip, item["cloud"] * flip
+    return out
 
 
 class CompletionQueries(ResidentCompletionDataset):
@@ -83,6 +112,7 @@ class CompletionQueries(ResidentCompletionDataset):
 
     def __init__(self, root: str | os.PathLike, split: str, limit: int | None = None):
         super().__init__(root, split, n_points=1)
+        self.mirror_prob = 0.0
         if limit is not None:
             self.index = self.index[: int(limit)]
         cfg = self.manifest["config"]
@@ -120,6 +150,8 @@ class CompletionDataModule(L.LightningDataModule):
         val_batch_size: validation items per batch (each with all its query points).
         val_limit: validation observations (the first of the split; ``None``: all).
         num_workers: DataLoader workers (0: in the training process, one core).
+        mirror_prob: probability that a training item is mirrored across :math:`x = 0`
+            (:class:`ResidentCompletionDataset`); validation items never are.
     """
 
     def __init__(
@@ -132,6 +164,7 @@ class CompletionDataModule(L.LightningDataModule):
         val_batch_size: int = 4,
         val_limit: int | None = None,
         num_workers: int = 0,
+        mirror_prob: float = 0.0,
     ) -> None:
         super().__init__()
         if n_points < 1 or batch_size < 1 or val_batch_size < 1 or num_workers < 0:
@@ -142,6 +175,9 @@ class CompletionDataModule(L.LightningDataModule):
         self.root, self.split, self.val_split = root, split, val_split
         self.n_points, self.batch_size, self.val_batch_size = int(n_points), int(batch_size), int(val_batch_size)
         self.val_limit, self.num_workers = val_limit, int(num_workers)
+        if not 0.0 <= mirror_prob <= 1.0:
+            raise ValueError(f"mirror_prob: expected a probability in [0, 1], got {mirror_prob}")
+        self.mirror_prob = float(mirror_prob)
         self.train_set: ResidentCompletionDataset | None = None
         self.val_set: CompletionQueries | None = None
 
@@ -161,7 +197,9 @@ class CompletionDataModule(L.LightningDataModule):
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:
-            self.train_set = ResidentCompletionDataset(self.root, self.split, self.n_points)
+            self.train_set = ResidentCompletionDataset(
+                self.root, self.split, self.n_points, mirror_prob=self.mirror_prob
+            )
         if self.val_set is None and self.val_split is not None:
             self.val_set = CompletionQueries(self.root, self.val_split, self.val_limit)
 

@@ -17,6 +17,7 @@ from objmap.data.frame import DataError
 from objmap.data.sequence import demo_preset, write_sequence
 from objmap.data.tum import read_tum_trajectory
 from objmap.networks.io import default_weights
+from objmap.viz.recording import rerun_available
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.skipif(
@@ -24,6 +25,8 @@ pytestmark = pytest.mark.skipif(
     reason="shipped weights not present (objmap/weights/*.pt)",
 )
 FRAMES = 5
+RERUN = rerun_available()
+RERUN_CLI = Path(sys.executable).parent / "rerun"
 
 
 @pytest.fixture(scope="module")
@@ -46,8 +49,44 @@ def mapped(sequence, tmp_path_factory):
     import infer
 
     out = tmp_path_factory.mktemp("run")
-    metrics = infer.run(_cfg(sequence), out)
+    metrics = infer.run(_cfg(sequence, ["viz=rerun"] if RERUN else []), out)
     return out, metrics
+
+
+def _rrd_rows(path: Path) -> dict[str, int]:
+    """Rows per entity path of a .rrd file, read back by the rerun CLI (``rerun rrd print``)."""
+    import re
+    import subprocess
+
+    verify = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr[-2000:]
+    text = subprocess.run(
+        [str(RERUN_CLI), "rrd", "print", str(path)], capture_output=True, text=True, check=True
+    ).stdout
+    rows: dict[str, int] = {}
+    for n, entity in re.findall(r"with (\d+) rows .*? - (/\S+) - data columns", text):
+        rows[entity] = rows.get(entity, 0) + int(n)
+    return rows
+
+
+@pytest.mark.skipif(not (RERUN and RERUN_CLI.is_file()), reason="rerun-sdk (the viz extra) not installed")
+def test_rerun_recording_holds_frames_meshes_and_trajectories(mapped):
+    out, _ = mapped
+    rows = _rrd_rows(out / "map.rrd")
+    for entity in (
+        "/world/camera",
+        "/world/camera/image",
+        "/world/camera/image/rgb",
+        "/world/camera/image/depth",
+        "/world/camera/image/detections",
+    ):
+        assert rows.get(entity) == FRAMES, (entity, rows)
+    assert rows.get("/world/trajectories/camera", 0) >= 1
+    ids = [d.name for d in (out / "objects").iterdir()]
+    for oid in ids:
+        n_poses = len(read_tum_trajectory(out / "objects" / oid / "trajectory.txt")[0])
+        assert rows.get(f"/world/objects/{oid}") == n_poses, (oid, rows)
+        assert rows.get(f"/world/objects/{oid}/mesh", 0) >= 1, (oid, rows)
 
 
 def test_outputs_are_written(mapped):
@@ -75,6 +114,15 @@ def test_camera_is_tracked_and_chairs_are_mapped_once(mapped):
     assert metrics["n_mapped"] <= metrics["n_gt"]
     for e in metrics["objects"].values():
         assert e["duplicates"] == 0
+
+
+def test_unknown_viz_is_named(sequence, tmp_path):
+    sys.path.insert(0, str(ROOT))
+    import infer
+
+    with pytest.raises(ValueError, match="viz: expected null or 'rerun'"):
+        infer.run(_cfg(sequence, ["viz=open3d"]), tmp_path)
+    assert not (tmp_path / "camera.txt").exists()
 
 
 def test_folder_without_depth_is_named(sequence, tmp_path):
@@ -127,6 +175,35 @@ def test_interrupt_leaves_valid_outputs(sequence, tmp_path, monkeypatch):
     import infer
 
     with pytest.raises(KeyboardInterrupt):
-        infer.run(_cfg(sequence), tmp_path)
+        infer.run(_cfg(sequence, ["viz=rerun"] if RERUN else []), tmp_path)
     t, T = read_tum_trajectory(tmp_path / "camera.txt")
     assert len(t) == 2 and np.isfinite(T).all() and not math.isnan(float(t[-1]))
+    if RERUN and RERUN_CLI.is_file():  # the recording of the frames done is complete and readable
+        assert _rrd_rows(tmp_path / "map.rrd").get("/world/camera") == 2
+
+
+def test_real_tum_camera_only_at_half_resolution(shared_data, tmp_path):
+    """10 real fr1/xyz frames, no detector (segmentation=none), mapped at 320x240: the camera follows the
+    motion-capture ground truth (RPE is alignment-free, ATE has the first poses aligned)."""
+    root = shared_data / "tum_fr1_xyz_10"
+    if not root.is_dir():
+        pytest.skip(f"{root} not present")
+    sys.path.insert(0, str(ROOT))
+    import infer
+
+    cfg = _cfg(root, ["segmentation=none", "data.downsample=2", "output.summary=false", "output.tensorboard=false"])
+    metrics = infer.run(cfg, tmp_path)
+    t, T = read_tum_trajectory(tmp_path / "camera.txt")
+    assert len(t) == 10 and np.isfinite(T).all()
+    assert not (tmp_path / "objects").exists() or not any((tmp_path / "objects").iterdir())
+    cam = metrics["camera"]
+    # fr1/xyz moves ~1.5 cm a frame here; a tracker that did not move would be several cm off
+    assert cam["ATE"] < 0.015 and cam["RPE_trans_rmse"] < 0.01, cam
+
+
+def test_bad_downsample_is_named(sequence, tmp_path):
+    sys.path.insert(0, str(ROOT))
+    import infer
+
+    with pytest.raises(ValueError, match="data.downsample: expected an integer >= 1"):
+        infer.run(_cfg(sequence, ["data.downsample=0"]), tmp_path)

@@ -356,8 +356,13 @@ class TestMaskRCNNPostprocessing:
 # ------------------------------------------------------------------------------------- registry / configs
 class TestRegistry:
     def test_shipped_backends(self):
-        assert {"gt", "maskrcnn"} <= set(available_segmenters())
+        assert {"gt", "maskrcnn", "none"} <= set(available_segmenters())
         assert SEGMENTERS["gt"] is GTSegmenter and SEGMENTERS["maskrcnn"] is MaskRCNNSegmenter
+
+    def test_none_detects_nothing(self, three_instances):
+        d = make_segmenter("none")(three_instances)
+        assert len(d) == 0 and d.masks.shape == (0, three_instances.height, three_instances.width)
+        assert d.masks.dtype == torch.bool and d.classes == [] and d.scores.shape == (0,)
 
     def test_make_segmenter(self, three_instances):
         seg = make_segmenter("gt", classes=["chair"], min_pixels=1)

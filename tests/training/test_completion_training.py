@@ -158,3 +158,36 @@ def test_conet_fast_dev_run(root, tmp_path):
     trainer.fit(model, datamodule=dm)
     assert torch.isfinite(trainer.callback_metrics["train/loss"])
     assert "val/iou" in trainer.callback_metrics
+
+
+def test_mirrored_items_are_observations_of_the_same_chair(root):
+    """The mirror augmentation against the chair's exact occupancy and the fused volume itself: the mirrored
+    query points keep their labels (the chairs are symmetric in x), and the mirrored volume sampled at a
+    mirrored point equals the original volume at the point."""
+    from objmap.data.shapes.chairs import make_chair
+    from objmap.fusion.tsdf import tsdf_sample
+    from objmap.training.completion import ResidentCompletionDataset, mirror_item
+
+    ds = ResidentCompletionDataset(root, "train", n_points=400)
+    item = ds[0]
+    seed = int(ds._arrays(ds.index[0][0])["shape_seed"])
+    m = mirror_item(item)
+    occ = make_chair(seed).occupancy(m["points"].double())
+    assert torch.equal(occ.float(), item["occ"]) and torch.equal(m["occ"], item["occ"])
+    size = float(ds.manifest["config"]["volume_size"])
+    g = torch.Generator().manual_seed(1)
+    p = (torch.rand(2000, 3, generator=g) - 0.5) * size * 0.9
+    t0, w0 = tsdf_sample(item["tsdf"], item["weight"], p, size)
+    t1, w1 = tsdf_sample(m["tsdf"], m["weight"], p * torch.tensor([-1.0, 1.0, 1.0]), size)
+    torch.testing.assert_close(t1, t0, atol=1e-5, rtol=0)
+    torch.testing.assert_close(w1, w0, atol=1e-5, rtol=0)
+    assert (w0 > 0).any()
+    ok = item["cloud_valid"]
+    torch.testing.assert_close(m["cloud"][ok, 0], -item["cloud"][ok, 0])
+    # with mirror_prob = 1 every training item is mirrored; validation items never are
+    dm = CompletionDataModule(root, n_points=400, mirror_prob=1.0)
+    dm.setup("fit")
+    assert torch.equal(dm.train_set[0]["tsdf"], m["tsdf"])
+    assert dm.val_set.mirror_prob == 0.0
+    with pytest.raises(ValueError, match="mirror_prob: expected a probability"):
+        CompletionDataModule(root, mirror_prob=1.5)

@@ -1,0 +1,1 @@
+"""Visualisation of mapping runs (optional: the ``viz`` extra)."""
