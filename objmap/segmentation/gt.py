@@ -54,7 +54,8 @@ class GTSegmenter(Segmenter, name="gt"):
             root = getattr(sequence, "root", sequence)
             raise DataError(
                 f"{root}: no masks/ folder, which the 'gt' segmentation backend reads (one 16-bit instance PNG "
-                f"per depth image plus masks/instances.json); use a detector instead, e.g. segmentation=maskrcnn, or segmentation=none to track the camera alone"
+                f"per depth image plus masks/instances.json); use a detector instead, e.g. segmentation=maskrcnn, "
+                f"or segmentation=none to track the camera alone"
             )
 
     def __call__(self, frame: Frame) -> Detections:
