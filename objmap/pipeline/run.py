@@ -8,14 +8,13 @@ sequence of the synthetic world is built into the cache on first use when ``data
 ``metrics.json`` when the sequence has ground truth (:func:`evaluate_map`).
 
 Metrics, as the paper defines them (Sec. IV): camera ATE (RMSE, the first poses aligned: the map's world is the
-first mapped camera, and the ground truth, a motion-capture world for real TUM data, is taken into it through
-that frame's ground-truth pose; object ground truth too) and RPE; per ground-truth object, the mapped object
-associated with it (Hungarian on the mean distance of their centres over common frames) with ATE, RPE_t, RPE_R, R_err, t_err after aligning the first
-frame to the ground-truth canonical pose (:func:`objmap.eval.trajectory.object_metrics`), and IoU (100k points
-uniform in the ground-truth mesh's box), Chamfer-L1 and completeness (100k surface points each way) of the
-completed and of the TSDF mesh, both taken into the ground truth's canonical frame through the first tracked
-frame's poses. Objects mapped more than once (duplicates) are counted.
-"""
+first mapped camera, and the ground truth, a motion-capture world for real TUM data, is taken into it through that
+frame's ground-truth pose; object ground truth too) and RPE; per ground-truth object, the mapped object associated
+with it (Hungarian on the mean distance of their centres over common frames) with ATE, RPE_t, RPE_R, R_err, t_err
+after aligning the first frame to the ground-truth canonical pose (:func:`objmap.eval.trajectory.object_metrics`),
+and IoU (100k points uniform in the ground-truth mesh's box), Chamfer-L1 and completeness (100k surface points each
+way) of the completed and of the TSDF mesh, both taken into the ground truth's canonical frame through the first
+tracked frame's poses. Objects mapped more than once (duplicates) are counted. """
 
 from __future__ import annotations
 
