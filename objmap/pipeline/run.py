@@ -14,7 +14,8 @@ with it (Hungarian on the mean distance of their centres over common frames) wit
 after aligning the first frame to the ground-truth canonical pose (:func:`objmap.eval.trajectory.object_metrics`),
 and IoU (100k points uniform in the ground-truth mesh's box), Chamfer-L1 and completeness (100k surface points each
 way) of the completed and of the TSDF mesh, both taken into the ground truth's canonical frame through the first
-tracked frame's poses. Objects mapped more than once (duplicates) are counted. """
+tracked frame's poses. Objects mapped more than once (duplicates) are counted.
+"""
 
 from __future__ import annotations
 
