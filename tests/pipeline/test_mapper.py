@@ -158,6 +158,34 @@ def test_nan_depth_and_empty_frames_do_not_crash(sequence):
     assert len(mapper.objects) == n  # nothing new from frames without usable measurements
 
 
+def test_a_lost_object_is_relocalised_not_duplicated(sequence):
+    """An object knocked off its pose and marked lost is found again from its detection (F_n + coarse
+    estimation from the prior), keeps its id and volume, and lands back near its ground-truth pose."""
+    from objmap.data.tum import TUMSequence
+    from objmap.pipeline.mapper import ObjectMapper
+    from objmap.pipeline.run import mapper_config
+    from objmap.segmentation.gt import GTSegmenter
+
+    mapper = ObjectMapper(mapper_config(_cfg(sequence).mapper), GTSegmenter())
+    seq = TUMSequence(sequence)
+    for i in range(3):
+        mapper.step(seq[i])
+    ids = sorted(mapper.objects)
+    assert ids
+    obj = max(mapper.objects.values(), key=lambda o: o.n_fused)
+    good = obj.T_world_object.clone()
+    n_fused = obj.n_fused
+    bad = good.clone()
+    bad[:3, 3] += torch.tensor([0.25, 0.0, -0.15], dtype=torch.float64)  # 29 cm off
+    obj.T_world_object, obj.status = bad, "lost"
+    r = mapper.step(seq[3])
+    assert obj.id in r.relocalised and not r.created, r
+    assert sorted(mapper.objects) == ids  # no duplicate
+    assert obj.status == "relocalised" and obj.n_fused == n_fused + 1
+    # back within a few cm of where tracking had it (the object is static or slow over one frame)
+    assert float((obj.T_world_object[:3, 3] - good[:3, 3]).norm()) < 0.06
+
+
 def test_interrupt_leaves_valid_outputs(sequence, tmp_path, monkeypatch):
     from objmap.segmentation.gt import GTSegmenter
 
