@@ -24,6 +24,7 @@ lambda_scale: 1.0
 pose_warmup_start: 200
 pose_warmup_steps: 300
 corr_beta: 0.02
+corr_outliers: true      # false: the correspondence loss on the object's points only (outliers have no NOCS)
 roll_deg: 15.0
 min_points: 512
 max_points: 1024

@@ -10,10 +10,14 @@ Per batch of partial point clouds (the ``nocs`` cache: back-projected chair view
 3. the Sim(3) loss against the augmented ground truth: geodesic rotation angle (radians, the numerically safe
    ``atan2`` form), :math:`\|t - t_{gt}\| / s_{gt}` (a fraction of the object's size) and
    :math:`|\log s - \log s_{gt}|`; plus a smooth-L1 correspondence loss of ``v`` against ``canonical`` over
-   every valid point.
+   every valid point, or (``corr_outliers=False``) over the object's own points only.
 
-``is_outlier`` is never used for training: ``w`` learns to down-weight outliers from the pose loss alone
-(validation reports how well it separates them). The pose loss is switched on after ``pose_warmup_start``
+``w`` is never supervised: it learns to down-weight outliers from the pose loss alone (validation reports how
+well it separates them). With ``corr_outliers=True`` the injected outliers get a correspondence target too (the
+inverse ground-truth Sim(3) of their position): they are then consistent with the pose, and the pose loss has
+no reason to down-weight them (measured: AUROC of ``w`` 0.27). With ``corr_outliers=False`` an outlier's
+``v`` is left to the pose loss: canonical coordinates are defined on the object only, as the paper's NOCS
+targets are, so ``is_outlier`` selects the points that have a target; it never enters ``w``. The pose loss is switched on after ``pose_warmup_start``
 steps and ramped up linearly over ``pose_warmup_steps`` (the SVD's gradients are unreliable while ``v`` is
 still random); degenerate Umeyama problems are masked out of it; gradient clipping comes from the trainer
 (``trainer.gradient_clip_val``).
@@ -160,6 +164,7 @@ def nocs_losses(
     w: torch.Tensor,
     batch: dict[str, torch.Tensor],
     corr_beta: float = 0.02,
+    corr_outliers: bool = True,
 ) -> dict[str, torch.Tensor]:
     r"""Correspondence and Sim(3) pose losses of one batch of network outputs.
 
@@ -168,6 +173,7 @@ def nocs_losses(
         batch: ``points``, ``canonical``, ``valid``, ``R``, ``t``, ``s`` (ground truth
             :math:`x_{cam} = s R x_{can} + t`).
         corr_beta: transition of the smooth-L1 correspondence loss (canonical units).
+        corr_outliers: also apply the correspondence loss to the points ``batch["is_outlier"]`` marks.
 
     Returns:
         dict of scalars ``corr``, ``rot`` (radians), ``trans`` (fraction of :math:`s_{gt}`), ``scale``
@@ -175,6 +181,8 @@ def nocs_losses(
         ``errors`` (:func:`~objmap.networks.nocs.pose_errors`, detached) with the estimate ``ok`` mask.
     """
     valid = batch["valid"]
+    if not corr_outliers and "is_outlier" in batch:
+        valid = valid & ~batch["is_outlier"]
     m = valid.to(v.dtype)
     target = batch["canonical"].to(v.dtype)
     per_point = nn.functional.smooth_l1_loss(v, target, beta=corr_beta, reduction="none").sum(-1)
@@ -211,6 +219,7 @@ class NocsModule(NetModule):
         pose_warmup_start, pose_warmup_steps: the pose loss is off before step ``pose_warmup_start`` and
             ramps up linearly over the next ``pose_warmup_steps`` steps.
         corr_beta: smooth-L1 transition of the correspondence loss.
+        corr_outliers: apply the correspondence loss to the injected outliers too (see the module docstring).
         roll_deg: augmentation: roll about the optical axis, uniform in :math:`\pm` ``roll_deg``.
         min_points, max_points: augmentation: each training batch keeps a random number of points in
             ``[min_points, max_points]`` per cloud (``null`` max: all of them).
@@ -233,6 +242,7 @@ class NocsModule(NetModule):
         pose_warmup_start: int = 200,
         pose_warmup_steps: int = 300,
         corr_beta: float = 0.02,
+        corr_outliers: bool = True,
         roll_deg: float = 15.0,
         min_points: int = 512,
         max_points: int | None = 1024,
@@ -261,7 +271,7 @@ class NocsModule(NetModule):
     def _step(self, batch: dict[str, torch.Tensor], pose_weight: float) -> dict[str, torch.Tensor]:
         hp = self.hparams
         v, w = self.net(batch["points"], batch["valid"])
-        out = nocs_losses(v, w, batch, hp.corr_beta)
+        out = nocs_losses(v, w, batch, hp.corr_beta, hp.get("corr_outliers", True))
         pose = hp.lambda_rot * out["rot"] + hp.lambda_trans * out["trans"] + hp.lambda_scale * out["scale"]
         out["pose"] = pose
         out["loss"] = hp.lambda_corr * out["corr"] + pose_weight * pose

@@ -77,6 +77,24 @@ class TestTraining:
             assert key in m and torch.isfinite(m[key]), key
         assert m["train/pose_weight"] == pytest.approx(1.0)
 
+    def test_correspondence_loss_can_leave_outliers_out(self, cache):
+        """corr_outliers=False: the correspondence loss does not see the outliers' predictions at all (any v
+        there gives the same loss), and equals the mean over the object's points; with True it does."""
+        from objmap.training.nocs import nocs_losses
+
+        b = full_batch(cache)
+        assert (b["is_outlier"] & b["valid"]).any()
+        v = b["canonical"].clone() + 0.01
+        w = torch.ones(b["valid"].shape)
+        junk = v.clone()
+        junk[b["is_outlier"]] += 5.0
+        base = nocs_losses(v, w, b, corr_outliers=False)["corr"]
+        assert nocs_losses(junk, w, b, corr_outliers=False)["corr"] == pytest.approx(float(base))
+        assert nocs_losses(junk, w, b, corr_outliers=True)["corr"] > 10 * base
+        m = (b["valid"] & ~b["is_outlier"]).float()
+        per = torch.nn.functional.smooth_l1_loss(v, b["canonical"], beta=0.02, reduction="none").sum(-1)
+        assert float(base) == pytest.approx(float(((per * m).sum(1) / m.sum(1)).mean()), rel=1e-5)
+
     def test_pose_weight_warmup(self):
         module = make_module(pose_warmup_start=10, pose_warmup_steps=4, lambda_pose=2.0)
         assert [module.pose_weight(s) for s in (0, 9, 10, 11, 13, 100)] == [0.0, 0.0, 0.5, 1.0, 2.0, 2.0]
