@@ -32,12 +32,10 @@ import logging
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
 import torch
 import trimesh
 
 from objmap.data.frame import Frame
-from objmap.data.render import SceneObject, render
 from objmap.fusion.tsdf import TSDFVolume
 from objmap.networks.io import load_weights
 from objmap.pipeline.outputs import MapState, ObjectRecord
@@ -45,6 +43,7 @@ from objmap.pipeline.timing import Timer
 from objmap.segmentation.base import Detections, Segmenter, canonical_class
 from objmap.tracking.association import associate_iou, mask_iou
 from objmap.tracking.camera import CameraTracker, CameraTrackerConfig
+from objmap.tracking.masks import MaskCaster
 from objmap.tracking.objects import (
     CANONICAL_HALF,
     ObjectEstimator,
@@ -198,6 +197,7 @@ class ObjectMapper:
         self._next_id = 1
         self.last_detections: Detections | None = None
         self.last_frame: Frame | None = None
+        self.mask_caster = MaskCaster(CANONICAL_HALF)
 
     # ------------------------------------------------------------------------------------------ helpers
     def _new_volume(self) -> TSDFVolume:
@@ -259,21 +259,11 @@ class ObjectMapper:
         return bool((uv[:, 0].max() >= 0) & (uv[:, 0].min() < W) & (uv[:, 1].max() >= 0) & (uv[:, 1].min() < H))
 
     def _render_masks(self, objs: list[MappedObject], T_wc, K, H, W) -> torch.Tensor:
-        """Instance masks :math:`(M, H, W)` of ``objs`` rendered from their meshes under their predicted poses."""
-        scene = []
-        for i, obj in enumerate(objs):
-            m = self._render_mesh(obj)
-            if m is not None:
-                scene.append(
-                    SceneObject(m, obj.T_world_object.numpy(), scale=obj.scale, instance_id=i + 1, cls=obj.cls)
-                )
-        masks = torch.zeros(len(objs), H, W, dtype=torch.bool)
-        if scene:
-            out = render(None, scene, [], K.numpy(), T_wc.numpy(), W, H)
-            inst = torch.as_tensor(np.asarray(out.instance))
-            for i in range(len(objs)):
-                masks[i] = inst == i + 1
-        return masks
+        """Instance masks :math:`(M, H, W)` of ``objs`` cast from their meshes under their current poses
+        (:class:`~objmap.tracking.masks.MaskCaster`: one acceleration structure per mesh, kept while the
+        mesh is unchanged; occlusions between the objects resolved)."""
+        items = [(obj.id, self._render_mesh(obj), self._P(obj, T_wc)) for obj in objs]
+        return self.mask_caster.masks(items, K, H, W)
 
     # ------------------------------------------------------------------------------------------ objects
     def _track_object(self, obj, T_wc, frame, mask, coarse: bool) -> tuple[bool, float]:
