@@ -41,6 +41,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
     lambda_z1: 1.0
     coarse_iters: 5
     dense_iters: 3
+    rel_tol: 1.0e-8     # stop a solve once a step lowers the cost by at most this fraction
     f0_autocast: bf16   # F0 under bfloat16 autocast in coarse estimation (none: float32)
   camera: {}            # objmap.tracking.camera.CameraTrackerConfig overrides
 

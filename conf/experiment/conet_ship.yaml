@@ -1,10 +1,11 @@
 # @package _global_
 # The shipped ConvONet-style baseline (objmap/weights/conet.pt):
 #   OMP_NUM_THREADS=1 python train.py experiment=conet_ship
-# Trained as honestly as F1: the same data (completion/train, the partial point clouds of the same views),
-# batch, query points, optimiser, learning rate, cosine schedule, precision and number of epochs as
-# completion_ship. Under bf16-mixed a ConvONet step costs about what an F1 step does here (measured side by
-# side: 3.3 vs 3.5 s on the shared 2-core machine), so the wall-clock budget is the same too (~35-40 min).
+# Trained as honestly as F1: the same data (completion/train, the partial point clouds of the same views,
+# mirrored the same way), batch, query points, optimiser, learning rate, cosine schedule, precision and
+# number of epochs (70, 4200 steps) as completion_ship. Measured beside the F1 run (one thread each on the
+# 2 cores): 0.7-0.9 s a step, 57.7 min for the 70 epochs (max_time 60 min: on a busier machine the run stops
+# early with last.ckpt kept, and the model card says how many epochs it had).
 defaults:
   - override /task: conet
 data:
@@ -17,4 +18,4 @@ trainer:
   max_epochs: 70
   check_val_every_n_epoch: 5
   precision: bf16-mixed
-  max_time: "00:00:58:00"
+  max_time: "00:01:00:00"

@@ -75,7 +75,9 @@ class ObjectEstimatorConfig:
             :math:`[\tilde D - b, \tilde D + b]` (metres) and a ray the model misses renders :math:`\tilde D + b`,
             so its residual is bounded by :math:`b`; free-space rays span the object's box.
         box_pad: the rays' near/far come from the canonical cube padded by this factor.
-        coarse_iters, dense_iters: Gauss–Newton iterations.
+        coarse_iters, dense_iters: Gauss–Newton (Levenberg–Marquardt) iterations, at most.
+        rel_tol: a solve stops early once a step lowers the cost by at most this fraction of it (an object
+            whose predicted pose already fits converges in fewer iterations).
         init_points: points fed to :math:`F_n`.
         f0_autocast: ``"bf16"`` evaluates :math:`F_0` (the coarse residuals and their ``torch.func`` Jacobians)
             under bfloat16 autocast, ``"none"`` in float32; the solver still forms the normal equations in
@@ -101,6 +103,7 @@ class ObjectEstimatorConfig:
     render_band: float = 0.1
     coarse_iters: int = 5
     dense_iters: int = 3
+    rel_tol: float = 1e-8
     init_points: int = 1024
     f0_autocast: str = "bf16"
     min_points: int = 50
@@ -315,7 +318,7 @@ class ObjectEstimator:
             blocks.append(ResidualBlock(r_render, rays, name="render"))
         wz = cfg.lambda_z0**0.5
         blocks.append(ResidualBlock(lambda P_, z_, _: wz * z_, None, name="z0_prior"))
-        params = SolverParams(max_iters=iters or cfg.coarse_iters)
+        params = SolverParams(max_iters=iters or cfg.coarse_iters, rel_tol=cfg.rel_tol)
         P_new, z_new, info = solve(blocks, P, z0.double(), pose_dof=pose_dof, params=params)
         return P_new, z_new, info
 
@@ -352,6 +355,6 @@ class ObjectEstimator:
             blocks.append(ResidualBlock(r_render, rays, name="render"))
         wz = cfg.lambda_z1**0.5
         blocks.append(ResidualBlock(lambda P_, z_, _: wz * z_, None, name="z1_prior"))
-        params = SolverParams(max_iters=iters or cfg.dense_iters)
+        params = SolverParams(max_iters=iters or cfg.dense_iters, rel_tol=cfg.rel_tol)
         P_new, z_new, info = solve(blocks, P, z1.double(), pose_dof=6, params=params)
         return P_new, z_new, info
