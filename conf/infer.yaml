@@ -22,7 +22,7 @@ data:
 mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defaults)
   mapped_classes: [chair]
   ignored_classes: [person]
-  iou_threshold: 0.3
+  iou_threshold: 0.15    # least detection/model mask IoU of an association (see MapperConfig: measured on the demo)
   lost_iou: 0.2
   min_pixels: 300
   duplicate_distance: 0.5
