@@ -26,6 +26,9 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   lost_iou: 0.2
   min_pixels: 300
   duplicate_distance: 0.5
+  volume_resolution: 32   # each object's canonical TSDF: must match the completion network's training volume
+  volume_size: 1.1
+  truncation_voxels: 1.5
   mesh_every: 10
   mesh_resolution: 48
   coarse_every: 1
@@ -39,6 +42,15 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
     lambda_o: 100.0
     lambda_r1: 1.0
     lambda_z1: 1.0
+    n_points: 256       # mask points for the SDF / occupancy residuals
+    n_free: 128         # free-space samples in front of the measured depth (dense refinement)
+    free_margin: 0.03   # metres in front of the depth where free samples end
+    n_rays: 64          # sparse rays of the object's 2D box (rendering residuals)
+    n_samples: 16       # samples per ray
+    box_pad: 1.1
+    render_band: 0.1    # metres around the measured depth that a ray is sampled in
+    init_points: 1024   # points fed to F_n
+    min_points: 50      # fewer valid mask points: the object is not observed in this frame
     coarse_iters: 5
     dense_iters: 3
     rel_tol: 1.0e-8     # stop a solve once a step lowers the cost by at most this fraction

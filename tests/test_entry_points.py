@@ -52,6 +52,29 @@ class TestConfigs:
         assert vol.resolution == int(volume[4:])
         assert instantiate(cfg.scene).sdf is not None
 
+    def test_every_mapper_setting_is_in_infer_yaml(self):
+        """Every field of the mapper's dataclasses is in conf/infer.yaml (so `key=value` overrides it on the
+        command line), with the dataclass's value unless the yaml says why it differs."""
+        from dataclasses import MISSING, fields
+
+        from objmap.pipeline.mapper import MapperConfig
+        from objmap.pipeline.run import mapper_config
+        from objmap.tracking.objects import ObjectEstimatorConfig
+
+        cfg = compose_infer([], name="infer")
+        for cls, node in ((MapperConfig, cfg.mapper), (ObjectEstimatorConfig, cfg.mapper.estimator)):
+            missing = [f.name for f in fields(cls) if f.name not in node]
+            assert not missing, f"conf/infer.yaml: {cls.__name__} settings not listed: {missing}"
+        built = mapper_config(cfg.mapper)
+        for f in fields(ObjectEstimatorConfig):
+            if f.default is not MISSING:
+                assert getattr(built.estimator, f.name) == f.default, f.name
+        for f in fields(MapperConfig):
+            if f.default is not MISSING:
+                assert getattr(built, f.name) == f.default, f.name
+        over = compose_infer(["mapper.estimator.n_samples=8", "mapper.volume_resolution=32"], name="infer")
+        assert mapper_config(over.mapper).estimator.n_samples == 8
+
     def test_unknown_task_is_a_clear_error(self, tmp_path):
         with pytest.raises(Exception, match=r"(?s)task.*render_fit"):
             compose_train(["task=nope", f"run_dir={tmp_path}"])
