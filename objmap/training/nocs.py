@@ -12,15 +12,18 @@ Per batch of partial point clouds (the ``nocs`` cache: back-projected chair view
    :math:`|\log s - \log s_{gt}|`; plus a smooth-L1 correspondence loss of ``v`` against ``canonical`` over
    every valid point, or (``corr_outliers=False``) over the object's own points only.
 
-``w`` is never supervised: it learns to down-weight outliers from the pose loss alone (validation reports how well
-it separates them). With ``corr_outliers=True`` the injected outliers get a correspondence target too (the inverse
-ground-truth Sim(3) of their position): they are then consistent with the pose, and the pose loss has no reason to
-down-weight them (measured: AUROC of ``w`` 0.27). With ``corr_outliers=False`` an outlier's ``v`` is left to the
-pose loss: canonical coordinates are defined on the object only, as the paper's NOCS targets are, so ``is_outlier``
-selects the points that have a target; it never enters ``w``. The pose loss is switched on after
-``pose_warmup_start`` steps and ramped up linearly over ``pose_warmup_steps`` (the SVD's gradients are unreliable
-while ``v`` is still random); degenerate Umeyama problems are masked out of it; gradient clipping comes from the
-trainer (``trainer.gradient_clip_val``).
+``w`` is never supervised: it is to learn to down-weight outliers from the pose loss alone (validation reports how
+well it separates them). It does not, here: with ``corr_outliers=True`` (the default, the shipped weights) the
+injected outliers get a correspondence target too (the inverse ground-truth Sim(3) of their position), so they are
+consistent with the pose and the pose loss has no reason to down-weight them (AUROC of ``w`` for inlier vs outlier
+0.27: ``w`` grows with the distance from the cloud's centre, where outliers lie). With ``corr_outliers=False`` an
+outlier's ``v`` is left to the pose loss (``is_outlier`` selects the points that have a canonical target; it never
+enters ``w``), but measured after the same 3000 steps nothing changed: AUROC 0.272, median rotation 6.00 deg,
+translation 2.41%, scale 1.85% at 10% outliers (against 6.13 deg, 2.39%, 2.03%): the net still predicts consistent
+coordinates for the outliers from the whole cloud, so they help the solve rather than hurt it. The pose loss is
+switched on after ``pose_warmup_start`` steps and ramped up linearly over ``pose_warmup_steps`` (the SVD's
+gradients are unreliable while ``v`` is still random); degenerate Umeyama problems are masked out of it; gradient
+clipping comes from the trainer (``trainer.gradient_clip_val``).
 
 Validation logs ``val/loss`` and its terms, ``val/rot_median_deg``, ``val/trans_median`` (fraction of the
 object's size), ``val/scale_median`` (:math:`|s/s_{gt} - 1|`), ``val/success_10deg_5cm``, the same with the
