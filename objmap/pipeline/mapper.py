@@ -37,6 +37,7 @@ import trimesh
 
 from objmap.data.frame import Frame
 from objmap.fusion.tsdf import TSDFVolume
+from objmap.geometry.aabb import ray_aabb
 from objmap.networks.io import load_weights
 from objmap.pipeline.outputs import MapState, ObjectRecord
 from objmap.pipeline.timing import Timer
@@ -75,6 +76,7 @@ class MapperConfig:
             unmatched object of the same class relocalises that object instead of starting a new one.
         volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
             completion network's training volume).
+        visibility_stride: pixels between the rays of the visibility test (ray against the object's box).
         mesh_every: frames between updates of an object's meshes (also done at the end).
         mesh_resolution: marching-cubes grid of the completed mesh.
         coarse_every: frames between coarse re-estimations of a tracked object (1: every frame, the paper's).
@@ -92,6 +94,7 @@ class MapperConfig:
     volume_resolution: int = 32
     volume_size: float = 1.1
     truncation_voxels: float = 1.5
+    visibility_stride: int = 8
     mesh_every: int = 10
     mesh_resolution: int = 48
     coarse_every: int = 1
@@ -201,6 +204,7 @@ class ObjectMapper:
         self.last_detections: Detections | None = None
         self.last_frame: Frame | None = None
         self.mask_caster = MaskCaster(CANONICAL_HALF)
+        self._vis_rays: tuple | None = None
 
     # ------------------------------------------------------------------------------------------ helpers
     def _new_volume(self) -> TSDFVolume:
@@ -250,16 +254,23 @@ class ObjectMapper:
         return m
 
     def _visible(self, obj: MappedObject, T_wc: torch.Tensor, K: torch.Tensor, H: int, W: int) -> bool:
-        """The object's canonical cube projects into the image in front of the camera."""
-        c = torch.tensor([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], dtype=torch.float64)
-        corners = c * CANONICAL_HALF * obj.scale
-        T_co = torch.linalg.inv(T_wc) @ obj.T_world_object
-        p = corners @ T_co[:3, :3].T + T_co[:3, 3]
-        front = p[:, 2] > 0.05
-        if not front.any():
-            return False
-        uv = p[front, :2] / p[front, 2:3] * torch.stack([K[0, 0], K[1, 1]]) + torch.stack([K[0, 2], K[1, 2]])
-        return bool((uv[:, 0].max() >= 0) & (uv[:, 0].min() < W) & (uv[:, 1].max() >= 0) & (uv[:, 1].min() < H))
+        """The paper's visibility test: a ray of the image hits the object's axis-aligned canonical box
+        (:func:`~objmap.geometry.aabb.ray_aabb`), the rays taken into the canonical frame; rays every
+        ``visibility_stride`` pixels (and along the last row and column), so a box projecting onto fewer pixels
+        than that may be missed (such a detection is below ``min_pixels`` anyway)."""
+        step = max(int(self.cfg.visibility_stride), 1)
+        key = (H, W, step, tuple(K.flatten().tolist()))
+        if self._vis_rays is None or self._vis_rays[0] != key:
+            us = torch.unique(torch.cat([torch.arange(0, W, step), torch.tensor([W - 1])])).double()
+            vs = torch.unique(torch.cat([torch.arange(0, H, step), torch.tensor([H - 1])])).double()
+            v, u = torch.meshgrid(vs, us, indexing="ij")
+            pix = torch.stack([u.flatten(), v.flatten(), torch.ones(u.numel(), dtype=torch.float64)], -1)
+            self._vis_rays = (key, pix @ torch.linalg.inv(K.double()).T)  # unit-z directions
+        dirs = self._vis_rays[1]
+        A = self._P(obj, T_wc)  # camera -> canonical Sim(3)
+        half = torch.full((3,), CANONICAL_HALF, dtype=torch.float64)
+        _, _, hit = ray_aabb(A[:3, 3].expand_as(dirs), dirs @ A[:3, :3].T, -half, half)
+        return bool(hit.any())
 
     def _render_masks(self, objs: list[MappedObject], T_wc, K, H, W) -> torch.Tensor:
         """Instance masks :math:`(M, H, W)` of ``objs`` cast from their meshes under their current poses

@@ -235,3 +235,32 @@ def test_bad_downsample_is_named(sequence, tmp_path):
 
     with pytest.raises(ValueError, match="data.downsample: expected an integer >= 1"):
         infer.run(_cfg(sequence, ["data.downsample=0"]), tmp_path)
+
+
+def test_visibility_is_the_ray_box_test(sequence):
+    """Visible iff a ray of the image meets the object's canonical box: against every pixel's ray (stride 1) for
+    boxes in front, behind, beside the view and across its border."""
+    from types import SimpleNamespace
+
+    from objmap.pipeline.mapper import ObjectMapper
+    from objmap.pipeline.run import mapper_config
+    from objmap.segmentation.none import NoSegmenter
+
+    mapper = ObjectMapper(mapper_config(_cfg(sequence).mapper), NoSegmenter())
+    dense = ObjectMapper(mapper_config(_cfg(sequence, ["mapper.visibility_stride=1"]).mapper), NoSegmenter())
+    W, H = 160, 120
+    K = torch.tensor([[100.0, 0, 79.5], [0, 100.0, 59.5], [0, 0, 1]], dtype=torch.float64)
+    T_wc = torch.eye(4, dtype=torch.float64)
+    cases = {  # centre of a chair of 1 m diagonal (box half side 0.55 m): expected visibility
+        (0.0, 0.0, 3.0): True,
+        (0.0, 0.0, -3.0): False,  # behind the camera
+        (6.0, 0.0, 3.0): False,  # far beside the view (the view spans x in [-2.4, 2.4] at 3 m)
+        (2.6, 0.0, 3.0): True,  # across the right border
+        (0.0, 0.0, 0.3): True,  # the camera inside the box
+    }
+    for c, expected in cases.items():
+        T = torch.eye(4, dtype=torch.float64)
+        T[:3, 3] = torch.tensor(c, dtype=torch.float64)
+        obj = SimpleNamespace(T_world_object=T, scale=1.0)
+        assert dense._visible(obj, T_wc, K, H, W) == expected, c
+        assert mapper._visible(obj, T_wc, K, H, W) == expected, c
