@@ -88,7 +88,6 @@ class Frame(NamedTuple):
         f = factor
         K = self.K.clone()
         K[:2] = K[:2] / f
-        K[2] = self.K[2]
 
         def sub(x: torch.Tensor | None) -> torch.Tensor | None:
             return None if x is None else x[::f, ::f].contiguous()

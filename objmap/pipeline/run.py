@@ -239,10 +239,9 @@ def run_sequence(cfg: DictConfig, out: Path, progress: bool = True) -> dict:
     if viz not in (None, "rerun"):
         raise ValueError(f"viz: expected null or 'rerun', got {viz!r}")
     if viz == "rerun":
-        from objmap.viz.recording import RerunRecorder, rerun_available
+        from objmap.viz.recording import RerunRecorder, require_rerun
 
-        if not rerun_available():
-            raise ImportError("viz=rerun needs rerun-sdk: pip install 'objmap[viz]' (or pip install rerun-sdk)")
+        require_rerun()  # before any work: a missing extra is named at the door
     downsample = data_downsample(cfg.data)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(int(cfg.get("seed", 0)))

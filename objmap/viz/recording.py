@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-__all__ = ["RerunRecorder", "rerun_available"]
+__all__ = ["RerunRecorder", "rerun_available", "require_rerun"]
 
 
 def rerun_available() -> bool:
@@ -32,6 +32,15 @@ def rerun_available() -> bool:
     except ImportError:
         return False
     return True
+
+
+def require_rerun():
+    """The ``rerun`` module, or ``ImportError`` naming the extra to install."""
+    try:
+        import rerun
+    except ImportError as e:
+        raise ImportError("viz=rerun needs rerun-sdk: pip install 'objmap[viz]' (or pip install rerun-sdk)") from e
+    return rerun
 
 
 def _np(x) -> np.ndarray:
@@ -51,10 +60,7 @@ class RerunRecorder:
     """
 
     def __init__(self, path: str | Path, trajectory_every: int = 10, application_id: str = "objmap") -> None:
-        try:
-            import rerun as rr
-        except ImportError as e:
-            raise ImportError("viz=rerun needs rerun-sdk: pip install 'objmap[viz]' (or pip install rerun-sdk)") from e
+        rr = require_rerun()
         if trajectory_every < 1:
             raise ValueError(f"trajectory_every: expected >= 1, got {trajectory_every}")
         self.rr = rr
