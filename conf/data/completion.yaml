@@ -10,3 +10,4 @@ val_batch_size: 4
 val_limit: null          # validation observations (null: the whole val cache)
 num_workers: 0
 mirror_prob: 0.0          # probability of mirroring a training item across x = 0 (the chairs are symmetric)
+extra_train_roots: []     # more cache roots trained on too (same split; e.g. ${cache_root}/few_views)

@@ -1,23 +1,28 @@
 # @package _global_
 # The shipped F1 weights (objmap/weights/completion.pt):
 #   OMP_NUM_THREADS=1 python train.py experiment=completion_ship
-# Needs completion/train (240 shapes x 4 observations) and completion/val (20 shapes) under ${cache_root}.
-# Measured (2-core machine, this run and the ConvONet run side by side, one thread each): 0.6-0.8 s a step
-# under bf16-mixed, 60 steps an epoch -> 70 epochs (4200 steps) in 50 min. Validation every 5 epochs. The
-# training items are mirrored across x = 0 half the time (the chairs are symmetric: twice the observations).
-# Half the query points of the trial default (1024) and twice its learning rate: more steps per minute, the
-# same validation IoU at equal steps. max_time caps the run on a busier machine (last.ckpt is kept).
+# Needs, under ${cache_root}:
+#   completion/train  400 shapes x 4 observations of 1-10 views (uniform):
+#       python -m objmap.data.prepare task=completion out=${cache_root} split=train limit=400
+#   few_views/completion/train  the same 400 shapes, 4 more observations of 1, 1, 2 and 3 views (other cameras):
+#       python -m objmap.data.prepare task=completion out=${cache_root}/few_views split=train limit=400 seed=1 views=1,1,2,3
+#   completion/val  20 shapes: python -m objmap.data.prepare task=completion out=${cache_root} split=val limit=20
+# 3200 observations, 200 steps an epoch at batch 16; 21 epochs (4200 steps, as the 70 epochs over 240 shapes
+# of the previous weights), validation every 3. Measured (2-core machine, this run and the ConvONet run side by
+# side, one thread each): see the model card. The training items are mirrored across x = 0 half the time
+# (the chairs are symmetric). max_time caps the run on a busier machine (last.ckpt is kept).
 defaults:
   - override /task: completion
 data:
   n_points: 1024
   batch_size: 16
   mirror_prob: 0.5      # mirrored across x = 0 half the time (the chairs are symmetric)
+  extra_train_roots: ["${cache_root}/few_views"]
 model:
   lr_net: 2.0e-3
   lr_codes: 1.0e-3
 trainer:
-  max_epochs: 70
-  check_val_every_n_epoch: 5
+  max_epochs: 21
+  check_val_every_n_epoch: 3
   precision: bf16-mixed
   max_time: "00:01:00:00"

@@ -1,21 +1,22 @@
 # @package _global_
 # The shipped ConvONet-style baseline (objmap/weights/conet.pt):
 #   OMP_NUM_THREADS=1 python train.py experiment=conet_ship
-# Trained as honestly as F1: the same data (completion/train, the partial point clouds of the same views,
-# mirrored the same way), batch, query points, optimiser, learning rate, cosine schedule, precision and
-# number of epochs (70, 4200 steps) as completion_ship. Measured beside the F1 run (one thread each on the
-# 2 cores): 0.7-0.9 s a step, 57.7 min for the 70 epochs (max_time 60 min: on a busier machine the run stops
-# early with last.ckpt kept, and the model card says how many epochs it had).
+# Trained as honestly as F1: the same data (completion/train and few_views/completion/train, the partial
+# point clouds of the same views, mirrored the same way; see completion_ship for the commands), batch, query
+# points, optimiser, learning rate, cosine schedule, precision and number of epochs (21, 4200 steps) as
+# completion_ship, side by side with it (one thread each on the 2 cores). max_time 60 min: on a busier machine
+# the run stops early with last.ckpt kept, and the model card says how many epochs it had.
 defaults:
   - override /task: conet
 data:
   n_points: 1024
   batch_size: 16
   mirror_prob: 0.5      # mirrored across x = 0 half the time (the chairs are symmetric)
+  extra_train_roots: ["${cache_root}/few_views"]
 model:
   lr_net: 2.0e-3
 trainer:
-  max_epochs: 70
-  check_val_every_n_epoch: 5
+  max_epochs: 21
+  check_val_every_n_epoch: 3
   precision: bf16-mixed
   max_time: "00:01:00:00"

@@ -32,14 +32,14 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Callable
+from typing import Callable, Sequence
 
 import lightning as L
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
-from torch.utils.data import DataLoader
+from torch.utils.data import ConcatDataset, DataLoader
 
 from objmap.data.shapes.chairs import make_chair
 from objmap.data.training_sets import CompletionDataset
@@ -52,6 +52,7 @@ __all__ = [
     "CompletionQueries",
     "mirror_item",
     "CompletionDataModule",
+    "SHARED_SETTINGS",
     "CompletionModule",
     "ConvONetModule",
     "occupancy_bce",
@@ -138,6 +139,11 @@ class CompletionQueries(ResidentCompletionDataset):
         }
 
 
+#: The settings an extra training cache must share with the main one: the volumes' grid, cube and truncation
+#: (what F1 reads), the cloud size (batched with the main cache's) and the shapes (the split's seeds).
+SHARED_SETTINGS = ("resolution", "volume_size", "truncation_voxels", "cloud_points", "mesh_voxel")
+
+
 class CompletionDataModule(L.LightningDataModule):
     """Partial observations of the ``completion`` caches.
 
@@ -152,6 +158,12 @@ class CompletionDataModule(L.LightningDataModule):
         num_workers: DataLoader workers (0: in the training process, one core).
         mirror_prob: probability that a training item is mirrored across :math:`x = 0`
             (:class:`ResidentCompletionDataset`); validation items never are.
+        extra_train_roots: further cache roots whose ``completion/<split>`` observations are trained on too, e.g.
+            a cache of few-view observations of the same shapes
+            (``python -m objmap.data.prepare task=completion out=ROOT/few_views seed=1 views=1,1,2,3``). The split is
+            the same, so an observation of a shape uses that shape's latent code whichever cache it comes from.
+            Their volumes and clouds must match the main cache's (:data:`SHARED_SETTINGS`), or a ``ValueError``
+            names the cache and the setting.
     """
 
     def __init__(
@@ -165,6 +177,7 @@ class CompletionDataModule(L.LightningDataModule):
         val_limit: int | None = None,
         num_workers: int = 0,
         mirror_prob: float = 0.0,
+        extra_train_roots: Sequence[str | os.PathLike] = (),
     ) -> None:
         super().__init__()
         if n_points < 1 or batch_size < 1 or val_batch_size < 1 or num_workers < 0:
@@ -178,7 +191,9 @@ class CompletionDataModule(L.LightningDataModule):
         if not 0.0 <= mirror_prob <= 1.0:
             raise ValueError(f"mirror_prob: expected a probability in [0, 1], got {mirror_prob}")
         self.mirror_prob = float(mirror_prob)
-        self.train_set: ResidentCompletionDataset | None = None
+        self.extra_train_roots = [str(r) for r in (extra_train_roots or ())]
+        self.train_parts: list[ResidentCompletionDataset] = []
+        self.train_set: ResidentCompletionDataset | ConcatDataset | None = None
         self.val_set: CompletionQueries | None = None
 
     @property
@@ -186,20 +201,33 @@ class CompletionDataModule(L.LightningDataModule):
         """Size of the latent table: one code per ``shape_index`` of the training cache."""
         if self.train_set is None:
             self.setup("fit")
-        return 1 + max(int(f["shape_index"]) for f in self.train_set.files)
+        return 1 + max(int(f["shape_index"]) for part in self.train_parts for f in part.files)
 
     @property
     def volume_size(self) -> float:
         """Side of the cube of the training volumes (from the cache's manifest)."""
         if self.train_set is None:
             self.setup("fit")
-        return float(self.train_set.manifest["config"]["volume_size"])
+        return float(self.train_parts[0].manifest["config"]["volume_size"])
 
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:
-            self.train_set = ResidentCompletionDataset(
-                self.root, self.split, self.n_points, mirror_prob=self.mirror_prob
-            )
+            parts = [
+                ResidentCompletionDataset(r, self.split, self.n_points, mirror_prob=self.mirror_prob)
+                for r in [self.root, *self.extra_train_roots]
+            ]
+            main = parts[0].manifest["config"]
+            for part in parts[1:]:
+                cfg = part.manifest["config"]
+                for key in SHARED_SETTINGS:
+                    if cfg.get(key) != main.get(key):
+                        raise ValueError(
+                            f"extra_train_roots: the cache {part.directory} has {key}={cfg.get(key)!r} but the main "
+                            f"cache {parts[0].directory} has {key}={main.get(key)!r}; rebuild it with {key}="
+                            f"{main.get(key)!r}"
+                        )
+            self.train_parts = parts
+            self.train_set = parts[0] if len(parts) == 1 else ConcatDataset(parts)
         if self.val_set is None and self.val_split is not None:
             self.val_set = CompletionQueries(self.root, self.val_split, self.val_limit)
 

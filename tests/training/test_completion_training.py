@@ -191,3 +191,28 @@ def test_mirrored_items_are_observations_of_the_same_chair(root):
     assert dm.val_set.mirror_prob == 0.0
     with pytest.raises(ValueError, match="mirror_prob: expected a probability"):
         CompletionDataModule(root, mirror_prob=1.5)
+
+
+def test_extra_train_roots_join_the_training_set(root, tmp_path):
+    # a second cache of the same shapes with other observations (other seed, one- and two-view ones only)
+    few = tmp_path / "few"
+    prepare(CompletionConfig(split="train", **{**TINY, "seed": 1, "views": "1,1,2"}), few)
+    dm = _dm(root, extra_train_roots=[few])
+    main = _dm(root).train_set
+    assert len(dm.train_set) == len(main) + 2 * 3  # 2 shapes x 2 observations, then 2 shapes x 3
+    assert dm.n_shapes == 2  # the same shapes: the same codes
+    extra = [dm.train_set[i] for i in range(len(main), len(dm.train_set))]
+    assert sorted(int(x["n_views"]) for x in extra) == [1, 1, 1, 1, 2, 2]
+    # an observation of the extra cache carries its shape's index (seed -> index as in the main cache)
+    seeds = {int(f["shape_index"]): int(f["shape_seed"]) for f in main.files}
+    assert {int(f["shape_index"]): int(f["shape_seed"]) for f in dm.train_parts[1].files} == seeds
+    assert not torch.equal(extra[0]["tsdf"], main[0]["tsdf"])  # other observations, not a copy
+    batch = next(iter(dm.train_dataloader()))
+    assert batch["tsdf"].shape == (2, 16, 16, 16)
+    # a cache of other volumes cannot be mixed in: the error names the cache and the setting
+    other = tmp_path / "other"
+    prepare(CompletionConfig(split="train", **{**TINY, "resolution": 8}), other)
+    with pytest.raises(ValueError, match=r"extra_train_roots: the cache .*other.* has resolution=8 .* resolution=16"):
+        _dm(root, extra_train_roots=[other])
+    with pytest.raises(DataError, match="objmap.data.prepare task=completion"):
+        _dm(root, extra_train_roots=[tmp_path / "missing"])
