@@ -8,9 +8,14 @@
 #       python -m objmap.data.prepare task=completion out=${cache_root}/few_views split=train limit=400 seed=1 views=1,1,2,3
 #   completion/val  20 shapes: python -m objmap.data.prepare task=completion out=${cache_root} split=val limit=20
 # 3200 observations, 200 steps an epoch at batch 16; 21 epochs (4200 steps, as the 70 epochs over 240 shapes
-# of the previous weights), validation every 3. Measured (2-core machine, this run and the ConvONet run side by
-# side, one thread each): see the model card. The training items are mirrored across x = 0 half the time
-# (the chairs are symmetric). max_time caps the run on a busier machine (last.ckpt is kept).
+# of the previous weights), validation every 3. Measured (2-core machine, one thread): 0.55-0.75 s a step, see
+# the model card. The ConvONet run (conet_ship) has the same data and schedule. The training items are
+# mirrored across x = 0 half the time (the chairs are symmetric). max_time caps the run on a busier machine
+# (last.ckpt is kept). Measured and not shipped: model.net.observed_channel=true (the TSDF UNet also sees
+# weight > 0) took the 50 test chairs' IoU at one view from 0.622 to 0.643 (+0.021 +- 0.007 per shape) but
+# in the mapper's volumes (60 frames fused with estimated poses) its completions fell below the raw TSDF on
+# two of the three demo chairs (IoU 0.135 / 0.040 against 0.150 / 0.091), and chairs were lost and
+# relocalised 23 times in 60 frames (5 with the shipped net).
 defaults:
   - override /task: completion
 data:

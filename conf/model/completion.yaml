@@ -17,7 +17,7 @@ net:
   n_blocks: 3
   n_frequencies: 0
   weight_max: 10.0
-  observed_channel: false
+  observed_channel: false  # the paper's split (true: +0.02 IoU at one view, worse in the mapper; see completion_ship)
   norm: group
 optimizer:
   _target_: torch.optim.Adam

@@ -254,7 +254,12 @@ class CompletionNet(nn.Module):
         n_frequencies: Fourier features of :math:`v` in the decoder input (0: :math:`v` itself).
         weight_max: the weight enters as :math:`\min(w, w_{max}) / w_{max}`.
         observed_channel: also give the TSDF UNet the observed mask (``weight > 0``) as a second channel
-            (off: the paper's split, where only :math:`\theta_c` sees the weights).
+            (off: the paper's split, where only :math:`\theta_c` sees the weights). Measured with the
+            shipped recipe (``experiment=completion_ship``): on, the 50 test chairs' IoU at one view went from
+            0.622 to 0.643 (unobserved voxels hold ``tsdf = 1`` like observed free space, and only the
+            1-channel :math:`\theta_c` tells them apart otherwise), but in the mapper's volumes (many frames
+            fused with estimated poses) its completions fell below the raw TSDF on two of three demo chairs, so
+            the shipped weights keep it off.
         norm: normalisation of the UNets (``"group"``, ``"batch"``, ``"none"``).
 
     Example:

@@ -148,6 +148,20 @@ class TestCompletionNet:
         points = (torch.rand(B, N, 3, generator=g) - 0.5) * SIZE
         return tsdf, weight, points
 
+    def test_observed_channel_tells_unobserved_from_free_space_in_theta_t(self):
+        # observed free space and unobserved space both hold tsdf = 1; only the weight tells them apart
+        torch.manual_seed(0)
+        tsdf, weight, _ = self._inputs(B=1)
+        weight_more = weight.clone()
+        weight_more[(weight == 0)] = 3.0  # the same TSDF, every voxel now observed (free where it held 1)
+        for observed in (False, True):
+            net = CompletionNet(**SMALL_F1, observed_channel=observed).eval()
+            a, b = net.encode(tsdf, weight).theta_t, net.encode(tsdf, weight_more).theta_t
+            if observed:
+                assert (a - b).abs().max() > 1e-3  # the TSDF encoder sees which voxels were observed
+            else:
+                torch.testing.assert_close(a, b)  # the paper's split: only theta_c sees the weights
+
     def test_config_rebuilds_the_same_network(self):
         net = CompletionNet(**SMALL_F1)
         other = CompletionNet(**net.config)
