@@ -12,7 +12,7 @@
 # the model card. The ConvONet run (conet_ship) has the same data and schedule. The training items are
 # mirrored across x = 0 half the time (the chairs are symmetric). max_time caps the run on a busier machine
 # (last.ckpt is kept). Measured and not shipped: model.net.observed_channel=true (the TSDF UNet also sees
-# weight > 0) took the 50 test chairs' IoU at one view from 0.622 to 0.643 (+0.021 +- 0.007 per shape) but
+# weight > 0) took the 50 test chairs' IoU at one view from 0.622 to 0.643 (0.665 -> 0.676 at 2 views) but
 # in the mapper's volumes (60 frames fused with estimated poses) its completions fell below the raw TSDF on
 # two of the three demo chairs (IoU 0.135 / 0.040 against 0.150 / 0.091), and chairs were lost and
 # relocalised 23 times in 60 frames (5 with the shipped net).

@@ -216,6 +216,25 @@ def _mean(values: list[float]) -> float:
 
 
 @torch.no_grad()
+def _paired(rows: dict[str, dict[str, list]], methods: list[str]) -> dict:
+    """Per-shape IoU of :math:`F_1` minus each other method's: mean, its standard error, shapes where F1 is
+    better, shapes (the same points and shapes for every method, so the difference is paired)."""
+    f1 = np.asarray(rows["completion"]["iou"])
+    out = {}
+    for m in methods:
+        if m == "completion":
+            continue
+        d = f1 - np.asarray(rows[m]["iou"])
+        se = float(d.std(ddof=1) / math.sqrt(len(d))) if len(d) > 1 else None
+        out[f"completion_minus_{m}"] = {
+            "iou_mean": float(d.mean()) if len(d) else None,
+            "iou_se": se,
+            "wins": int((d > 0).sum()),
+            "n": int(len(d)),
+        }
+    return out
+
+
 def evaluate_completion(
     completion_net: torch.nn.Module | None,
     conet_net: torch.nn.Module | None,
@@ -248,7 +267,10 @@ def evaluate_completion(
 
     Returns:
         ``{"views_<n>": {method: {"iou", "chamfer_l1", "completeness", "accuracy", "n_empty", "n_shapes"}}}``
-        (plain floats and ints, means over shapes) plus ``"meta"`` (split, shapes, settings, seconds).
+        (plain floats and ints, means over shapes), ``"paired"`` (with :math:`F_1`: per view count and other
+        method, the per-shape IoU difference ``completion_minus_<method>``: ``iou_mean``, ``iou_se`` (its
+        standard error, ``None`` for one shape), ``wins``, ``n``) and ``"meta"`` (split, shapes, settings,
+        seconds).
 
     Raises:
         objmap.data.frame.DataError: a missing or incomplete cache (the message names the command).
@@ -336,6 +358,8 @@ def evaluate_completion(
             }
             for m in methods
         }
+    if "completion" in methods:
+        out["paired"] = {f"views_{n}": _paired(rows[n], methods) for n in views}
     out["meta"] = {
         "split": split,
         "root": str(root),

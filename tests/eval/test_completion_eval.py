@@ -136,6 +136,12 @@ def test_oracles_of_the_metric_code(root):
     e = empty["views_1"]["completion"]
     assert e["iou"] == 0.0 and e["n_empty"] == 1 and np.isnan(e["chamfer_l1"])
     assert set(exact["views_1"]) == {"completion", "tsdf"}
+    # the paired difference of one shape: F1's IoU (1) minus the TSDF's, F1 better, no standard error
+    tsdf_iou = exact["views_1"]["tsdf"]["iou"]
+    assert exact["paired"]["views_1"]["completion_minus_tsdf"] == pytest.approx(
+        {"iou_mean": 1.0 - tsdf_iou, "iou_se": None, "wins": 1, "n": 1}
+    )
+    assert empty["paired"]["views_1"]["completion_minus_tsdf"]["wins"] == 0
 
 
 def test_tsdf_baseline_improves_with_views(root):
@@ -149,3 +155,14 @@ def test_tsdf_baseline_improves_with_views(root):
 def test_missing_view_count_is_a_clear_error(root):
     with pytest.raises(ValueError, match="views"):
         evaluate_completion(None, None, root, views=(1, 5), n_iou=100, n_surface=100)
+
+
+def test_paired_difference_against_a_hand_computed_one():
+    from objmap.eval.completion import _paired
+
+    rows = {"completion": {"iou": [0.5, 0.7, 0.9]}, "conet": {"iou": [0.4, 0.8, 0.6]}, "tsdf": {"iou": [0.1] * 3}}
+    out = _paired(rows, ["completion", "conet", "tsdf"])
+    d = out["completion_minus_conet"]  # differences 0.1, -0.1, 0.3: mean 0.1, sample std 0.2
+    assert d["iou_mean"] == pytest.approx(0.1) and d["iou_se"] == pytest.approx(0.2 / 3**0.5)
+    assert d["wins"] == 2 and d["n"] == 3
+    assert out["completion_minus_tsdf"]["iou_mean"] == pytest.approx(0.6) and out["completion_minus_tsdf"]["wins"] == 3
