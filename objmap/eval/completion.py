@@ -215,7 +215,6 @@ def _mean(values: list[float]) -> float:
     return float(np.mean(finite)) if finite else float("nan")
 
 
-@torch.no_grad()
 def _paired(rows: dict[str, dict[str, list]], methods: list[str]) -> dict:
     """Per-shape IoU of :math:`F_1` minus each other method's: mean, its standard error, shapes where F1 is
     better, shapes (the same points and shapes for every method, so the difference is paired)."""
@@ -235,6 +234,7 @@ def _paired(rows: dict[str, dict[str, list]], methods: list[str]) -> dict:
     return out
 
 
+@torch.no_grad()
 def evaluate_completion(
     completion_net: torch.nn.Module | None,
     conet_net: torch.nn.Module | None,
