@@ -23,9 +23,15 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   mapped_classes: [chair]
   ignored_classes: [person]
   iou_threshold: 0.15    # least detection/model mask IoU of an association (see MapperConfig: measured on the demo)
-  lost_iou: 0.2
+  lost_iou: 0.2           # a refined model overlapping its detection less: not tracked in that frame
+  lost_after: 3           # frames in a row without a usable estimate before an object is lost
   min_pixels: 300
-  duplicate_distance: 0.5
+  reloc_iou: 0.3          # an unmatched detection relocalises the object whose model, placed at its estimate, overlaps it this much
+  reloc_scale_ratio: 1.3  # ... and whose scale agrees within this factor (matched by shape, not by where it was)
+  static_frames: 5        # an object is static once its pose stayed within these over its last static_frames tracked frames:
+  static_translation: 0.02   # metres
+  static_rotation_deg: 3.0
+  static_coarse_every: 5  # coarse re-estimation of a static object every N frames (dense refinement every frame)
   volume_resolution: 32   # each object's canonical TSDF: must match the completion network's training volume
   volume_size: 1.1
   truncation_voxels: 1.5
@@ -33,7 +39,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   mesh_every: 10
   mesh_resolution: 48
   coarse_every: 1
-  device: cpu
+  device: auto          # auto: CUDA when present | cpu | cuda | cuda:N
   weights: {nocs: null, deepsdf: null, completion: null}   # null: the shipped weights
   estimator:            # objmap.tracking.objects.ObjectEstimatorConfig
     sigma: 0.01
@@ -55,7 +61,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
     coarse_iters: 5
     dense_iters: 3
     rel_tol: 1.0e-8     # stop a solve once a step lowers the cost by at most this fraction
-    f0_autocast: bf16   # F0 under bfloat16 autocast in coarse estimation (none: float32)
+    f0_autocast: auto   # F0 under bf16 autocast in coarse estimation: auto = where the device runs bf16 natively (bf16 | none force it)
   camera: {}            # objmap.tracking.camera.CameraTrackerConfig overrides
 
 viz: null               # rerun: also record <run dir>/map.rrd (pip install 'objmap[viz]'; open with: rerun map.rrd)

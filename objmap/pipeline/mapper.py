@@ -2,33 +2,49 @@ r"""The object-level mapper: one RGB-D frame at a time (Sec. III, Fig. pipeline 
 
 For each frame :meth:`ObjectMapper.step`:
 
-1. **segments** it (a :class:`~objmap.segmentation.Segmenter`: ``gt`` or ``maskrcnn``);
-2. **tracks the camera** against the static background (:class:`~objmap.tracking.camera.CameraTracker`), with
-   every detected instance (objects and people) masked out;
+1. **segments** it (a :class:`~objmap.segmentation.Segmenter`: ``gt``, ``maskrcnn`` or ``none``);
+2. **tracks the camera** (:class:`~objmap.tracking.camera.CameraTracker`) against the background **plus the
+   static objects**: the pixels of people (``ignored_classes``), of moving objects and of detections of a
+   mapped class that no static object explains are masked out. An object is *static* once its world pose has
+   stayed within ``static_translation`` / ``static_rotation_deg`` over its last ``static_frames`` tracked
+   frames; its detection is recognised before the camera is tracked by rendering the static objects at the
+   camera's predicted pose and associating them with the detections. Detections of classes that are neither
+   mapped nor ignored (a table, a screen) are part of the background;
 3. finds the **visible objects** (their canonical cube, under the predicted pose, tested against the view by the
    ray–AABB test of its projected box) and **renders their masks** from their current meshes;
 4. **associates** detections with them by mask IoU (Hungarian, same class, threshold ``iou_threshold``);
-5. for each matched object runs **coarse estimation** (pose and :math:`z_0` with :math:`F_0`) and **dense
-   refinement** (pose and :math:`z_1` with :math:`F_1`), see :mod:`objmap.tracking.objects`, then **integrates**
-   the frame into the object's canonical TSDF with the refined Sim(3);
-6. starts a **new object** for an unmatched detection of a mapped class (:math:`F_n` + weighted Umeyama,
-   :math:`z_0 = z_1 = 0`, coarse estimation with the scale free) — unless the new estimate lands on an object
-   already in the map (re-entry after occlusion, a missed association), which is then **relocalised** instead;
-7. marks an object **lost** when its refined model no longer overlaps its detection (IoU under ``lost_iou``)
-   or the solver failed; a lost object is not fused and is relocalised from its prior node when it is detected
-   again.
+5. for each matched object runs **coarse estimation** (pose and :math:`z_0` with :math:`F_0`; for a static
+   object only every ``static_coarse_every`` frames, the dense refinement holding it in between) and **dense
+   refinement** (pose and :math:`z_1` with :math:`F_1`), see :mod:`objmap.tracking.objects`, then
+   **integrates** the frame into the object's canonical TSDF with the refined Sim(3);
+6. for an unmatched detection of a mapped class estimates a pose (:math:`F_n` + weighted Umeyama,
+   :math:`z_0 = 0`, coarse estimation with the scale free) and either **relocalises** an object of the map
+   that is not tracked in this frame — matched **by shape, not by where it was**: the candidate's own model
+   (its completed mesh at its own scale) placed at the new estimate must overlap the detection by
+   ``reloc_iou`` and its scale agree within ``reloc_scale_ratio``, so a chair carried across the room while
+   unseen keeps its id — or starts a **new object**;
+7. never decides on missing evidence: an object whose frame gives too few points, whose solve failed or went
+   non-finite, whose re-rendered model is empty or no longer overlaps its detection (IoU under ``lost_iou``)
+   is **not tracked** in that frame (not fused, no pose recorded, its codes unchanged) and is **lost** after
+   ``lost_after`` such frames in a row; a lost object is relocalised (step 6) when it is detected again.
 
-People (``ignored_classes``) are excluded from tracking and fusion. Objects are never deleted.
+Objects are never deleted. Every object-level decision that drops evidence is logged (``objmap.mapper``).
 
 Poses: ``T_world_object`` is rigid, a canonical point :math:`p` lands in the world at
 :math:`T_{W,O}(s\,p)` (the ground truth's convention). The canonical frame is the networks' (unit bounding-box
 diagonal, centred, y up, front +z), so the TSDF volume of an object is the cube of side ``volume_size`` the
 completion network was trained on.
+
+Device: ``device`` (``"auto"``: CUDA when present) holds the networks, the objects' volumes and every tensor of
+a frame; ray casting of the masks runs on the CPU (Embree) and its masks are moved to the device.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import math
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -38,9 +54,11 @@ import trimesh
 from objmap.data.frame import Frame
 from objmap.fusion.tsdf import TSDFVolume
 from objmap.geometry.aabb import ray_aabb
+from objmap.geometry.lie import so3_log
 from objmap.networks.io import load_weights
 from objmap.pipeline.outputs import MapState, ObjectRecord
 from objmap.pipeline.timing import Timer
+from objmap.runtime import resolve_device
 from objmap.segmentation.base import Detections, Segmenter, canonical_class
 from objmap.tracking.association import associate_iou, mask_iou
 from objmap.tracking.camera import CameraTracker, CameraTrackerConfig
@@ -70,10 +88,21 @@ class MapperConfig:
             partly seen chairs, so even a well-tracked chair overlaps its detection by only 0.2-0.6 on the demo;
             at 0.3 a chair failed association in 27 of 60 frames (and was relocalised each time), at 0.15 in
             12, with lower object ATEs (1.52 / 1.06 / 0.98 cm against 1.94 / 1.45 / 1.39) and 6% less time.
-        lost_iou: a matched object whose refined model overlaps its detection less than this is lost.
+        lost_iou: a matched object whose refined model overlaps its detection less than this is not tracked
+            in that frame.
+        lost_after: frames in a row without a usable estimate (too few points, a failed solve, an empty or
+            non-overlapping re-rendered model) after which an object is lost.
         min_pixels: fewest mask pixels (with depth) to start or update an object.
-        duplicate_distance: a new detection whose estimated centre lies within this many object scales of an
-            unmatched object of the same class relocalises that object instead of starting a new one.
+        reloc_iou: least IoU between an unmatched detection and a candidate object's model placed at the
+            detection's estimated pose (at the candidate's own scale) for the detection to relocalise that
+            object rather than start a new one.
+        reloc_scale_ratio: the detection's estimated scale must agree with the candidate's within this factor.
+        static_frames, static_translation, static_rotation_deg: an object is static once its world pose has
+            moved by at most ``static_translation`` metres and ``static_rotation_deg`` degrees over its last
+            ``static_frames`` tracked frames. Static objects join the camera tracker's background and are
+            predicted not to move.
+        static_coarse_every: frames between coarse re-estimations of a static object (dense refinement runs
+            every frame); 1: every frame.
         volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
             completion network's training volume).
         visibility_stride: pixels between the rays of the visibility test (ray against the object's box).
@@ -81,7 +110,8 @@ class MapperConfig:
         mesh_resolution: marching-cubes grid of the completed mesh.
         coarse_every: frames between coarse re-estimations of a tracked object (1: every frame, the paper's).
         weights: network weights files (``None``: the shipped ones).
-        device: where the networks run.
+        device: where the networks, the volumes and the frames' tensors live: ``"auto"`` (CUDA when present),
+            ``"cpu"``, ``"cuda"``, ``"cuda:N"``.
         estimator, camera: settings of the object estimator and the camera tracker.
     """
 
@@ -89,8 +119,14 @@ class MapperConfig:
     ignored_classes: list = field(default_factory=lambda: ["person"])
     iou_threshold: float = 0.15
     lost_iou: float = 0.2
+    lost_after: int = 3
     min_pixels: int = 300
-    duplicate_distance: float = 0.5
+    reloc_iou: float = 0.3
+    reloc_scale_ratio: float = 1.3
+    static_frames: int = 5
+    static_translation: float = 0.02
+    static_rotation_deg: float = 3.0
+    static_coarse_every: int = 5
     volume_resolution: int = 32
     volume_size: float = 1.1
     truncation_voxels: float = 1.5
@@ -99,9 +135,25 @@ class MapperConfig:
     mesh_resolution: int = 48
     coarse_every: int = 1
     weights: dict = field(default_factory=lambda: {"nocs": None, "deepsdf": None, "completion": None})
-    device: str = "cpu"
+    device: str = "auto"
     estimator: ObjectEstimatorConfig = field(default_factory=ObjectEstimatorConfig)
     camera: CameraTrackerConfig = field(default_factory=CameraTrackerConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("lost_after", "static_frames", "static_coarse_every", "mesh_every", "coarse_every", "min_pixels"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"mapper.{name}: expected an integer >= 1, got {v!r}")
+        for name in ("iou_threshold", "lost_iou", "reloc_iou"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
+                raise ValueError(f"mapper.{name}: expected a mask IoU in [0, 1], got {v!r}")
+        if not (isinstance(self.reloc_scale_ratio, (int, float)) and self.reloc_scale_ratio >= 1.0):
+            raise ValueError(f"mapper.reloc_scale_ratio: expected a factor >= 1, got {self.reloc_scale_ratio!r}")
+        for name in ("static_translation", "static_rotation_deg"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v >= 0):
+                raise ValueError(f"mapper.{name}: expected a number >= 0, got {v!r}")
 
 
 @dataclass
@@ -115,8 +167,13 @@ class MappedObject:
         velocity: ``T_world_object`` of the last frame relative to the one before (constant-velocity prediction).
         z0, z1: latent codes of the prior and the posterior node.
         volume: the canonical TSDF.
-        status: ``"tracked"``, ``"lost"`` or ``"relocalised"``.
+        status: ``"tracked"``, ``"relocalised"``, ``"untracked"`` (no usable estimate in the last frame it
+            was matched) or ``"lost"``.
         first_frame, last_frame: frames the object was first and last tracked.
+        missed: frames in a row without a usable estimate (``lost_after`` of them: lost).
+        history: world poses of its last tracked frames (the static test).
+        static: its pose held still over the last ``static_frames`` tracked frames.
+        last_coarse: the mapper's frame count at its last coarse estimation.
         mesh_completed, mesh_tsdf: the latest meshes (canonical frame).
     """
 
@@ -136,6 +193,10 @@ class MappedObject:
     mesh_tsdf: trimesh.Trimesh | None = None
     mesh_frame: int = -1
     features: Any = None
+    missed: int = 0
+    history: deque = field(default_factory=deque)
+    static: bool = False
+    last_coarse: int = -(10**9)
 
     def centre_world(self) -> torch.Tensor:
         return self.T_world_object[:3, 3]
@@ -143,7 +204,8 @@ class MappedObject:
 
 @dataclass
 class StepResult:
-    """What one :meth:`ObjectMapper.step` did."""
+    """What one :meth:`ObjectMapper.step` did (object ids; ``untracked``: matched but no usable estimate this
+    frame, not yet lost; ``static``: the static objects whose pixels joined camera tracking)."""
 
     frame: int
     T_world_camera: torch.Tensor
@@ -153,6 +215,8 @@ class StepResult:
     created: list
     relocalised: list
     lost: list
+    untracked: list = field(default_factory=list)
+    static: list = field(default_factory=list)
 
 
 class ObjectMapper:
@@ -161,12 +225,14 @@ class ObjectMapper:
     Args:
         cfg: a :class:`MapperConfig`.
         segmenter: the segmentation backend.
-        nets: optional ``{"nocs", "deepsdf", "completion"}`` networks (default: loaded from ``cfg.weights``).
+        nets: optional ``{"nocs", "deepsdf", "completion"}`` networks (default: loaded from ``cfg.weights``;
+            given ones are moved to the mapper's device).
 
     Attributes:
         objects: id -> :class:`MappedObject`, readable at any time.
         state: the :class:`~objmap.pipeline.outputs.MapState` the writer writes.
         timer: per-component timings.
+        device: where the networks, volumes and frame tensors live.
 
     Example:
         >>> mapper = ObjectMapper(MapperConfig(), GTSegmenter())  # doctest: +SKIP
@@ -178,10 +244,13 @@ class ObjectMapper:
     def __init__(self, cfg: MapperConfig, segmenter: Segmenter, nets: dict | None = None) -> None:
         self.cfg = cfg
         self.segmenter = segmenter
+        self.device = resolve_device(cfg.device)
         nets = dict(nets or {})
         for name in ("nocs", "deepsdf", "completion"):
             if name not in nets:
-                nets[name] = load_weights((cfg.weights or {}).get(name), name, cfg.device)
+                nets[name] = load_weights((cfg.weights or {}).get(name), name, self.device)
+            else:
+                nets[name] = nets[name].to(self.device)
         self.nets = nets
         comp = nets["completion"].config
         if (
@@ -193,23 +262,32 @@ class ObjectMapper:
                 f"completion network's ({comp.get('resolution')}, {comp.get('volume_size')})"
             )
         self.estimator = ObjectEstimator(nets["nocs"], nets["deepsdf"], nets["completion"], cfg.estimator)
-        self.camera = CameraTracker(cfg.camera)
+        self.camera = CameraTracker(cfg.camera, device=self.device)
         self.mapped = {canonical_class(c) for c in cfg.mapped_classes}
         self.ignored = {canonical_class(c) for c in cfg.ignored_classes}
+        self.mapped -= self.ignored  # an ignored class is never an object, whatever else says so
         self.objects: dict[int, MappedObject] = {}
         self.state = MapState()
-        self.timer = Timer()
+        self.timer = Timer(sync=torch.cuda.synchronize if self.device.type == "cuda" else None)
         self.frame_count = 0
         self._next_id = 1
         self.last_detections: Detections | None = None
         self.last_frame: Frame | None = None
+        self.last_exclude: torch.Tensor | None = None
         self.mask_caster = MaskCaster(CANONICAL_HALF)
         self._vis_rays: tuple | None = None
 
     # ------------------------------------------------------------------------------------------ helpers
+    def _f64(self, x: torch.Tensor) -> torch.Tensor:
+        return x.to(device=self.device, dtype=torch.float64)
+
+    def _eye(self) -> torch.Tensor:
+        return torch.eye(4, dtype=torch.float64, device=self.device)
+
     def _new_volume(self) -> TSDFVolume:
         c = self.cfg
-        return TSDFVolume(c.volume_resolution, c.volume_size, c.truncation_voxels * c.volume_size / c.volume_resolution)
+        trunc = c.truncation_voxels * c.volume_size / c.volume_resolution
+        return TSDFVolume(c.volume_resolution, c.volume_size, trunc, device=self.device)
 
     def _P(self, obj: MappedObject, T_wc: torch.Tensor, T_wo: torch.Tensor | None = None) -> torch.Tensor:
         """Camera-to-canonical Sim(3) of ``obj`` seen from ``T_wc``."""
@@ -228,7 +306,7 @@ class ObjectMapper:
 
         def fn(points: torch.Tensor) -> torch.Tensor:
             with torch.no_grad():
-                return self.nets["completion"].decode(feats, points.float()[None], z1[None])[0]
+                return self.nets["completion"].decode(feats, points.to(z1.device).float()[None], z1[None])[0].cpu()
 
         return fn
 
@@ -265,77 +343,179 @@ class ObjectMapper:
             vs = torch.unique(torch.cat([torch.arange(0, H, step), torch.tensor([H - 1])])).double()
             v, u = torch.meshgrid(vs, us, indexing="ij")
             pix = torch.stack([u.flatten(), v.flatten(), torch.ones(u.numel(), dtype=torch.float64)], -1)
-            self._vis_rays = (key, pix @ torch.linalg.inv(K.double()).T)  # unit-z directions
+            self._vis_rays = (key, pix @ torch.linalg.inv(K.double().cpu()).T)  # unit-z directions
         dirs = self._vis_rays[1]
-        A = self._P(obj, T_wc)  # camera -> canonical Sim(3)
+        A = self._P(obj, T_wc).cpu()  # camera -> canonical Sim(3)
         half = torch.full((3,), CANONICAL_HALF, dtype=torch.float64)
         _, _, hit = ray_aabb(A[:3, 3].expand_as(dirs), dirs @ A[:3, :3].T, -half, half)
         return bool(hit.any())
 
-    def _render_masks(self, objs: list[MappedObject], T_wc, K, H, W) -> torch.Tensor:
-        """Instance masks :math:`(M, H, W)` of ``objs`` cast from their meshes under their current poses
-        (:class:`~objmap.tracking.masks.MaskCaster`: one acceleration structure per mesh, kept while the
-        mesh is unchanged; occlusions between the objects resolved)."""
-        items = [(obj.id, self._render_mesh(obj), self._P(obj, T_wc)) for obj in objs]
-        return self.mask_caster.masks(items, K, H, W)
+    def _render_masks(self, objs: list[MappedObject], T_wc, K, H, W, poses: list | None = None) -> torch.Tensor:
+        """Instance masks :math:`(M, H, W)` of ``objs`` cast from their meshes under their current poses (or
+        ``poses``, world poses one per object) (:class:`~objmap.tracking.masks.MaskCaster`: one acceleration
+        structure per mesh, kept while the mesh is unchanged; occlusions between the objects resolved)."""
+        poses = poses or [None] * len(objs)
+        items = [(obj.id, self._render_mesh(obj), self._P(obj, T_wc, T)) for obj, T in zip(objs, poses)]
+        return self.mask_caster.masks(items, K, H, W).to(self.device)
+
+    def _pose_change(self, A: torch.Tensor, B: torch.Tensor) -> tuple[float, float]:
+        """Translation (metres) and rotation (degrees) between two rigid poses."""
+        dT = torch.linalg.inv(A) @ B
+        return float(dT[:3, 3].norm()), math.degrees(float(so3_log(dT[:3, :3].cpu()).norm()))
+
+    def _update_static(self, obj: MappedObject) -> None:
+        """Push the object's pose to its history; it is static when the last ``static_frames`` poses stay within
+        ``static_translation`` / ``static_rotation_deg`` of the newest."""
+        c = self.cfg
+        obj.history.append(obj.T_world_object.clone())
+        while len(obj.history) > c.static_frames:
+            obj.history.popleft()
+        if len(obj.history) < c.static_frames:
+            obj.static = False
+            return
+        last = obj.history[-1]
+        still = True
+        for T in obj.history:
+            dt, dr = self._pose_change(T, last)
+            if dt > c.static_translation or dr > c.static_rotation_deg:
+                still = False
+                break
+        obj.static = still
+
+    def _miss(self, obj: MappedObject, reason: str) -> str:
+        """No usable estimate for ``obj`` this frame: not tracked, lost after ``lost_after`` in a row."""
+        obj.missed += 1
+        obj.velocity = self._eye()
+        obj.status = "lost" if obj.missed >= self.cfg.lost_after else "untracked"
+        obj.static = False
+        obj.history.clear()
+        log.info(
+            "frame %d: object %d not tracked (%s), %d frame(s) in a row%s",
+            self.frame_count,
+            obj.id,
+            reason,
+            obj.missed,
+            ": lost" if obj.status == "lost" else "",
+        )
+        return obj.status
 
     # ------------------------------------------------------------------------------------------ objects
-    def _track_object(self, obj, T_wc, frame, mask, coarse: bool) -> tuple[bool, float]:
-        """Coarse + dense estimation and fusion of one matched object; returns (ok, model IoU)."""
+    def _track_object(self, obj, T_wc, frame, mask, coarse: bool) -> tuple[bool, str]:
+        """Coarse + dense estimation, verification and fusion of one matched object.
+
+        Returns ``(ok, reason)``; on failure nothing of the object changes (pose, codes, volume)."""
         cfg = self.cfg
         P = self._P(obj, T_wc)
         obs = observe(frame.depth, frame.K, mask, cfg.estimator, P, seed=self.frame_count * 1000 + obj.id)
         if obs is None:
-            return False, 0.0
-        ok = True
+            return False, "too few points with depth"
+        z0 = obj.z0
         if coarse:
             with self.timer("coarse"):
-                # the solver returns its last good parameters, also when it stops early
-                P, obj.z0, _ = self.estimator.coarse(P, obj.z0, obs, pose_dof=6)
+                P_c, z0_c, info = self.estimator.coarse(P, obj.z0, obs, pose_dof=6)
+            if bool(info.failed) or not (torch.isfinite(P_c).all() and torch.isfinite(z0_c).all()):
+                return False, f"coarse solve failed ({info.status_names})"
+            P, z0 = P_c, z0_c
+            obj.last_coarse = self.frame_count
         with self.timer("dense"):
             feats = self._features(obj)
             P_d, z1, info = self.estimator.refine(P, obj.z1, feats, obs)
-        P, obj.z1 = P_d, z1
-        T_co, _ = sim3_to_pose(P)
+        if bool(info.failed) or not (torch.isfinite(P_d).all() and torch.isfinite(z1).all()):
+            return False, f"dense solve failed ({info.status_names})"
+        T_co, _ = sim3_to_pose(P_d)
         T_wo = T_wc @ T_co
-        # the refined model must still overlap the detection
+        # the refined model must still be seen, and overlap the detection
         with self.timer("verify"):
-            prev = obj.T_world_object
-            obj.T_world_object = T_wo
-            rendered = self._render_masks([obj], T_wc, frame.K, *frame.depth.shape)[0]
-            iou = float(mask_iou(mask[None], rendered[None])[0, 0]) if rendered.any() else 1.0
+            rendered = self._render_masks([obj], T_wc, frame.K, *frame.depth.shape, poses=[T_wo])[0]
+            if not bool(rendered.any()):
+                return False, "the refined model renders no pixel"
+            iou = float(mask_iou(mask[None], rendered[None])[0, 0])
         if iou < cfg.lost_iou:
-            obj.T_world_object = prev
-            return False, iou
-        obj.velocity = torch.linalg.inv(prev) @ T_wo
+            return False, f"the refined model overlaps its detection by {iou:.2f} < lost_iou {cfg.lost_iou}"
+        prev = obj.T_world_object
+        obj.T_world_object, obj.z0, obj.z1 = T_wo, z0, z1
+        obj.missed = 0
+        self._update_static(obj)
+        obj.velocity = self._eye() if obj.static else torch.linalg.inv(prev) @ T_wo
         with self.timer("fusion"):
-            obj.volume.integrate(frame.depth, frame.K.to(torch.float64), P, mask=mask)
+            obj.volume.integrate(frame.depth, self._f64(frame.K), P_d, mask=mask)
             obj.features = None
             obj.n_fused += 1
-        return ok, iou
+        return True, ""
 
     def _start_object(self, frame, T_wc, mask, cls) -> tuple[torch.Tensor, float, torch.Tensor] | None:
-        """F_n + Umeyama, then coarse estimation with the scale free: ``(T_world_object, scale, z0)``."""
+        """F_n + Umeyama, then coarse estimation with the scale free: ``(T_world_object, scale, z0)``, or
+        ``None`` (logged) where the detection gives no usable estimate."""
         cfg = self.cfg
         obs = observe(frame.depth, frame.K, mask, cfg.estimator, None, seed=self.frame_count)
         if obs is None:
+            log.info("frame %d: a %s detection has too few points with depth; not mapped", self.frame_count, cls)
             return None
         with self.timer("init"):
             P = self.estimator.initialise(obs.points)
-        z0 = torch.zeros(self.estimator.z0_dim, dtype=torch.float64)
+        if not torch.isfinite(P).all():
+            log.info("frame %d: a %s detection: F_n + Umeyama gave no finite pose; not mapped", self.frame_count, cls)
+            return None
+        z0 = torch.zeros(self.estimator.z0_dim, dtype=torch.float64, device=self.device)
         obs = observe(frame.depth, frame.K, mask, cfg.estimator, P, seed=self.frame_count + 1)
+        if obs is None:
+            return None
         with self.timer("coarse"):
-            P, z0, _ = self.estimator.coarse(P, z0, obs, pose_dof=7)
+            P, z0, info = self.estimator.coarse(P, z0, obs, pose_dof=7)
         T_co, s = sim3_to_pose(P)
-        if not (torch.isfinite(T_co).all() and 0.05 < float(s) < 10.0):
+        if bool(info.failed) or not (torch.isfinite(T_co).all() and torch.isfinite(z0).all()):
+            log.info(
+                "frame %d: a %s detection: coarse solve failed (%s); not mapped",
+                self.frame_count,
+                cls,
+                info.status_names,
+            )
+            return None
+        if not 0.05 < float(s) < 10.0:
+            log.info(
+                "frame %d: a %s detection estimated at scale %.3g m, outside (0.05, 10); not mapped",
+                self.frame_count,
+                cls,
+                float(s),
+            )
             return None
         return T_wc @ T_co, float(s), z0
+
+    def _relocalisation_candidate(self, frame, T_wc, mask, cls, T_wo, s, taken) -> MappedObject | None:
+        """The object of the map that an unmatched detection shows again, by shape (module docstring, step 6):
+        among the objects of ``cls`` not tracked in this frame whose scale agrees with ``s``, the one whose
+        model placed at ``T_wo`` overlaps ``mask`` best, if by at least ``reloc_iou``."""
+        cfg = self.cfg
+        cands = [
+            o
+            for o in self.objects.values()
+            if o.id not in taken
+            and o.cls == cls
+            and max(o.scale, s) / max(min(o.scale, s), 1e-9) <= cfg.reloc_scale_ratio
+            and self._render_mesh(o) is not None
+        ]
+        if not cands:
+            return None
+        H, W = frame.depth.shape
+        rendered = self._render_masks(cands, T_wc, frame.K, H, W, poses=[T_wo] * len(cands))
+        best, best_iou = None, -1.0
+        for o, r in zip(cands, rendered):
+            # each candidate alone at the new pose (rendering them together would let them occlude each other)
+            if not bool(r.any()):
+                r = self._render_masks([o], T_wc, frame.K, H, W, poses=[T_wo])[0]
+            iou = float(mask_iou(mask[None], r[None])[0, 0]) if bool(r.any()) else 0.0
+            if iou > best_iou:
+                best, best_iou = o, iou
+        if best_iou < cfg.reloc_iou:
+            log.debug("frame %d: best relocalisation candidate overlaps %.2f < reloc_iou", self.frame_count, best_iou)
+            return None
+        return best
 
     def _record(self, obj: MappedObject, frame: Frame) -> None:
         rec = self.state.objects.get(obj.id)
         if rec is None:
             rec = self.state.add_object(ObjectRecord(obj.id, obj.cls, obj.scale))
-        rec.add_pose(frame.index, frame.timestamp, obj.T_world_object)
+        rec.add_pose(frame.index, frame.timestamp, obj.T_world_object.cpu())
         rec.status = obj.status
         rec.extra.update({"n_fused": obj.n_fused, "z0_norm": float(obj.z0.norm()), "z1_norm": float(obj.z1.norm())})
 
@@ -349,26 +529,68 @@ class ObjectMapper:
                 rec.mesh_completed, rec.mesh_tsdf = obj.mesh_completed, obj.mesh_tsdf
 
     # ------------------------------------------------------------------------------------------ the loop
+    def _camera_exclude(self, det: Detections, det_classes: list, frame: Frame) -> tuple[torch.Tensor, list]:
+        """Pixels the camera tracker must not use: people (ignored classes), and detections of mapped classes
+        that no static object explains at the camera's predicted pose; ``(mask (H, W), static object ids)``."""
+        H, W = frame.depth.shape
+        exclude = torch.zeros(H, W, dtype=torch.bool, device=self.device)
+        if not len(det):
+            return exclude, []
+        mapped_idx = [i for i, c in enumerate(det_classes) if c in self.mapped]
+        static_det: dict[int, int] = {}
+        statics = [o for o in self.objects.values() if o.static and o.status == "tracked"]
+        if statics and mapped_idx:
+            T_pred = self._f64(self.camera.predict())
+            vis = [o for o in statics if self._visible(o, T_pred, frame.K, H, W)]
+            if vis:
+                rendered = self._render_masks(vis, T_pred, frame.K, H, W)
+                iou = mask_iou(det.masks[mapped_idx], rendered)
+                a = associate_iou(
+                    iou, [det_classes[i] for i in mapped_idx], [o.cls for o in vis], self.cfg.iou_threshold
+                )
+                static_det = {mapped_idx[di]: vis[mi].id for di, mi in a.matches}
+        for i, c in enumerate(det_classes):
+            if c in self.ignored or (c in self.mapped and i not in static_det):
+                exclude |= det.masks[i]
+        return exclude, sorted(static_det.values())
+
     @torch.no_grad()
     def step(self, frame: Frame) -> StepResult:
         """Process one frame (module docstring); the map is updated in place."""
         cfg = self.cfg
+        frame = frame.to(self.device)
         H, W = frame.depth.shape
         with self.timer.frame(self.frame_count):
             with self.timer("segmentation"):
                 det = self.segmenter(frame)
+                if det.masks.device != self.device:
+                    det = dataclasses.replace(det, masks=det.masks.to(self.device))
             self.last_detections, self.last_frame = det, frame
             depth_ok = torch.isfinite(frame.depth) & (frame.depth > 0)
-            exclude = det.masks.any(0) if len(det) else torch.zeros(H, W, dtype=torch.bool)
+            all_classes = [canonical_class(c) for c in det.classes]
             with self.timer("camera_tracking"):
-                T_wc = self.camera.track(frame.depth, frame.K, frame.rgb, exclude=exclude)
+                exclude, static_ids = self._camera_exclude(det, all_classes, frame)
+                self.last_exclude = exclude
+                T_wc = self._f64(self.camera.track(frame.depth, frame.K, frame.rgb, exclude=exclude))
             camera_lost = bool(self.camera.last_info.lost)
-            self.state.add_camera_pose(frame.index, frame.timestamp, T_wc)
+            self.state.add_camera_pose(frame.index, frame.timestamp, T_wc.cpu())
 
-            keep = [i for i, c in enumerate(det.classes) if canonical_class(c) in self.mapped]
-            keep = [i for i in keep if int((det.masks[i] & depth_ok).sum()) >= cfg.min_pixels]
-            det_masks = det.masks[keep] if keep else torch.zeros(0, H, W, dtype=torch.bool)
-            det_classes = [canonical_class(det.classes[i]) for i in keep]
+            keep = []
+            for i, c in enumerate(all_classes):
+                if c not in self.mapped:
+                    continue
+                n = int((det.masks[i] & depth_ok).sum())
+                if n < cfg.min_pixels:
+                    log.debug(
+                        "frame %d: a %s detection has %d pixels with depth < min_pixels; skipped",
+                        self.frame_count,
+                        c,
+                        n,
+                    )
+                    continue
+                keep.append(i)
+            det_masks = det.masks[keep] if keep else torch.zeros(0, H, W, dtype=torch.bool, device=self.device)
+            det_classes = [all_classes[i] for i in keep]
 
             # predict, find the visible objects, render their masks, associate
             with self.timer("association"):
@@ -386,43 +608,47 @@ class ObjectMapper:
                 )
                 assoc = associate_iou(iou, det_classes, [o.cls for o in visible], cfg.iou_threshold)
 
-            matched, created, relocalised, lost = [], [], [], []
-            coarse = self.frame_count % max(cfg.coarse_every, 1) == 0
+            matched, created, relocalised, lost, untracked = [], [], [], [], []
+            every = self.frame_count % max(cfg.coarse_every, 1) == 0
             for di, mi in assoc.matches:
                 obj = visible[mi]
-                ok, _ = self._track_object(obj, T_wc, frame, det_masks[di], coarse)
+                coarse = every and (
+                    not obj.static or self.frame_count - obj.last_coarse >= max(cfg.static_coarse_every, 1)
+                )
+                ok, why = self._track_object(obj, T_wc, frame, det_masks[di], coarse)
                 if ok:
                     obj.status, obj.last_frame = "tracked", frame.index
                     matched.append(obj.id)
                     self._record(obj, frame)
-                else:
-                    obj.status = "lost"
+                elif self._miss(obj, why) == "lost":
                     lost.append(obj.id)
+                else:
+                    untracked.append(obj.id)
             for mi in assoc.unmatched_models:
-                visible[mi].velocity = torch.eye(4, dtype=torch.float64)  # not seen: hold it where it was
+                visible[mi].velocity = self._eye()  # not seen: hold it where it was
 
-            # unmatched detections: relocalise an object of the map, or start a new one
+            # unmatched detections: relocalise an object of the map (by shape), or start a new one
             taken = {visible[mi].id for _, mi in assoc.matches}
             for di in assoc.unmatched_dets:
                 est = self._start_object(frame, T_wc, det_masks[di], det_classes[di])
                 if est is None:
                     continue
                 T_wo, s, z0 = est
-                cands = [o for o in self.objects.values() if o.id not in taken and o.cls == det_classes[di]]
-                near = [
-                    o
-                    for o in cands
-                    if float((o.centre_world() - T_wo[:3, 3]).norm()) < cfg.duplicate_distance * max(o.scale, s)
-                ]
-                if near:
-                    obj = min(near, key=lambda o: float((o.centre_world() - T_wo[:3, 3]).norm()))
-                    obj.T_world_object, obj.velocity = T_wo, torch.eye(4, dtype=torch.float64)
-                    ok, _ = self._track_object(obj, T_wc, frame, det_masks[di], coarse=True)
+                obj = self._relocalisation_candidate(frame, T_wc, det_masks[di], det_classes[di], T_wo, s, taken)
+                if obj is not None:
+                    taken.add(obj.id)
+                    held = (obj.T_world_object, obj.velocity)
+                    obj.T_world_object, obj.velocity = T_wo, self._eye()
+                    obj.history.clear()
+                    obj.static = False
+                    ok, why = self._track_object(obj, T_wc, frame, det_masks[di], coarse=True)
                     if ok:
                         obj.status, obj.last_frame = "relocalised", frame.index
                         relocalised.append(obj.id)
                         self._record(obj, frame)
-                    taken.add(obj.id)
+                    else:
+                        obj.T_world_object, obj.velocity = held
+                        log.info("frame %d: relocalising object %d failed (%s)", self.frame_count, obj.id, why)
                     continue
                 obj = MappedObject(
                     self._next_id,
@@ -430,15 +656,17 @@ class ObjectMapper:
                     s,
                     T_wo,
                     z0,
-                    torch.zeros(self.estimator.z1_dim, dtype=torch.float64),
+                    torch.zeros(self.estimator.z1_dim, dtype=torch.float64, device=self.device),
                     self._new_volume(),
+                    velocity=self._eye(),
                     first_frame=frame.index,
                     last_frame=frame.index,
                 )
                 self._next_id += 1
                 with self.timer("fusion"):
-                    obj.volume.integrate(frame.depth, frame.K.to(torch.float64), self._P(obj, T_wc), mask=det_masks[di])
+                    obj.volume.integrate(frame.depth, self._f64(frame.K), self._P(obj, T_wc), mask=det_masks[di])
                     obj.n_fused = 1
+                obj.history.append(T_wo.clone())
                 self.objects[obj.id] = obj
                 self._update_meshes(obj)
                 taken.add(obj.id)
@@ -449,4 +677,6 @@ class ObjectMapper:
                 if obj.status != "lost" and self.frame_count - obj.mesh_frame >= cfg.mesh_every:
                     self._update_meshes(obj)
         self.frame_count += 1
-        return StepResult(frame.index, T_wc, camera_lost, len(det), matched, created, relocalised, lost)
+        return StepResult(
+            frame.index, T_wc, camera_lost, len(det), matched, created, relocalised, lost, untracked, static_ids
+        )

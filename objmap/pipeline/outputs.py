@@ -174,12 +174,15 @@ class MapState:
         objects: object id -> :class:`ObjectRecord`.
         metrics: JSON-ready metrics (``metrics.json``), or ``None`` (no ground truth, or not computed yet).
         timing: a :class:`~objmap.pipeline.timing.Timer` or its ``to_dict()`` (``timing.json``), or ``None``.
+        runtime: the machine and the choices made on it (:func:`objmap.runtime.describe`), written into
+            ``timing.json`` as its ``"runtime"`` entry.
     """
 
     camera: dict[int, tuple[float, np.ndarray]] = field(default_factory=dict)
     objects: dict[int, ObjectRecord] = field(default_factory=dict)
     metrics: dict[str, Any] | None = None
     timing: Timer | dict[str, Any] | None = None
+    runtime: dict[str, Any] | None = None
 
     def add_camera_pose(self, frame_index: int, timestamp: float, T_world_camera: PoseLike) -> None:
         """Record the camera's rigid pose at a frame (same checks as :meth:`ObjectRecord.add_pose`)."""
@@ -334,7 +337,9 @@ class MapWriter:
         if state.metrics is not None:
             write_json_atomic(self.out_dir / "metrics.json", state.metrics)
         if state.timing is not None:
-            timing = state.timing.to_dict() if isinstance(state.timing, Timer) else state.timing
+            timing = state.timing.to_dict() if isinstance(state.timing, Timer) else dict(state.timing)
+            if state.runtime is not None:
+                timing["runtime"] = state.runtime
             write_json_atomic(self.out_dir / "timing.json", timing)
         self.n_flushes += 1
         self._since_flush = 0

@@ -437,6 +437,16 @@ class CameraTracker:
         self._ref: _Reference | None = None
         self._kf: _Keyframe | None = None
 
+    def predict(self) -> torch.Tensor:
+        """:math:`(4, 4)` float64 predicted ``T_world_camera`` of the next frame (what :meth:`track` starts
+        from): constant velocity (``motion_model``), the previous pose, or the identity before any frame."""
+        if not self.poses:
+            return torch.eye(4, dtype=torch.float64, device=self.device)
+        T_prev = self.poses[-1]
+        if self.config.motion_model == "constant_velocity" and len(self.poses) >= 2:
+            return T_prev @ (torch.linalg.inv(self.poses[-2]) @ T_prev)
+        return T_prev.clone()
+
     @property
     def T_volume_world(self) -> torch.Tensor:
         """:math:`(4, 4)` float64 transform from the world into the background volume's frame."""
@@ -600,13 +610,9 @@ class CameraTracker:
             self._finish(T, depth, K, ok, gray, info, t_start)
             return T.clone()
 
-        T_prev = self.poses[-1]
-        if c.motion_model == "constant_velocity" and len(self.poses) >= 2:
-            T_pred = T_prev @ (torch.linalg.inv(self.poses[-2]) @ T_prev)
-            fallback = "constant_velocity"
-        else:
-            T_pred = T_prev.clone()
-            fallback = "previous_pose"
+        T_pred = self.predict()
+        cv = c.motion_model == "constant_velocity" and len(self.poses) >= 2
+        fallback = "constant_velocity" if cv else "previous_pose"
 
         # the model seen from the last fused frame (normally the previous frame)
         t0 = time.perf_counter()

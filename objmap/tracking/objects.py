@@ -41,6 +41,7 @@ from objmap.geometry.camera import backproject_depth
 from objmap.optim.solver import ResidualBlock, SolverInfo, SolverParams, solve
 from objmap.rendering.occupancy import sdf_to_occupancy
 from objmap.rendering.raymarch import termination_weights
+from objmap.runtime import AUTOCAST_CHOICES, resolve_autocast
 
 __all__ = [
     "ObjectEstimatorConfig",
@@ -80,10 +81,12 @@ class ObjectEstimatorConfig:
             whose predicted pose already fits converges in fewer iterations).
         init_points: points fed to :math:`F_n`.
         f0_autocast: ``"bf16"`` evaluates :math:`F_0` (the coarse residuals and their ``torch.func`` Jacobians)
-            under bfloat16 autocast, ``"none"`` in float32; the solver still forms the normal equations in
-            float64. Measured on a demo frame (one thread): coarse estimation 0.30 -> 0.23 s an object, the
-            pose the same to 1e-3 of the object's size. :math:`F_1` stays float32 (no faster under bf16 here:
-            its cost is the trilinear feature lookup, not the small decoder).
+            under bfloat16 autocast, ``"none"`` in float32, ``"auto"`` (default) bf16 only where the device
+            runs it natively (:func:`objmap.runtime.native_bf16`); the solver still forms the normal equations
+            in float64. Measured per object on demo frames: on a CPU with native bf16, 0.30 -> 0.23 s (the
+            pose the same to 1e-3 of the object's size); on a 2-core AMD EPYC with AVX2 only (bf16 emulated),
+            0.31 s in float32 against 8.5 s under bf16 (``bench/bench_precision.py``). :math:`F_1` stays
+            float32 (no faster under bf16: its cost is the trilinear feature lookup, not the small decoder).
         min_points: fewer valid mask points than this: no estimate (the object is not observed).
     """
 
@@ -105,12 +108,12 @@ class ObjectEstimatorConfig:
     dense_iters: int = 3
     rel_tol: float = 1e-8
     init_points: int = 1024
-    f0_autocast: str = "bf16"
+    f0_autocast: str = "auto"
     min_points: int = 50
 
     def __post_init__(self) -> None:
-        if self.f0_autocast not in ("none", "bf16"):
-            raise ValueError(f"f0_autocast: expected 'none' or 'bf16', got {self.f0_autocast!r}")
+        if self.f0_autocast not in AUTOCAST_CHOICES:
+            raise ValueError(f"f0_autocast: expected one of {', '.join(AUTOCAST_CHOICES)}, got {self.f0_autocast!r}")
 
 
 class ObjectObservation(NamedTuple):
@@ -149,7 +152,7 @@ def pose_to_sim3(T_C_O: torch.Tensor, s: float | torch.Tensor) -> torch.Tensor:
 def _subsample(x: torch.Tensor, n: int, g: torch.Generator) -> torch.Tensor:
     if len(x) <= n:
         return x
-    return x[torch.randperm(len(x), generator=g)[:n]]
+    return x[torch.randperm(len(x), generator=g).to(x.device)[:n]]
 
 
 def observe(
@@ -176,7 +179,7 @@ def observe(
     """
     g = torch.Generator().manual_seed(seed)
     d = torch.nan_to_num(depth.to(torch.float64), nan=0.0, posinf=0.0)
-    pts, valid = backproject_depth(d, K.to(torch.float64))
+    pts, valid = backproject_depth(d, K.to(device=d.device, dtype=torch.float64))
     obj = mask & valid
     n_obj = int(obj.sum())
     if n_obj < cfg.min_points:
@@ -184,7 +187,7 @@ def observe(
     points = _subsample(pts[obj], cfg.n_points, g)
     # free space: along the rays of mask pixels, between 40% of the depth and the depth minus a margin
     rays_obj = _subsample(pts[obj], cfg.n_free, g)
-    frac = torch.rand(len(rays_obj), 1, generator=g, dtype=torch.float64)
+    frac = torch.rand(len(rays_obj), 1, generator=g, dtype=torch.float64).to(d.device)
     z = rays_obj[:, 2:3]
     z_free = 0.4 * z + frac * (0.6 * z - cfg.free_margin).clamp_min(0)
     free = rays_obj / z * z_free
@@ -193,8 +196,8 @@ def observe(
     v0, v1, u0, u1 = int(vs.min()), int(vs.max()), int(us.min()), int(us.max())
     box = torch.zeros_like(mask)
     box[v0 : v1 + 1, u0 : u1 + 1] = True
-    Kinv = torch.linalg.inv(K.to(torch.float64))
-    target = torch.full(depth.shape, float("nan"), dtype=torch.float64)
+    Kinv = torch.linalg.inv(K.to(device=d.device, dtype=torch.float64))
+    target = torch.full(depth.shape, float("nan"), dtype=torch.float64, device=d.device)
     target[obj] = d[obj]
     if P is not None:
         # background seen past the object: depth behind the far side of the object's (padded) box
@@ -210,7 +213,7 @@ def observe(
     usable = torch.nonzero(box & ~torch.isnan(target))
     if len(usable) == 0:
         return None
-    pick = usable[torch.randperm(len(usable), generator=g)[: cfg.n_rays]]
+    pick = usable[torch.randperm(len(usable), generator=g).to(usable.device)[: cfg.n_rays]]
     vv, uu = pick[:, 0], pick[:, 1]
     ray_dirs = torch.stack([uu.double(), vv.double(), torch.ones_like(uu, dtype=torch.float64)], -1) @ Kinv.T
     return ObjectObservation(points, ray_dirs, target[vv, uu], free)
@@ -220,25 +223,21 @@ def _box_bounds(P: torch.Tensor, dirs: torch.Tensor, pad: float):
     """Near/far camera depths (rays from the camera centre, unit z) through the canonical cube under ``P``."""
     o = P[:3, 3].expand_as(dirs)
     dv = dirs @ P[:3, :3].T
-    half = torch.full((3,), CANONICAL_HALF * pad, dtype=P.dtype)
+    half = torch.full((3,), CANONICAL_HALF * pad, dtype=P.dtype, device=P.device)
     near, far, hit = ray_aabb(o, dv, -half, half)
     return near.clamp_min(1e-3), far, hit
 
 
 # ------------------------------------------------------------------------------------------------ residuals
-def _render(occ_fn, P, z, ray):
-    """Expected depth of one ray: ``ray = [dir (3), near, far, target]``."""
+def _render(occ_fn, P, z, ray, n_samples: int):
+    """Expected depth of one ray: ``ray = [dir (3), near, far, target]``, ``n_samples`` midpoints."""
     d, near, far = ray[:3], ray[3], ray[4]
-    n = _N_SAMPLES[0]
-    t = near + (far - near) * (torch.arange(n, dtype=ray.dtype) + 0.5) / n
+    t = near + (far - near) * (torch.arange(n_samples, dtype=ray.dtype, device=ray.device) + 0.5) / n_samples
     x = d[None] * t[:, None]
     v = x @ P[:3, :3].T + P[:3, 3]
     occ = occ_fn(v, z)
     w = termination_weights(occ)
     return (w * t).sum() + (1 - w.sum()) * far
-
-
-_N_SAMPLES = [16]  # set per solve (the residual functions must be pure functions of (P, z, datum))
 
 
 class ObjectEstimator:
@@ -256,6 +255,9 @@ class ObjectEstimator:
         self.cfg = cfg or ObjectEstimatorConfig()
         self.z0_dim = int(deepsdf.config.get("latent_dim", 64))
         self.z1_dim = int(completion.config.get("latent_dim", 32))
+        dev = next(deepsdf.parameters()).device
+        #: the autocast in force for F0 (``cfg.f0_autocast`` resolved for the network's device)
+        self.f0_autocast = resolve_autocast(self.cfg.f0_autocast, dev)
 
     # -------------------------------------------------------------------------------------- initialisation
     @torch.no_grad()
@@ -264,7 +266,7 @@ class ObjectEstimator:
         g = torch.Generator().manual_seed(seed)
         x = _subsample(points, self.cfg.init_points, g).to(torch.float32)
         s, R, t, _, _ = self.nocs.estimate_pose(x[None])
-        T = torch.eye(4, dtype=torch.float64)
+        T = torch.eye(4, dtype=torch.float64, device=R.device)
         T[:3, :3], T[:3, 3] = R[0].double(), t[0].double()
         return pose_to_sim3(T, s[0].double())
 
@@ -287,10 +289,9 @@ class ObjectEstimator:
     ) -> tuple[torch.Tensor, torch.Tensor, SolverInfo]:
         """Coarse estimation (eq. coarse_loss) from ``P`` (4, 4) and ``z0`` (D0,); returns ``(P, z0, info)``."""
         cfg, net = self.cfg, self.deepsdf
-        _N_SAMPLES[0] = cfg.n_samples
         dtype = torch.float32
-
-        bf16 = cfg.f0_autocast == "bf16"
+        n_samples = cfg.n_samples
+        bf16 = self.f0_autocast == "bf16"
 
         def sdf(v, z):
             with torch.autocast(v.device.type, dtype=torch.bfloat16, enabled=bf16):
@@ -313,7 +314,7 @@ class ObjectEstimator:
                 return sdf_to_occupancy(sdf(v, z), cfg.sigma)
 
             def r_render(P_, z_, ray):
-                return wr * (_render(occ, P_, z_, ray) - ray[5])[None]
+                return wr * (_render(occ, P_, z_, ray, n_samples) - ray[5])[None]
 
             blocks.append(ResidualBlock(r_render, rays, name="render"))
         wz = cfg.lambda_z0**0.5
@@ -328,15 +329,15 @@ class ObjectEstimator:
     ) -> tuple[torch.Tensor, torch.Tensor, SolverInfo]:
         """Dense refinement (eq. fine loss) with :math:`F_1` features of the object's TSDF (fixed scale)."""
         cfg, net = self.cfg, self.completion
-        _N_SAMPLES[0] = cfg.n_samples
         dtype = torch.float32
+        n_samples = cfg.n_samples
 
         def occ(v, z):
             logits = net.decode(features, v.to(dtype)[None], z.to(dtype)[None])[0]
             return torch.sigmoid(logits).to(v.dtype)
 
         pts = torch.cat([obs.points, obs.free])
-        target = torch.cat([torch.full((len(obs.points),), 0.5), torch.zeros(len(obs.free))]).double()
+        target = torch.cat([torch.full((len(obs.points),), 0.5), torch.zeros(len(obs.free))]).double().to(pts.device)
         data = torch.cat([pts, target[:, None]], -1)
         wo = (cfg.lambda_o / len(data)) ** 0.5
 
@@ -350,7 +351,7 @@ class ObjectEstimator:
             wr = (cfg.lambda_r1 / len(rays)) ** 0.5
 
             def r_render(P_, z_, ray):
-                return wr * (_render(occ, P_, z_, ray) - ray[5])[None]
+                return wr * (_render(occ, P_, z_, ray, n_samples) - ray[5])[None]
 
             blocks.append(ResidualBlock(r_render, rays, name="render"))
         wz = cfg.lambda_z1**0.5

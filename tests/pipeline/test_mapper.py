@@ -14,7 +14,6 @@ import torch
 from hydra import compose, initialize_config_dir
 
 from objmap.data.frame import DataError
-from objmap.data.sequence import demo_preset, write_sequence
 from objmap.data.tum import read_tum_trajectory
 from objmap.networks.io import default_weights
 from objmap.viz.recording import rerun_available
@@ -24,18 +23,9 @@ pytestmark = pytest.mark.skipif(
     not all(default_weights(n).is_file() for n in ("nocs", "deepsdf", "completion")),
     reason="shipped weights not present (objmap/weights/*.pt)",
 )
-FRAMES = 5
+FRAMES = 5  # as the sequence fixture of conftest.py
 RERUN = rerun_available()
 RERUN_CLI = Path(sys.executable).parent / "rerun"
-
-
-@pytest.fixture(scope="module")
-def sequence(tmp_path_factory):
-    cfg = demo_preset()
-    cfg.frames = FRAMES
-    out = tmp_path_factory.mktemp("seq") / "demo5"
-    write_sequence(cfg, out)
-    return out
 
 
 def _cfg(root, overrides=()):

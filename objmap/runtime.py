@@ -1,0 +1,211 @@
+r"""What the machine at hand runs well: reduced precision and the thread count, chosen by capability.
+
+bfloat16 autocast is about 3.6x faster than float32 for the project's MLPs on a CPU with native bfloat16
+instructions (AVX512-BF16 or AMX) and far slower where the CPU emulates it: on a 2-core AMD EPYC with AVX2
+only, the mapper's coarse solve took 8.5 s an object under bf16 against 0.31 s in float32
+(``bench/bench_precision.py`` compares both side by side on the machine it runs on). So nothing here is
+hard-coded for one machine: every ``"auto"`` setting asks :func:`native_bf16`.
+
+- :func:`native_bf16` — a device runs bfloat16 natively: a CUDA device that supports it
+  (``torch.cuda.is_bf16_supported``), a CPU with AVX512-BF16 or AMX tiles (torch's own cpuinfo checks).
+- :func:`resolve_autocast` — ``"auto" | "bf16" | "none"`` to ``"bf16" | "none"`` for one device (the mapper's
+  :math:`F_0` under autocast in coarse estimation).
+- :func:`resolve_trainer_precision` — Lightning's ``precision``: ``"auto"`` becomes ``"bf16-mixed"`` where
+  bfloat16 is native on the accelerator that will train, ``"32-true"`` elsewhere; other values pass through.
+- :func:`available_cpus` / :func:`resolve_threads` — the CPUs this process may really use (affinity and a
+  cgroup CPU quota, which torch's default of one thread per physical core ignores: more threads than the
+  quota allows are slower, not faster).
+- :func:`describe` — the machine and the choices, for ``timing.json`` and the logs.
+
+This module imports nothing of the project's, so every stage may use it.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+from pathlib import Path
+
+import torch
+
+__all__ = [
+    "AUTOCAST_CHOICES",
+    "available_cpus",
+    "cpu_name",
+    "describe",
+    "native_bf16",
+    "resolve_autocast",
+    "resolve_device",
+    "resolve_threads",
+    "resolve_trainer_precision",
+]
+
+#: The values of an autocast setting (``mapper.estimator.f0_autocast``).
+AUTOCAST_CHOICES = ("auto", "bf16", "none")
+
+
+def _cpu_flag(name: str) -> bool:
+    fn = getattr(torch.cpu, name, None) or getattr(getattr(torch._C, "_cpu", None), name, None)
+    try:
+        return bool(fn()) if fn is not None else False
+    except Exception:  # an old torch or an unusual platform: no such capability
+        return False
+
+
+def native_bf16(device: str | torch.device = "cpu") -> bool:
+    """Whether ``device`` runs bfloat16 arithmetic natively (not emulated).
+
+    Args:
+        device: ``"cpu"``, ``"cuda"``, ``"cuda:1"``, a :class:`torch.device`.
+
+    Returns:
+        CUDA: ``torch.cuda.is_bf16_supported()`` (Ampere and later); CPU: AVX512-BF16 or AMX tiles present;
+        anything else (MPS, ...): ``False``.
+    """
+    dev = torch.device(device)
+    if dev.type == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    if dev.type == "cpu":
+        return _cpu_flag("_is_avx512_bf16_supported") or _cpu_flag("_is_amx_tile_supported")
+    return False
+
+
+def resolve_autocast(setting: str, device: str | torch.device = "cpu") -> str:
+    """``"bf16"`` or ``"none"`` for an autocast setting on ``device``.
+
+    Args:
+        setting: ``"auto"`` (bf16 where :func:`native_bf16`), ``"bf16"`` or ``"none"`` (forced).
+        device: where the network runs.
+
+    Raises:
+        ValueError: another setting.
+    """
+    if setting not in AUTOCAST_CHOICES:
+        raise ValueError(f"autocast: expected one of {', '.join(AUTOCAST_CHOICES)}, got {setting!r}")
+    if setting == "auto":
+        return "bf16" if native_bf16(device) else "none"
+    return setting
+
+
+def resolve_device(device: str | torch.device | None) -> torch.device:
+    """``"auto"`` / ``None`` -> CUDA when present, else the CPU; an explicit CUDA device must exist.
+
+    Raises:
+        ValueError: a CUDA device was asked for on a machine without one (or an unknown device string).
+    """
+    if device is None or str(device) == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(device)
+    except RuntimeError as e:
+        raise ValueError(f"device: expected auto, cpu or cuda[:N], got {device!r} ({e})") from None
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device: {device!r} asked for, but torch sees no CUDA device (use device=cpu or auto)")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"device: {device!r} asked for, but there are {torch.cuda.device_count()} CUDA devices")
+    return dev
+
+
+def resolve_trainer_precision(precision, accelerator: str = "auto") -> str:
+    """Lightning's ``precision`` with ``"auto"`` resolved for the accelerator that will train.
+
+    Args:
+        precision: ``"auto"``, or any value Lightning accepts (returned as is, as a string).
+        accelerator: the trainer's ``accelerator`` (``"auto"``: CUDA when present).
+
+    Returns:
+        ``"bf16-mixed"`` where that accelerator runs bfloat16 natively, else ``"32-true"`` (for ``"auto"``).
+    """
+    if str(precision) != "auto":
+        return str(precision)
+    acc = str(accelerator)
+    if acc in ("auto", "gpu", "cuda"):
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    else:
+        device = "cpu"
+    return "bf16-mixed" if native_bf16(device) else "32-true"
+
+
+def _cgroup_quota() -> float | None:
+    """CPUs allowed by a cgroup (v2 ``cpu.max`` or v1 ``cfs_quota_us``), ``None`` when unlimited/unknown."""
+    try:
+        text = Path("/sys/fs/cgroup/cpu.max").read_text().split()
+        if text and text[0] != "max":
+            return float(text[0]) / float(text[1])
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        quota = float(Path("/sys/fs/cgroup/cpu/cpu.cfs_quota_us").read_text())
+        period = float(Path("/sys/fs/cgroup/cpu/cpu.cfs_period_us").read_text())
+        if quota > 0 and period > 0:
+            return quota / period
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def available_cpus() -> int:
+    """CPUs this process may use: its affinity mask, lowered to a cgroup CPU quota (rounded up), at least 1."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    quota = _cgroup_quota()
+    if quota is not None:
+        n = min(n, max(1, math.ceil(quota)))
+    return max(1, n)
+
+
+def resolve_threads(setting: int | str | None = "auto") -> int:
+    """The intra-op thread count to use.
+
+    Args:
+        setting: ``"auto"`` / ``None``: torch's default (one per physical core) capped at
+            :func:`available_cpus`, and ``OMP_NUM_THREADS`` when the user set it; an integer >= 1: that many.
+
+    Raises:
+        ValueError: anything else.
+    """
+    if setting is None or setting == "auto":
+        if os.environ.get("OMP_NUM_THREADS", "").strip().isdigit():
+            return max(1, int(os.environ["OMP_NUM_THREADS"]))
+        return max(1, min(torch.get_num_threads(), available_cpus()))
+    if isinstance(setting, bool) or not isinstance(setting, int) or setting < 1:
+        raise ValueError(f"threads: expected 'auto' or an integer >= 1, got {setting!r}")
+    return int(setting)
+
+
+def cpu_name() -> str:
+    """The CPU's model name (``/proc/cpuinfo``), else :func:`platform.processor`."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def describe(device: str | torch.device = "cpu", **choices) -> dict:
+    """The machine and the choices made on it (``timing.json``'s ``"runtime"`` entry).
+
+    Args:
+        device: the device the work runs on.
+        choices: the resolved settings to record (e.g. ``f0_autocast="none"``).
+    """
+    dev = torch.device(device)
+    out = {
+        "device": str(dev),
+        "cpu": cpu_name(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "native_bf16": native_bf16(dev),
+        "threads": torch.get_num_threads(),
+        "available_cpus": available_cpus(),
+        "torch": torch.__version__,
+    }
+    if dev.type == "cuda" and torch.cuda.is_available():
+        out["gpu"] = torch.cuda.get_device_name(dev)
+    out.update(choices)
+    return out

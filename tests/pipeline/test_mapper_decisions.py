@@ -1,0 +1,219 @@
+"""The mapper's decisions on missing evidence, relocalisation by shape, ignored classes and static objects.
+
+Each test steps the mapper (shipped networks) through the first frames of the short demo sequence (three
+chairs, chair 1 moving, a person) and then takes the evidence away, or moves an object, and checks what the
+mapper decided.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from objmap.networks.io import default_weights
+
+pytestmark = pytest.mark.skipif(
+    not all(default_weights(n).is_file() for n in ("nocs", "deepsdf", "completion")),
+    reason="shipped weights not present (objmap/weights/*.pt)",
+)
+
+
+def _mapper(compose_infer, sequence, overrides=(), segmenter=None):
+    from objmap.data.tum import TUMSequence
+    from objmap.pipeline.mapper import ObjectMapper
+    from objmap.pipeline.run import mapper_config
+    from objmap.segmentation.gt import GTSegmenter
+
+    cfg = compose_infer(sequence, list(overrides))
+    return ObjectMapper(mapper_config(cfg.mapper), segmenter or GTSegmenter()), TUMSequence(sequence)
+
+
+def _snapshot(mapper):
+    return {
+        i: (o.T_world_object.clone(), o.z0.clone(), o.z1.clone(), o.n_fused, o.volume.weight.clone())
+        for i, o in mapper.objects.items()
+    }
+
+
+def _frames_recorded(mapper, oid):
+    return set(mapper.state.objects[oid].trajectory)
+
+
+def test_an_empty_rendered_model_is_not_evidence(compose_infer, sequence):
+    """A refined model that renders no pixel is not an IoU of 1: the object is not tracked that frame (no pose,
+    no fusion, codes kept) and lost after ``lost_after`` such frames."""
+    mapper, seq = _mapper(compose_infer, sequence, ["mapper.lost_after=2"])
+    for i in range(2):
+        mapper.step(seq[i])
+    ids = sorted(mapper.objects)
+    assert ids
+    before = _snapshot(mapper)
+    render = mapper._render_masks
+
+    def empty_when_verifying(objs, T_wc, K, H, W, poses=None):
+        out = render(objs, T_wc, K, H, W, poses)
+        return torch.zeros_like(out) if poses is not None else out
+
+    mapper._render_masks = empty_when_verifying
+    r = mapper.step(seq[2])
+    assert r.untracked and not r.matched, r
+    for oid in r.untracked:
+        obj = mapper.objects[oid]
+        T, z0, z1, n_fused, weight = before[oid]
+        assert obj.status == "untracked" and obj.missed == 1
+        assert seq[2].index not in _frames_recorded(mapper, oid)
+        assert obj.n_fused == n_fused and torch.equal(obj.volume.weight, weight)
+        assert torch.equal(obj.z0, z0) and torch.equal(obj.z1, z1)
+    r = mapper.step(seq[3])
+    assert set(r.lost) == set(ids) - set(r.matched), r
+    assert all(mapper.objects[i].status == "lost" for i in r.lost)
+    assert sorted(mapper.objects) == ids  # nothing new started from the detections of lost objects
+
+
+@pytest.mark.parametrize("failure", ["status", "nan"])
+def test_a_failed_solve_is_not_evidence(compose_infer, sequence, failure):
+    """A dense solve that reports failure (status NON_FINITE) or returns a non-finite pose is not used: the
+    object keeps its pose and codes and is not fused."""
+    from objmap.optim.solver import SolverStatus
+
+    mapper, seq = _mapper(compose_infer, sequence)
+    for i in range(2):
+        mapper.step(seq[i])
+    before = _snapshot(mapper)
+    refine = mapper.estimator.refine
+
+    def failing(P, z1, feats, obs, iters=None):
+        P_new, z_new, info = refine(P, z1, feats, obs, iters)
+        if failure == "status":
+            info.status = torch.tensor(int(SolverStatus.NON_FINITE))
+        else:
+            P_new = P_new * float("nan")
+        return P_new, z_new, info
+
+    mapper.estimator.refine = failing
+    r = mapper.step(seq[2])
+    assert r.untracked and not r.matched and not r.created, r
+    for oid in r.untracked:
+        obj = mapper.objects[oid]
+        T, z0, z1, n_fused, weight = before[oid]
+        assert torch.isfinite(obj.T_world_object).all()
+        assert torch.equal(obj.z1, z1) and obj.n_fused == n_fused
+        assert seq[2].index not in _frames_recorded(mapper, oid)
+
+
+def test_relocalisation_by_shape_keeps_the_id_far_from_where_it_was(compose_infer, sequence):
+    """A lost object whose last pose is 2 m from where it is seen again (it was carried away while unseen) is
+    relocalised by its shape: same id, no new object, back where it is."""
+    mapper, seq = _mapper(compose_infer, sequence)
+    for i in range(3):
+        mapper.step(seq[i])
+    ids = sorted(mapper.objects)
+    obj = max(mapper.objects.values(), key=lambda o: o.n_fused)
+    good = obj.T_world_object.clone()
+    far = good.clone()
+    far[:3, 3] += torch.tensor([1.6, 0.0, 1.2], dtype=torch.float64)  # 2 m away, 2-3 object sizes
+    obj.T_world_object, obj.status = far, "lost"
+    r = mapper.step(seq[3])
+    assert obj.id in r.relocalised and not r.created, r
+    assert sorted(mapper.objects) == ids
+    assert float((obj.T_world_object[:3, 3] - good[:3, 3]).norm()) < 0.06
+
+
+class _Relabel:
+    """The ``gt`` detections with the first chair's detection called a person (the demo's person walks in late)."""
+
+    def __init__(self):
+        from objmap.segmentation.gt import GTSegmenter
+
+        self.gt = GTSegmenter()
+
+    def __call__(self, frame):
+        import dataclasses
+
+        det = self.gt(frame)
+        classes = list(det.classes)
+        if "chair" in classes:
+            classes[classes.index("chair")] = "person"
+        return dataclasses.replace(det, classes=classes)
+
+
+def test_ignored_classes_are_never_objects_and_are_kept_out_of_camera_tracking(compose_infer, sequence):
+    """``ignored_classes`` wins over ``mapped_classes`` (no person becomes an object) and its pixels are kept
+    out of camera tracking; a class neither mapped nor ignored is part of the background."""
+    mapper, seq = _mapper(compose_infer, sequence, ["mapper.mapped_classes=[chair,person]"], _Relabel())
+    for i in range(2):
+        mapper.step(seq[i])
+        det = mapper.last_detections
+        person = det.masks[det.classes.index("person")]
+        assert bool(mapper.last_exclude[person].all())
+    assert mapper.objects and all(o.cls == "chair" for o in mapper.objects.values())
+
+    plain, _ = _mapper(compose_infer, sequence, ["mapper.ignored_classes=[]"], _Relabel())
+    plain.step(seq[0])
+    det = plain.last_detections
+    person = det.masks[det.classes.index("person")]
+    assert not bool(plain.last_exclude[person].any())  # neither mapped nor ignored: background
+    chairs = [det.masks[j] for j, c in enumerate(det.classes) if c == "chair"]
+    assert chairs and all(bool(plain.last_exclude[c].all()) for c in chairs)  # not yet static: excluded
+
+
+def test_static_objects_join_camera_tracking(compose_infer, sequence):
+    """Once an object's pose has held still for ``static_frames`` frames its detection is tracked against as
+    background; people and the other chairs' detections stay excluded."""
+    from objmap.tracking.association import mask_iou
+
+    mapper, seq = _mapper(compose_infer, sequence, ["mapper.static_frames=2"])
+    statics = set()
+    for i in range(len(seq)):
+        r = mapper.step(seq[i])
+        statics |= set(r.static)
+        if not r.static:
+            continue
+        det, ex = mapper.last_detections, mapper.last_exclude
+        for j, c in enumerate(det.classes):
+            m = det.masks[j]
+            if c == "person":
+                assert bool(ex[m].all())
+        # each static object's detection (the one its model overlaps most) is used, not excluded
+        for oid in r.static:
+            obj = mapper.objects[oid]
+            model = mapper._render_masks([obj], r.T_world_camera, seq[i].K, *seq[i].depth.shape)
+            chairs = [j for j, c in enumerate(det.classes) if c == "chair"]
+            iou = mask_iou(det.masks[chairs], model)[:, 0]
+            j = chairs[int(iou.argmax())]
+            assert float(iou.max()) > 0.15
+            assert not bool(ex[det.masks[j]].any()), (i, oid)
+        assert float(mapper.camera.last_info.n_valid) > 0
+    assert statics, "no object became static in the sequence"
+
+
+def test_static_test_thresholds():
+    """An object is static when its last ``static_frames`` poses stay within the translation and rotation
+    thresholds of the newest (jitter of 5 mm and 1 degree: static; a 3 cm drift: not; too few: not)."""
+    from objmap.geometry.lie import se3_exp
+    from objmap.pipeline.mapper import MappedObject, MapperConfig, ObjectMapper
+
+    cfg = MapperConfig(static_frames=4, static_translation=0.02, static_rotation_deg=3.0)
+    mapper = ObjectMapper.__new__(ObjectMapper)
+    mapper.cfg = cfg
+    g = torch.Generator().manual_seed(0)
+
+    def run(steps):
+        obj = MappedObject(1, "chair", 1.0, torch.eye(4, dtype=torch.float64), torch.zeros(1), torch.zeros(1), None)
+        out = []
+        for xi in steps:
+            obj.T_world_object = se3_exp(xi)
+            mapper._update_static(obj)
+            out.append(obj.static)
+        return out
+
+    deg = math.pi / 180
+    noise = [(torch.rand(6, generator=g, dtype=torch.float64) - 0.5) for _ in range(6)]
+    jitter = [torch.cat([n[:3] * 0.005, n[3:] * deg]) for n in noise]
+    assert run(jitter) == [False, False, False, True, True, True]
+    drift = [torch.tensor([0.01 * k, 0, 0, 0, 0, 0], dtype=torch.float64) for k in range(6)]
+    assert run(drift) == [False] * 6  # 3 cm over 4 frames
+    turn = [torch.tensor([0, 0, 0, 0, 1.5 * k * deg, 0], dtype=torch.float64) for k in range(6)]
+    assert run(turn) == [False] * 6  # 4.5 degrees over 4 frames
