@@ -4,17 +4,21 @@ Composes ``conf/infer.yaml``. With no arguments it maps the demo sequence of the
 into the cache) with the shipped networks; ``data.root=DIR`` maps any folder in the TUM layout. Outputs go to
 the Hydra run directory (``hydra.run.dir=DIR`` moves it): ``camera.txt``, ``objects/<id>/``, ``metrics.json``
 (with ground truth), ``timing.json``, ``summary.png``, TensorBoard events. See :mod:`objmap.pipeline.run`.
-The foundation's analytic fusion demo is ``python -m objmap.pipeline.analytic_demo``.
+The foundation's analytic fusion demo is ``python -m objmap.pipeline.analytic_demo``. A bad input or setting
+ends it with one line, ``infer.py: error: ...`` (:mod:`objmap.cli`; ``OBJMAP_DEBUG=1`` for the traceback).
 """
 
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
+
+from objmap.cli import guard, run_main
 
 log = logging.getLogger("objmap.infer")
 
@@ -28,8 +32,8 @@ def run(cfg: DictConfig, out: Path) -> dict:
 
 @hydra.main(config_path="conf", config_name="infer", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    return run(cfg, Path(HydraConfig.get().runtime.output_dir))
+    return guard("infer.py", run, cfg, Path(HydraConfig.get().runtime.output_dir))
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main("infer.py", main))

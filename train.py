@@ -5,7 +5,8 @@ ConvONet-style baseline), ``render_fit`` (the foundation's rendering-loss demo).
 instantiates the task's data module, model, callbacks, trainer and logger, and fits; ``ckpt_path=...``
 resumes (``<run_dir>/checkpoints/last.ckpt`` is written every epoch). Several devices or machines go
 through Lightning's strategies: ``trainer.strategy=ddp trainer.devices=N trainer.num_nodes=M``.
-TensorBoard: ``tensorboard --logdir outputs/train``.
+TensorBoard: ``tensorboard --logdir outputs/train``. A bad input or setting ends it with one line,
+``train.py: error: ...`` (:mod:`objmap.cli`; ``OBJMAP_DEBUG=1`` for the traceback).
 """
 
 from __future__ import annotations
@@ -15,9 +16,10 @@ import sys
 from pathlib import Path
 
 import hydra
-import lightning as L
 from hydra.utils import instantiate
 from omegaconf import DictConfig
+
+from objmap.cli import guard, run_main
 
 log = logging.getLogger("objmap.train")
 CONF = Path(__file__).resolve().parent / "conf"
@@ -34,7 +36,7 @@ def check_choices(argv: list[str]) -> None:
         key, _, value = arg.partition("=")
         key = key.lstrip("+~")
         if key in ("task", "experiment") and value and value != "null" and value not in available(key):
-            raise SystemExit(f"train.py: unknown {key} {value!r}; expected one of: {', '.join(available(key))}")
+            raise ValueError(f"unknown {key} {value!r}; expected one of: {', '.join(available(key))}")
 
 
 def _save_config(cfg: DictConfig) -> None:
@@ -49,8 +51,32 @@ def _save_config(cfg: DictConfig) -> None:
         log.warning("could not save the run config: %s", e)
 
 
+def describe_machine() -> str:
+    """The CPU (or GPU) and whether it runs bf16 natively, in a few words for the log."""
+    import torch
+
+    from objmap.runtime import describe
+
+    d = describe("cuda" if torch.cuda.is_available() else "cpu")
+    return f"{d.get('gpu', d['cpu'])}, {d['cpu_capability']}, native bf16: {d['native_bf16']}"
+
+
+def build_trainer(trainer_cfg: DictConfig, **kwargs):
+    """The Lightning ``Trainer`` of ``trainer_cfg`` with ``precision: auto`` resolved for this machine:
+    ``bf16-mixed`` only where the accelerator runs bf16 natively (:mod:`objmap.runtime`), else ``32-true``."""
+    from objmap.runtime import resolve_trainer_precision
+
+    asked = trainer_cfg.get("precision", "32-true")
+    precision = resolve_trainer_precision(asked, trainer_cfg.get("accelerator", "auto"))
+    if str(asked) == "auto":
+        log.info("trainer.precision=auto: %s on this machine (%s)", precision, describe_machine())
+    return instantiate(trainer_cfg, precision=precision, **kwargs)
+
+
 def train(cfg: DictConfig) -> dict:
     """Fit the task that ``cfg`` describes; returns the final logged metrics."""
+    import lightning as L  # here, so that a bad command line is reported without importing Lightning
+
     if cfg.get("data") is None or cfg.get("model") is None:
         raise ValueError(f"the config has no data or model; choose a task (task=one of {', '.join(available('task'))})")
     if cfg.ckpt_path is not None and not Path(cfg.ckpt_path).is_file():
@@ -63,7 +89,7 @@ def train(cfg: DictConfig) -> dict:
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
     if logger is None:
         callbacks = [c for c in callbacks if not isinstance(c, L.pytorch.callbacks.LearningRateMonitor)]
-    trainer = instantiate(cfg.trainer, logger=logger, callbacks=callbacks)
+    trainer = build_trainer(cfg.trainer, logger=logger, callbacks=callbacks)
     trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     log.info("final metrics: %s", metrics)
@@ -72,9 +98,14 @@ def train(cfg: DictConfig) -> dict:
 
 @hydra.main(config_path="conf", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> dict:
-    return train(cfg)
+    return guard("train.py", train, cfg)
+
+
+def cli() -> None:
+    """The command line: check ``task=`` / ``experiment=`` first, then compose and train."""
+    check_choices(sys.argv[1:])
+    main()
 
 
 if __name__ == "__main__":
-    check_choices(sys.argv[1:])
-    main()
+    sys.exit(run_main("train.py", cli))

@@ -30,11 +30,14 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
 
+from objmap.cli import ArgumentParser, run_main
 from objmap.data.tum import TUMSequence
 from objmap.eval.trajectory import ate, rpe
 from objmap.tracking.camera import CameraTracker, CameraTrackerConfig
@@ -46,7 +49,7 @@ def _parse_sets(items: list[str]) -> dict:
     for item in items:
         key, _, value = item.partition("=")
         if key not in fields:
-            raise SystemExit(f"--set {item}: unknown CameraTrackerConfig field {key!r}; valid: {sorted(fields)}")
+            raise ValueError(f"--set {item}: unknown CameraTrackerConfig field {key!r}; valid: {sorted(fields)}")
         try:
             out[key] = json.loads(value)  # numbers, lists, true / false
         except json.JSONDecodeError:
@@ -101,7 +104,7 @@ def compare_solver(tracker: CameraTracker, depth: torch.Tensor, K: torch.Tensor,
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--root", default=".cache/seq/demo")
     ap.add_argument("--frames", type=int, default=None, help="track only the first N frames")
     ap.add_argument("--set", action="append", default=[], help="CameraTrackerConfig field=value")
@@ -166,4 +169,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main(Path(__file__).name, main))

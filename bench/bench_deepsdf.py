@@ -33,12 +33,14 @@ bf16 gave the same test Chamfer-L1 (0.0080 vs 0.0080 on 5 shapes).
 
 from __future__ import annotations
 
-import argparse
 import contextlib
+import sys
 import time
+from pathlib import Path
 
 import torch
 
+from objmap.cli import ArgumentParser, run_main
 from objmap.networks.deepsdf import DeepSDF
 
 
@@ -65,7 +67,7 @@ def rate(net: DeepSDF, n_points: int, bf16: bool, seconds: float) -> float:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=16384)
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--rounds", type=int, default=3)
@@ -89,4 +91,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main(Path(__file__).name, main))

@@ -10,15 +10,17 @@ same Jacobian, each checked against the solver's. Not a test.
 
 from __future__ import annotations
 
-import argparse
 import os
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
 from torch import nn
 from torch.func import jacfwd, jacrev, vmap
 
+from objmap.cli import ArgumentParser, run_main
 from objmap.geometry.lie import invert_transform, se3_exp
 from objmap.optim import ResidualBlock, SolverParams, linearize, retract, solve
 
@@ -37,7 +39,7 @@ def make_sdf_net(n_latent: int, width: int = 256, layers: int = 4) -> nn.Module:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--points", type=int, default=2000)
     ap.add_argument("--latent", type=int, default=64)
     ap.add_argument("--reps", type=int, default=20)
@@ -173,4 +175,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main(Path(__file__).name, main))

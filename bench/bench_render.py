@@ -17,15 +17,17 @@ bf16, the compositing in float32). Plain script, not a test::
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import platform
 import statistics
+import sys
 import time
+from pathlib import Path
 
 import torch
 from torch import nn
 
+from objmap.cli import ArgumentParser, run_main
 from objmap.geometry.aabb import ray_aabb
 from objmap.rendering import RayBundle, rays_from_pixels, render_depth, sdf_to_occupancy
 
@@ -59,7 +61,7 @@ def timed(fn, reps: int, warmup: int) -> float:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rays", type=int, default=2000)
     p.add_argument("--samples", type=int, default=64)
     p.add_argument("--width", type=int, default=256)
@@ -111,7 +113,7 @@ def main() -> None:
         elif mode == "bf16-autocast":
             ctx = lambda: torch.autocast("cpu", dtype=torch.bfloat16)  # noqa: E731
         else:
-            raise SystemExit(f"--modes: unknown mode {mode!r} (float32, bf16-autocast)")
+            raise ValueError(f"--modes: unknown mode {mode!r} (float32, bf16-autocast)")
 
         def fwd_nograd(ctx=ctx, field=field):
             with torch.no_grad(), ctx():
@@ -149,4 +151,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main(Path(__file__).name, main))

@@ -14,14 +14,16 @@ object's volume sees its masked frames); ``wall`` adds a wall behind the sphere,
 
 from __future__ import annotations
 
-import argparse
 import os
+import sys
 import time
 from functools import partial
+from pathlib import Path
 
 import numpy as np
 import torch
 
+from objmap.cli import ArgumentParser, run_main
 from objmap.fusion import TSDFVolume
 
 H, W = 240, 320
@@ -65,7 +67,7 @@ def timed(fn, n: int) -> list[float]:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=50)
     parser.add_argument("--warmup", type=int, default=10)
     parser.add_argument("--block", type=int, default=10, help="repetitions per alternation")
@@ -127,4 +129,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(run_main(Path(__file__).name, main))

@@ -11,12 +11,14 @@ paper, Sec. IV-B: 0.047 / 0.070 / 0.807 m at gaps 1 / 2 / 4 on its sequences).
 
 from __future__ import annotations
 
-import argparse
+import sys
+from pathlib import Path
 
 import numpy as np
 import open3d as o3d
 import torch
 
+from objmap.cli import ArgumentParser, run_main
 from objmap.data.tum import TUMSequence
 from objmap.geometry.camera import backproject_depth, normals_from_depth
 
@@ -32,7 +34,7 @@ def object_cloud(frame, object_id: int) -> o3d.geometry.PointCloud:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("seq")
     ap.add_argument("--object", type=int, default=1)
     ap.add_argument("--gaps", type=int, nargs="+", default=[1, 2, 4])
@@ -70,4 +72,4 @@ def main() -> None:
 
 if __name__ == "__main__":
     torch.set_grad_enabled(False)
-    main()
+    sys.exit(run_main(Path(__file__).name, main))

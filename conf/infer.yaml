@@ -72,6 +72,7 @@ output:
   tensorboard: true
 
 seed: 0
+threads: auto           # torch threads: auto = one per core this process may use (affinity, cgroup quota; OMP_NUM_THREADS wins)
 
 hydra:
   run:

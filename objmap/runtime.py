@@ -16,6 +16,7 @@ hard-coded for one machine: every ``"auto"`` setting asks :func:`native_bf16`.
   cgroup CPU quota, which torch's default of one thread per physical core ignores: more threads than the
   quota allows are slower, not faster).
 - :func:`describe` — the machine and the choices, for ``timing.json`` and the logs.
+- :func:`rss_mb` / :func:`peak_rss_mb` — the process's resident memory now and at its peak (long runs).
 
 This module imports nothing of the project's, so every stage may use it.
 """
@@ -25,6 +26,7 @@ from __future__ import annotations
 import math
 import os
 import platform
+import sys
 from pathlib import Path
 
 import torch
@@ -35,10 +37,12 @@ __all__ = [
     "cpu_name",
     "describe",
     "native_bf16",
+    "peak_rss_mb",
     "resolve_autocast",
     "resolve_device",
     "resolve_threads",
     "resolve_trainer_precision",
+    "rss_mb",
 ]
 
 #: The values of an autocast setting (``mapper.estimator.f0_autocast``).
@@ -209,3 +213,23 @@ def describe(device: str | torch.device = "cpu", **choices) -> dict:
         out["gpu"] = torch.cuda.get_device_name(dev)
     out.update(choices)
     return out
+
+
+def rss_mb() -> float:
+    """Resident memory of this process now, MiB (``/proc/self/statm``; the peak where that is unavailable)."""
+    try:
+        pages = int(Path("/proc/self/statm").read_text().split()[1])
+        return pages * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError, AttributeError):
+        return peak_rss_mb()
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process, MiB (``getrusage``; 0 where unavailable)."""
+    try:
+        import resource
+
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    except (ImportError, OSError):
+        return 0.0
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024

@@ -38,7 +38,7 @@ class TestConfigs:
         model = instantiate(cfg.model)
         assert sum(p.numel() for p in model.parameters()) > 0
         assert instantiate(cfg.data) is not None
-        assert instantiate(cfg.trainer, logger=False).max_epochs == cfg.trainer.max_epochs
+        assert train.build_trainer(cfg.trainer, logger=False).max_epochs == cfg.trainer.max_epochs
 
     @pytest.mark.parametrize("experiment", EXPERIMENTS)
     def test_experiments_compose(self, experiment, tmp_path):

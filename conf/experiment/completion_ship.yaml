@@ -1,7 +1,7 @@
 # @package _global_
 # The shipped F1 weights (objmap/weights/completion.pt):
 #   OMP_NUM_THREADS=1 python train.py experiment=completion_ship
-# Needs, under ${cache_root}:
+# Reads, under ${cache_root} (each built first when missing: 820 shapes, ~4 s a shape here, ~1 h; or beforehand):
 #   completion/train  400 shapes x 4 observations of 1-10 views (uniform):
 #       python -m objmap.data.prepare task=completion out=${cache_root} split=train limit=400
 #   few_views/completion/train  the same 400 shapes, 4 more observations of 1, 1, 2 and 3 views (other cameras):
@@ -22,12 +22,15 @@ data:
   n_points: 1024
   batch_size: 16
   mirror_prob: 0.5      # mirrored across x = 0 half the time (the chairs are symmetric)
-  extra_train_roots: ["${cache_root}/few_views"]
+  extra_train_roots:
+    - root: ${cache_root}/few_views
+      cache_shapes: 400
+      cache_settings: {seed: 1, views: "1,1,2,3"}
 model:
   lr_net: 2.0e-3
   lr_codes: 1.0e-3
 trainer:
   max_epochs: 21
   check_val_every_n_epoch: 3
-  precision: bf16-mixed
+  precision: auto   # bf16-mixed where the accelerator runs bf16 natively (the shipped weights were trained so), else 32-true
   max_time: "00:01:00:00"

@@ -1,7 +1,8 @@
 # @package _global_
 # The shipped F0 weights (objmap/weights/deepsdf.pt):
 #   OMP_NUM_THREADS=1 python train.py experiment=deepsdf_ship
-# Needs the deepsdf caches (300 train shapes, 20 val shapes) under ${cache_root}:
+# Reads the deepsdf caches (300 train shapes, 20 val shapes; conf/data/deepsdf.yaml) under ${cache_root}, built
+# first when missing (~0.8 s a shape here, ~4 min), or beforehand with
 #   python -m objmap.data.prepare task=deepsdf out=${cache_root} split=train limit=300
 #   python -m objmap.data.prepare task=deepsdf out=${cache_root} split=val limit=20
 # 20 epochs x 10 passes over the 300 shapes = 3760 steps of 16 shapes x 2048 samples under bf16 autocast,
@@ -29,4 +30,4 @@ model:
 trainer:
   max_epochs: 20
   check_val_every_n_epoch: 4
-  precision: bf16-mixed
+  precision: auto   # bf16-mixed where the accelerator runs bf16 natively (the shipped weights were trained so), else 32-true

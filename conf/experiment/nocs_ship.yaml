@@ -3,7 +3,10 @@
 #   OMP_NUM_THREADS=1 python train.py experiment=nocs_ship
 # Trains on the main nocs train cache (10% outliers) plus a cache of other views of the first 150 train
 # shapes without outliers, so that the net does not come to rely on outliers being there (trained on the
-# 10% cache alone its scale error on the same clouds without their outliers was 14% instead of 3%):
+# 10% cache alone its scale error on the same clouds without their outliers was 14% instead of 3%). Every cache is
+# built first when missing (300 + 150 train shapes, 20 val shapes, ~2.5 s a shape here, ~20 min), or beforehand with
+#   python -m objmap.data.prepare task=nocs out=${cache_root} split=train limit=300
+#   python -m objmap.data.prepare task=nocs out=${cache_root} split=val limit=20
 #   python -m objmap.data.prepare task=nocs out=${cache_root}/nocs_clean split=train limit=150 outlier_fraction=0.0 seed=1
 # 3000 steps of 16 clouds (~13 passes over the 300 x 8 + 150 x 8 clouds) with a cosine learning rate: about
 # 36 minutes of CPU time on one core of this machine (0.65-0.72 s a step, plus validation).
@@ -25,7 +28,10 @@ callbacks:
     every_n_train_steps: 500
 data:
   batch_size: 16
-  extra_train_roots: ["${cache_root}/nocs_clean"]
+  extra_train_roots:
+    - root: ${cache_root}/nocs_clean
+      cache_shapes: 150
+      cache_settings: {outlier_fraction: 0.0, seed: 1}
 model:
   optimizer:
     lr: 1.0e-3

@@ -1,7 +1,7 @@
 # @package _global_
 # F1, the TSDF-conditioned completion network (3D UNets over TSDF and weights, latent table, BCE occupancy):
 #   python train.py task=completion      (python train.py experiment=completion_ship for the shipped weights)
-# Needs the completion caches: python -m objmap.data.prepare task=completion out=${cache_root} split=train|val
+# Reads the completion caches (conf/data/completion.yaml), built before training when missing (data.build_missing=false: not)
 defaults:
   - override /data: completion
   - override /model: completion

@@ -1,7 +1,7 @@
 # @package _global_
 # The ConvONet-style baseline (partial point cloud only, no TSDF, no latent), on F1's data:
 #   python train.py task=conet           (python train.py experiment=conet_ship for the shipped weights)
-# Needs the completion caches: python -m objmap.data.prepare task=completion out=${cache_root} split=train|val
+# Reads the completion caches (conf/data/completion.yaml), built before training when missing (data.build_missing=false: not)
 defaults:
   - override /data: completion
   - override /model: conet

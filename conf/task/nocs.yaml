@@ -1,7 +1,7 @@
 # @package _global_
 # F_n, the canonical correspondence network, trained end to end through weighted Umeyama:
 #   python train.py task=nocs            (python train.py experiment=nocs_ship for the shipped weights)
-# Needs the nocs caches: python -m objmap.data.prepare task=nocs out=${cache_root} split=train|val
+# Reads the nocs caches (conf/data/nocs.yaml), built before training when missing (data.build_missing=false: not)
 defaults:
   - override /data: nocs
   - override /model: nocs

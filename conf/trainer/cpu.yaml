@@ -3,7 +3,7 @@ accelerator: auto   # CUDA when present, else CPU
 devices: 1
 num_nodes: 1
 strategy: auto      # ddp for several processes: trainer.strategy=ddp trainer.devices=2 (CPU works)
-precision: 32-true  # bf16-mixed: autocast (3.6x faster MLPs on this CPU)
+precision: 32-true  # auto: bf16-mixed where bf16 is native (3.6x faster MLPs), else 32-true (emulated bf16 is ~5x slower)
 max_epochs: 20
 max_steps: -1        # > 0 stops after that many optimiser steps (before max_epochs)
 max_time: null      # e.g. "00:00:40:00" stops a run after 40 minutes (checkpoint kept)

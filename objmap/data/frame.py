@@ -38,6 +38,9 @@ class Frame(NamedTuple):
             ``None`` where the sequence has no masks.
         instance_classes: class name of each instance id visible in ``masks`` (background 0 excluded);
             ``None`` where the sequence has no masks.
+        instance_scores: confidence in ``[0, 1]`` of each instance id visible in ``masks``, from a detector's
+            per-frame JSON (1 for ids whose class comes from ``instances.json``); ``None`` where the sequence
+            has no masks.
     """
 
     index: int
@@ -48,6 +51,7 @@ class Frame(NamedTuple):
     T_world_camera: torch.Tensor | None = None
     masks: torch.Tensor | None = None
     instance_classes: dict[int, str] | None = None
+    instance_scores: dict[int, float] | None = None
 
     @property
     def height(self) -> int:

@@ -19,7 +19,10 @@ from dataclasses import fields
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from objmap.cli import fail, run_main
 from objmap.data.sequence import PRESETS, SequenceConfig, write_sequence
+
+PROG = "objmap.data.make_sequence"
 
 _USAGE = (
     "usage: python -m objmap.data.make_sequence out=DIR preset={" + "|".join(PRESETS) + "} [seed=S] [key=value ...]"
@@ -38,16 +41,16 @@ def parse_args(argv: list[str]) -> tuple[SequenceConfig, str, bool]:
     """
     for a in argv:
         if "=" not in a:
-            raise UsageError(f"argument {a!r}: expected key=value\n{_USAGE}")
+            raise UsageError(f"argument {a!r}: expected key=value; {_USAGE}")
     try:
         dot = OmegaConf.from_dotlist(list(argv))
     except OmegaConfBaseException as e:
-        raise UsageError(f"cannot parse the arguments: {e}\n{_USAGE}") from None
+        raise UsageError(f"cannot parse the arguments: {e}; {_USAGE}") from None
     out = dot.pop("out", None)
     preset = dot.pop("preset", "demo")
     overwrite = bool(dot.pop("overwrite", False))
     if out is None or str(out) == "":
-        raise UsageError(f"out=DIR is required\n{_USAGE}")
+        raise UsageError(f"out=DIR is required; {_USAGE}")
     if preset not in PRESETS:
         raise UsageError(f"preset={preset!r}: unknown preset; expected one of {sorted(PRESETS)}")
     valid = [f.name for f in fields(SequenceConfig) if f.name != "preset"]
@@ -80,12 +83,11 @@ def main(argv: list[str] | None = None) -> int:
         start = time.perf_counter()
         path = write_sequence(cfg, out, overwrite=overwrite, log=lambda s: print(s, file=sys.stderr))
     except ValueError as e:  # UsageError, an invalid knob, or out already exists
-        print(f"make_sequence: error: {e}", file=sys.stderr)
-        return 2
+        return fail(PROG, e)
     elapsed = time.perf_counter() - start
     print(f"wrote {path} ({cfg.frames} frames, preset {cfg.preset}, seed {cfg.seed}) in {elapsed:.1f} s")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(PROG, main))

@@ -38,17 +38,25 @@ cache without a manifest is incomplete. ``shape_index`` is the position of the s
 
 The config hash covers what changes the data: every field except ``split``, ``limit`` and ``workers``.
 
+:func:`ensure_cache` is what ``train.py`` runs (the data modules' ``prepare_data``, :mod:`objmap.training.caches`):
+it leaves a complete cache with the settings asked for alone, builds a missing one, resumes an interrupted one and
+extends a short one (the shapes already written are kept), and refuses, naming the settings, to regenerate shape
+files made with other settings unless ``overwrite_cache=True``.
+
 Per-shape generation time (measured with the CLI, defaults, one process on this 2-core machine when it was
 quiet; under load from other jobs everything ran 3-10x slower): the chair mesh (``mesh_voxel = 1/256``)
 takes ~0.5 s; ``nocs`` 1.1-2.5 s a shape (8 renders at 160 x 120, ~0.1 s each), ``deepsdf`` ~0.6 s (20k
 samples: mostly the mesh and the surface sampling), ``completion`` 2-3 s (16 renders, 4 fusions at 32^3;
 64^3 costs about the same). Compressed on disk: ``completion`` ~140 KB a shape at 32^3, ~240 KB at 64^3.
 Each manifest records the measured mean (``seconds_per_shape``). ``workers=2`` runs shapes in two spawned
-processes (each builds its own meshes).
+processes (each builds its own meshes). Measured again (2026-12, ``limit=2``, first / second shape, load ~1):
+``deepsdf`` 1.0 / 0.56 s, ``nocs`` 3.1 / 1.9 s, ``completion`` 4.9 / 3.3 s (:data:`SECONDS_PER_SHAPE`).
 
 CLI::
 
     python -m objmap.data.prepare task=nocs out=DIR [split=train] [limit=10] [samples_per_shape=4] ...
+
+(a progress bar over the shapes on stderr; the CLI regenerates shape files of other settings, as asked).
 """
 
 from __future__ import annotations
@@ -57,6 +65,7 @@ import dataclasses
 import functools
 import hashlib
 import json
+import logging
 import math
 import os
 import sys
@@ -67,6 +76,7 @@ from typing import Any, Optional
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 import objmap
 from objmap.data.frame import DataError
@@ -84,7 +94,10 @@ __all__ = [
     "CompletionConfig",
     "config_hash",
     "task_dir",
+    "make_config",
     "prepare",
+    "ensure_cache",
+    "SECONDS_PER_SHAPE",
     "generate_nocs_shape",
     "generate_deepsdf_shape",
     "generate_completion_shape",
@@ -94,6 +107,7 @@ __all__ = [
 #: Bumped whenever the arrays stored per shape change meaning or layout.
 FORMAT_VERSION = 2  # 2: completion caches hold the partial point cloud (cloud, cloud_valid)
 MANIFEST = "manifest.json"
+log = logging.getLogger(__name__)
 _NOT_HASHED = ("split", "limit", "workers")
 _TASK_IDS = {"nocs": 1, "deepsdf": 2, "completion": 3}
 
@@ -247,6 +261,48 @@ def validate(cfg: Any) -> None:
             bad("volume_size", "a cube larger than the unit-diagonal shape (> 1) and truncation_voxels > 0")
         if not 0 <= cfg.query_uniform_fraction <= 1:
             bad("query_uniform_fraction", "a fraction in [0, 1]")
+
+
+def _check_task(task: str) -> None:
+    if task not in TASKS:
+        raise ValueError(f"task: unknown task {task!r}; expected one of {', '.join(TASKS)}")
+
+
+def make_config(task: str, **settings: Any) -> Any:
+    """The validated settings of ``task``: its dataclass's defaults with ``settings`` merged on.
+
+    Values are converted to the field types as the CLI converts its ``key=value`` arguments (``0`` for a float
+    field becomes ``0.0``, so the config hash is the CLI's); a list for ``views`` is joined with commas.
+
+    Args:
+        task: ``nocs``, ``deepsdf`` or ``completion``.
+        **settings: fields of :class:`NocsConfig` / :class:`DeepSdfConfig` / :class:`CompletionConfig`
+            (``split``, ``limit``, ``seed``, ...).
+
+    Returns:
+        The config dataclass.
+
+    Raises:
+        ValueError: an unknown task or key, a value of the wrong type, or an invalid setting (named).
+    """
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    _check_task(task)
+    cls = TASKS[task]
+    valid_keys = [f.name for f in dataclasses.fields(cls)]
+    unknown = [k for k in settings if k not in valid_keys]
+    if unknown:
+        raise ValueError(f"unknown key {unknown[0]!r} for task {task}; valid keys: {', '.join(valid_keys)}")
+    if isinstance(settings.get("views"), (list, tuple)):  # views=1,1,2,3 on Hydra's command line is a list
+        settings = {**settings, "views": ",".join(str(v) for v in settings["views"])}
+    try:
+        cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(cls), settings))
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None)
+        raise ValueError(f"bad setting {key or ''} for task {task}: {str(e).splitlines()[0]}") from None
+    validate(cfg)
+    return cfg
 
 
 def _hashed_fields(cfg: Any) -> dict:
@@ -542,7 +598,7 @@ def _generate_one(args: tuple) -> tuple[str, int, int, float, bool]:
     t0 = time.perf_counter()
     arrays = _GENERATORS[_task_of(cfg)](cfg, seed, index)
     n = _N_SAMPLES[_task_of(cfg)](arrays)
-    tmp = path.with_name(path.name + ".tmp.npz")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp.npz")  # per process: two builders never share one
     np.savez_compressed(tmp, meta=np.array(_meta(cfg)), n_samples=np.int64(n), **arrays)
     os.replace(tmp, path)
     return path.name, seed, index, time.perf_counter() - t0, True
@@ -555,10 +611,14 @@ def _init_worker() -> None:
 def prepare(cfg: Any, out: str | os.PathLike, progress: bool = False) -> dict:
     """Generate (or resume) the cache of ``cfg``'s task and split under ``out``; write the manifest last.
 
+    A shape whose file exists with the same config hash and format is kept (so an interrupted run resumes);
+    any other file of the shapes asked for is regenerated (:func:`ensure_cache` refuses to do that to a file
+    made with other settings unless told to).
+
     Args:
         cfg: a :class:`NocsConfig`, :class:`DeepSdfConfig` or :class:`CompletionConfig`.
         out: the cache root (``out/<task>/<split>/`` is written).
-        progress: print one line per shape to stderr.
+        progress: show a progress bar (tqdm, on stderr) over the shapes.
 
     Returns:
         The manifest (also written to ``out/<task>/<split>/manifest.json``) with ``generated`` and
@@ -575,21 +635,31 @@ def prepare(cfg: Any, out: str | os.PathLike, progress: bool = False) -> dict:
     if cfg.limit is not None:
         seeds = seeds[: cfg.limit]
     jobs = [(cfg, str(directory), i, seed) for i, seed in enumerate(seeds)]
-    results = []
-    if cfg.workers > 1 and len(jobs) > 1:
-        import multiprocessing as mp
+    done = {i for i, seed in enumerate(seeds) if _existing_ok(directory / shape_file(seed), cfg) is not None}
+    results = [(shape_file(seed), seed, i, 0.0, False) for i, seed in enumerate(seeds) if i in done]
+    todo = [job for job in jobs if job[2] not in done]
+    bar = tqdm(
+        total=len(jobs),
+        initial=len(done),
+        desc=f"{task}/{cfg.split}",
+        unit="shape",
+        disable=not progress,
+        file=sys.stderr,
+        dynamic_ncols=True,
+    )
+    with bar:
+        if cfg.workers > 1 and len(todo) > 1:
+            import multiprocessing as mp
 
-        with mp.get_context("spawn").Pool(cfg.workers, initializer=_init_worker) as pool:
-            for r in pool.imap(_generate_one, jobs):
-                results.append(r)
-                if progress:
-                    print(f"[{task}/{cfg.split}] {r[0]} {'%.2f s' % r[3] if r[4] else 'cached'}", file=sys.stderr)
-    else:
-        for job in jobs:
-            r = _generate_one(job)
-            results.append(r)
-            if progress:
-                print(f"[{task}/{cfg.split}] {r[0]} {'%.2f s' % r[3] if r[4] else 'cached'}", file=sys.stderr)
+            with mp.get_context("spawn").Pool(cfg.workers, initializer=_init_worker) as pool:
+                for r in pool.imap(_generate_one, todo):
+                    results.append(r)
+                    bar.update()
+        else:
+            for job in todo:
+                results.append(_generate_one(job))
+                bar.update()
+    results.sort(key=lambda r: r[2])
     files = []
     for name, seed, index, _, _ in results:
         with np.load(directory / name) as z:
@@ -607,10 +677,153 @@ def prepare(cfg: Any, out: str | os.PathLike, progress: bool = False) -> dict:
         "counts": {"shapes": len(files), "samples": sum(f["n_samples"] for f in files)},
         "seconds_per_shape": (sum(times) / len(times)) if times else None,
     }
-    tmp = manifest_path.with_name(MANIFEST + ".tmp")
+    tmp = manifest_path.with_name(f"{MANIFEST}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(manifest, indent=2))
     os.replace(tmp, manifest_path)
     return {**manifest, "generated": sum(r[4] for r in results), "skipped": sum(not r[4] for r in results)}
+
+
+#: Seconds to generate one shape with each task's default settings, measured with the CLI (``limit=2``, one
+#: process, ``OMP_NUM_THREADS=1``) on the 2-core AMD EPYC (KVM) machine of the README, lightly loaded; the
+#: first shape of a run costs more (imports, first mesh). Used only for the estimate :func:`ensure_cache` logs.
+SECONDS_PER_SHAPE = {"deepsdf": 0.8, "nocs": 2.5, "completion": 4.0}
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _settings_diff(theirs: dict, cfg: Any) -> str:
+    diff = [
+        f"{k}: cache {theirs.get(k)!r} vs asked {v!r}" for k, v in _hashed_fields(cfg).items() if theirs.get(k) != v
+    ]
+    return "; ".join(diff) or "config hash differs"
+
+
+def _file_meta(path: Path) -> str | None:
+    """The ``meta`` of a shape file (``None``: no file, or one that cannot be read: safe to regenerate)."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path) as z:
+            return str(z["meta"])
+    except Exception:
+        return None
+
+
+def _duration(seconds: float) -> str:
+    return (
+        f"{seconds:.0f} s"
+        if seconds < 90
+        else f"{seconds / 60:.0f} min"
+        if seconds < 5400
+        else f"{seconds / 3600:.1f} h"
+    )
+
+
+def ensure_cache(
+    task: str,
+    root: str | os.PathLike,
+    split: str = "train",
+    limit: int | None = None,
+    *,
+    build_missing: bool = True,
+    overwrite_cache: bool = False,
+    progress: bool = True,
+    **settings: Any,
+) -> dict:
+    """Make sure the cache of ``task`` / ``split`` under ``root`` holds the first ``limit`` shapes made with
+    ``settings``, building or extending it with :func:`prepare` (the code of the CLI) when it does not.
+
+    - A complete cache with the same settings and at least ``limit`` shapes: nothing is done.
+    - No cache, an interrupted one (no manifest) or one with fewer shapes, with the same settings: the missing
+      shapes are generated (with a progress bar), the others kept, so an interrupted build continues where it
+      stopped; a line is logged with the number of shapes to generate and a rough time
+      (:data:`SECONDS_PER_SHAPE`, or the cache's own measured time).
+    - Shape files made with other settings or an older format where the asked shapes go: refused (a
+      :class:`~objmap.data.frame.DataError` naming the differing settings and the fix) unless
+      ``overwrite_cache``, which regenerates them. Nothing is ever deleted otherwise.
+
+    Args:
+        task: ``nocs``, ``deepsdf`` or ``completion``.
+        root: the cache root (the ``out=`` of the CLI).
+        split: ``train``, ``val`` or ``test``.
+        limit: the number of shapes needed, the first of the split (``None``: the whole split).
+        build_missing: generate what is missing; ``False``: raise a ``DataError`` naming the command instead.
+        overwrite_cache: regenerate shape files made with other settings (the data there is replaced).
+        progress: show a progress bar while generating.
+        **settings: the task's settings (see :func:`make_config`), e.g. ``seed=1``, ``n_points=5000``,
+            ``workers=2`` (processes; not part of the data's settings).
+
+    Returns:
+        The cache's manifest (with ``generated`` / ``skipped`` counts when this call built anything).
+
+    Raises:
+        DataError: the cache is missing or short and ``build_missing`` is false, or it was made with other
+            settings (and ``overwrite_cache`` is false); one line naming the folder, the cause and the fix.
+        ValueError: an unknown or invalid setting, or a ``limit`` beyond the split.
+    """
+    cfg = make_config(task, split=split, limit=limit, **settings)
+    seeds = chair_split(split)
+    if limit is not None and limit > len(seeds):
+        raise ValueError(f"limit: the {split} split has {len(seeds)} shapes, asked for {limit}")
+    seeds = seeds if limit is None else seeds[:limit]
+    directory = task_dir(root, task, split)
+    fix = prepare_command(task, root, split, cfg)
+    manifest = _read_json(directory / MANIFEST)
+    same = manifest is not None and manifest.get("config_hash") == config_hash(cfg) and manifest.get("task") == task
+    if same:
+        listed = [f["file"] for f in manifest.get("files", [])]
+        if set(map(shape_file, seeds)) <= set(listed) and all((directory / f).is_file() for f in listed):
+            return manifest
+        # keep every shape the manifest listed in the rebuilt one
+        cfg = dataclasses.replace(cfg, limit=max(len(seeds), len(listed)))
+    ours = _meta(cfg)
+    metas = {seed: _file_meta(directory / shape_file(seed)) for seed in seeds}
+    foreign = [seed for seed, m in metas.items() if m is not None and m != ours]
+    n_todo = sum(m != ours for m in metas.values())
+    if foreign and not overwrite_cache:
+        if manifest is not None and manifest.get("format_version") == FORMAT_VERSION and not same:
+            why = f"built with other settings ({_settings_diff(manifest.get('config', {}), cfg)})"
+        elif manifest is not None and manifest.get("format_version") != FORMAT_VERSION:
+            why = f"stale cache (format version {manifest.get('format_version')}, this code writes {FORMAT_VERSION})"
+        else:
+            why = f"{len(foreign)} shape files made with other settings or another format (no manifest to name them)"
+        raise DataError(
+            f"{directory}: {why}; not overwritten: ask for the cache's settings, use another root, set "
+            f"overwrite_cache=true to regenerate its {len(foreign)} shapes, or rebuild it with `{fix}`"
+        )
+    if not build_missing:
+        what = "no cache" if not directory.is_dir() else f"{n_todo} of the {len(seeds)} shapes asked for are missing"
+        raise DataError(
+            f"{directory}: {what} for task {task!r}, split {split!r} (build_missing=false); build it with `{fix}`"
+        )
+    per_shape = (manifest or {}).get("seconds_per_shape") if same else None
+    source = "as measured for this cache" if per_shape else "for the default settings on a 2-core machine"
+    per_shape = per_shape or SECONDS_PER_SHAPE[task]
+    workers = max(1, min(cfg.workers, os.cpu_count() or 1))
+    log.info(
+        "%s/%s cache %s: generating %d of %d shapes (%d kept), about %.1f s a shape (%s) -> ~%s%s; an "
+        "interrupted build resumes where it stopped (build_missing=false turns building off)",
+        task,
+        split,
+        directory,
+        n_todo,
+        len(seeds),
+        len(seeds) - n_todo,
+        per_shape,
+        source,
+        _duration(n_todo * per_shape / workers),
+        f" on {workers} processes" if workers > 1 else "",
+    )
+    if foreign:
+        log.warning(
+            "%s: overwriting %d shape files made with other settings (overwrite_cache=true)", directory, len(foreign)
+        )
+    return prepare(cfg, root, progress=progress)
 
 
 def read_manifest(root: str | os.PathLike, task: str, split: str, cfg: Any = None) -> tuple[Path, dict]:
@@ -683,22 +896,16 @@ def parse_args(argv: list[str]) -> tuple[Any, str]:
             rest.append(a)
     if task is None or out is None:
         raise ValueError("task= and out= are required")
-    if task not in TASKS:
-        raise ValueError(f"task: unknown task {task!r}; expected one of {', '.join(TASKS)}")
-    cls = TASKS[task]
-    base = OmegaConf.structured(cls)
-    valid_keys = [f.name for f in dataclasses.fields(cls)]
+    _check_task(task)
+    valid_keys = [f.name for f in dataclasses.fields(TASKS[task])]
     for a in rest:
         if a.split("=", 1)[0] not in valid_keys:
             raise ValueError(f"unknown key {a.split('=', 1)[0]!r} for task {task}; valid keys: {', '.join(valid_keys)}")
     try:
-        merged = OmegaConf.merge(base, OmegaConf.from_dotlist(rest))
-        cfg = OmegaConf.to_object(merged)
+        settings = OmegaConf.to_container(OmegaConf.from_dotlist(rest))
     except OmegaConfBaseException as e:
-        key = getattr(e, "full_key", None)
-        raise ValueError(f"bad setting {key or ''} for task {task}: {str(e).splitlines()[0]}") from None
-    validate(cfg)
-    return cfg, out
+        raise ValueError(f"bad arguments for task {task}: {str(e).splitlines()[0]}") from None
+    return make_config(task, **settings), out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -709,8 +916,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         cfg, out = parse_args(argv)
     except ValueError as e:
-        print(f"objmap.data.prepare: error: {e}\n{_USAGE}", file=sys.stderr)
-        return 2
+        from objmap.cli import fail, one_line
+
+        return fail("objmap.data.prepare", f"{e}; {one_line(_USAGE)}")
     t0 = time.perf_counter()
     m = prepare(cfg, out, progress=True)
     print(
@@ -722,4 +930,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from objmap.cli import run_main
+
+    sys.exit(run_main("objmap.data.prepare", main))

@@ -45,9 +45,11 @@ Camera (``camera_motion``): ``static``; ``orbit`` (the azimuth turns by ``orbit_
 centre, looking at it); ``handheld`` (the static pose times a smooth random jitter of
 ``jitter_m`` / ``jitter_deg`` amplitude); ``sphere`` (``frames`` views spread uniformly, by a Fibonacci
 lattice, over the spherical cap ``sphere_elevation_deg`` around the first chair, looking at its centre).
-``orbit`` gets the same jitter on top (set ``jitter_m=0 jitter_deg=0`` for a smooth orbit).
+``orbit`` gets the same jitter on top (set ``jitter_m=0 jitter_deg=0`` for a smooth orbit); ``pan`` (the static
+pose turned to look at a point swinging sideways by ``pan_m`` with period ``pan_period`` frames, jitter on top).
 
-Presets (:data:`PRESETS`): ``tracking`` (Sec. IV-B), ``reconstruction`` (Sec. IV-A), ``demo``.
+Presets (:data:`PRESETS`): ``tracking`` (Sec. IV-B), ``reconstruction`` (Sec. IV-A), ``demo``, ``long`` (600
+frames, the camera panning chairs out of the view and back).
 """
 
 from __future__ import annotations
@@ -86,7 +88,7 @@ __all__ = [
 ]
 
 DEPTH_FACTOR = 5000.0
-CAMERA_MOTIONS = ("static", "orbit", "handheld", "sphere")
+CAMERA_MOTIONS = ("static", "orbit", "handheld", "sphere", "pan")
 WORLDS = ("first_camera", "room")
 _LOOK_HEIGHT = 0.45  # metres: the camera looks at this height above the scene centre (a chair's middle)
 
@@ -118,6 +120,9 @@ class SequenceConfig:
         camera_height_range: ``[lo, hi]`` of the camera height above the floor (drawn once).
         azimuth_deg: the camera's azimuth around the scene centre; ``None`` = random.
         orbit_deg_per_frame: azimuth swept by ``orbit`` per frame (centred on ``azimuth_deg``).
+        pan_m, pan_period: ``pan`` keeps the camera where it stands and turns it to look at a point that swings
+            sideways by ``pan_m`` metres around the scene centre (a sinusoid of ``pan_period`` frames), so that
+            the chairs leave the view and come back.
         jitter_m, jitter_deg: amplitude of the smooth hand-held jitter of ``handheld`` and ``orbit``
             (0 for none; ``static`` and ``sphere`` never jitter).
         sphere_elevation_deg: ``[lo, hi]`` elevation of the ``sphere`` views.
@@ -155,6 +160,8 @@ class SequenceConfig:
     camera_height_range: List[float] = field(default_factory=lambda: [1.2, 1.5])
     azimuth_deg: Optional[float] = None
     orbit_deg_per_frame: float = 0.5
+    pan_m: float = 3.5
+    pan_period: float = 200.0
     jitter_m: float = 0.01
     jitter_deg: float = 0.5
     sphere_elevation_deg: List[float] = field(default_factory=lambda: [10.0, 60.0])
@@ -194,10 +201,10 @@ class SequenceConfig:
                 bad(key, "[lo, hi] with lo <= hi")
         if min(self.scale_range) <= 0:
             bad("scale_range", "positive scales")
-        for key in ("fps", "chair_voxel", "camera_distance", "fov_x_deg", "human_speed", "human_height"):
+        for key in ("fps", "chair_voxel", "camera_distance", "fov_x_deg", "human_speed", "human_height", "pan_period"):
             if not getattr(self, key) > 0:
                 bad(key, "a positive number")
-        for key in ("trans_per_frame", "rot_per_frame", "motion_extent", "tilt_deg", "jitter_m", "jitter_deg"):
+        for key in ("trans_per_frame", "rot_per_frame", "motion_extent", "tilt_deg", "jitter_m", "jitter_deg", "pan_m"):
             if not getattr(self, key) >= 0:
                 bad(key, "a number >= 0")
         limit = 2.5 if self.camera_motion == "sphere" else 2.8
@@ -248,7 +255,22 @@ def demo_preset() -> SequenceConfig:
     )  # fmt: skip
 
 
-PRESETS = {"tracking": tracking_preset, "reconstruction": reconstruction_preset, "demo": demo_preset}
+def long_preset() -> SequenceConfig:
+    """600 frames for long runs: the demo's three chairs (one moving) and person (crossing again and again),
+    the camera panning so that the chairs leave the view and come back three times, depth noise on."""
+    return SequenceConfig(
+        preset="long", frames=600, n_chairs=3, n_moving=1, trans_per_frame=0.015, rot_per_frame=2.0,
+        motion_extent=0.6, camera_motion="pan", pan_m=3.5, pan_period=200.0,
+        camera_distance=2.6, human=True, occlusions=True, noise=True,
+    )  # fmt: skip
+
+
+PRESETS = {
+    "tracking": tracking_preset,
+    "reconstruction": reconstruction_preset,
+    "demo": demo_preset,
+    "long": long_preset,
+}
 
 
 # --------------------------------------------------------------------------------------------- simulation
@@ -428,16 +450,18 @@ def simulate(cfg: SequenceConfig) -> SimulatedSequence:
     else:
         rate = math.radians(cfg.orbit_deg_per_frame) if cfg.camera_motion == "orbit" else 0.0
         az = az0 + rate * (t_frames - 0.5 * (n - 1))
-        target = np.array([0.0, _LOOK_HEIGHT, 0.0])
+        centre = np.array([0.0, _LOOK_HEIGHT, 0.0])
+        swing = np.sin(2 * math.pi * t_frames / cfg.pan_period) if cfg.camera_motion == "pan" else np.zeros(n)
         T_cam = np.stack(
             [
                 _look_at(
-                    np.array([cfg.camera_distance * math.sin(a), cam_h, cfg.camera_distance * math.cos(a)]), target
+                    np.array([cfg.camera_distance * math.sin(a), cam_h, cfg.camera_distance * math.cos(a)]),
+                    centre + cfg.pan_m * w * lateral_axis,
                 )
-                for a in az
+                for a, w in zip(az, swing)
             ]
         )
-        if cfg.camera_motion in ("handheld", "orbit") and (cfg.jitter_m > 0 or cfg.jitter_deg > 0):
+        if cfg.camera_motion in ("handheld", "orbit", "pan") and (cfg.jitter_m > 0 or cfg.jitter_deg > 0):
             T_cam = T_cam @ _jitter(rng, t_frames, cfg.jitter_m, cfg.jitter_deg)
 
     # the person

@@ -3,7 +3,8 @@ r"""Torch ``Dataset`` s over the training-set caches written by :mod:`objmap.dat
 Each dataset reads ``root/<task>/<split>/manifest.json`` first and raises :class:`~objmap.data.frame.DataError`
 naming the command to run (``python -m objmap.data.prepare task=... out=...``) when the cache is missing,
 incomplete (no manifest), of another ``FORMAT_VERSION``, or built with other settings than the ``config``
-passed (when one is passed). Shape files are opened lazily, a few kept open per worker.
+passed (when one is passed). ``shapes=N`` takes the first ``N`` shapes of the cache (a ``DataError`` naming the
+command that extends it when it has fewer). Shape files are opened lazily, a few kept open per worker.
 
 - :class:`NocsDataset`: one item per rendered sample: ``points`` :math:`(N, 3)` camera frame, ``canonical``
   :math:`(N, 3)`, ``valid`` :math:`(N,)`, ``is_outlier`` :math:`(N,)` (evaluation only: not an input),
@@ -31,7 +32,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from objmap.data.prepare import read_manifest
+from objmap.data.frame import DataError
+from objmap.data.prepare import prepare_command, read_manifest
 
 __all__ = ["NocsDataset", "SdfSamplesDataset", "CompletionDataset"]
 
@@ -41,10 +43,19 @@ _OPEN_FILES = 8
 class _CacheDataset(Dataset):
     task = ""
 
-    def __init__(self, root: str | os.PathLike, split: str, config: Any = None):
+    def __init__(self, root: str | os.PathLike, split: str, config: Any = None, shapes: int | None = None):
         self.root, self.split = Path(root), split
         self.directory, self.manifest = read_manifest(root, self.task, split, config)
         self.files = self.manifest["files"]
+        if shapes is not None:
+            if len(self.files) < shapes:
+                fix = prepare_command(self.task, root, split, config)
+                if config is None or config.limit != shapes:
+                    fix += f" limit={shapes}"
+                raise DataError(
+                    f"{self.directory}: {len(self.files)} shapes, {shapes} asked for; extend the cache with `{fix}`"
+                )
+            self.files = self.files[:shapes]
         self._open: OrderedDict[str, dict] = OrderedDict()
 
     def _arrays(self, name: str) -> dict:
@@ -66,12 +77,13 @@ class NocsDataset(_CacheDataset):
         root: the cache root (the ``out=`` of ``python -m objmap.data.prepare task=nocs``).
         split: ``train``, ``val`` or ``test``.
         config: the :class:`~objmap.data.prepare.NocsConfig` the caller expects (``None``: any).
+        shapes: use the first ``shapes`` shapes of the cache (``None``: all).
     """
 
     task = "nocs"
 
-    def __init__(self, root: str | os.PathLike, split: str, config: Any = None):
-        super().__init__(root, split, config)
+    def __init__(self, root: str | os.PathLike, split: str, config: Any = None, shapes: int | None = None):
+        super().__init__(root, split, config, shapes)
         self.index = [(f["file"], i) for f in self.files for i in range(f["n_samples"])]
 
     def __len__(self) -> int:
@@ -102,14 +114,21 @@ class SdfSamplesDataset(_CacheDataset):
         n_points_per_item: SDF samples drawn per item.
         balanced: half the samples with ``sdf >= 0``, half with ``sdf < 0`` (DeepSDF's recipe).
         config: the :class:`~objmap.data.prepare.DeepSdfConfig` the caller expects (``None``: any).
+        shapes: use the first ``shapes`` shapes of the cache (``None``: all).
     """
 
     task = "deepsdf"
 
     def __init__(
-        self, root: str | os.PathLike, split: str, n_points_per_item: int, balanced: bool = True, config: Any = None
+        self,
+        root: str | os.PathLike,
+        split: str,
+        n_points_per_item: int,
+        balanced: bool = True,
+        config: Any = None,
+        shapes: int | None = None,
     ):
-        super().__init__(root, split, config)
+        super().__init__(root, split, config, shapes)
         if n_points_per_item < 1:
             raise ValueError(f"n_points_per_item: expected >= 1, got {n_points_per_item}")
         self.n_points, self.balanced = int(n_points_per_item), balanced
@@ -145,12 +164,15 @@ class CompletionDataset(_CacheDataset):
         split: ``train``, ``val`` or ``test``.
         n_points: query points drawn per item (with replacement where the shape has fewer).
         config: the :class:`~objmap.data.prepare.CompletionConfig` the caller expects (``None``: any).
+        shapes: use the first ``shapes`` shapes of the cache (``None``: all).
     """
 
     task = "completion"
 
-    def __init__(self, root: str | os.PathLike, split: str, n_points: int, config: Any = None):
-        super().__init__(root, split, config)
+    def __init__(
+        self, root: str | os.PathLike, split: str, n_points: int, config: Any = None, shapes: int | None = None
+    ):
+        super().__init__(root, split, config, shapes)
         if n_points < 1:
             raise ValueError(f"n_points: expected >= 1, got {n_points}")
         self.n_points = int(n_points)

@@ -2,16 +2,24 @@ r"""TUM RGB-D sequences: the reader, its association of rgb/depth/ground truth, 
 
 A sequence folder is laid out as the TUM RGB-D benchmark lays one out::
 
-    rgb.txt, depth.txt          "timestamp filename" per line ("#" comments and blank lines skipped)
+    rgb.txt, depth.txt          "timestamp filename" per line ("#" comments and blank lines skipped; any
+                                order: frames are sorted by time; a repeated timestamp is an error)
     rgb/*.png                   8-bit colour
-    depth/*.png                 16-bit depth, metres = value / depth_factor (default 5000), 0 = no measurement
+    depth/*.png                 16-bit depth, metres = value / depth_factor (default 5000), 0 = no measurement;
+                                or 32-bit float depth in metres (PIL mode "F", e.g. a TIFF), NaN / inf = no
+                                measurement (read as 0), negative values refused
     groundtruth.txt             optional, "timestamp tx ty tz qx qy qz qw" of T_world_camera
     camera.json                 optional, {"width", "height", "fx", "fy", "cx", "cy", "depth_factor"}
 
-and, for the synthetic sequences of this project (and other tools writing the same layout)::
+and, for the synthetic sequences of this project and for the output of a detector (the ``gt`` segmentation
+backend reads ``masks/``)::
 
-    masks/<depth file name>     16-bit instance image per frame, 0 = background, else the object id
-    masks/instances.json        {"<id>": "<class>"}
+    masks/<depth file name>     instance image per frame, 8-bit (PIL mode L, or P: the palette index is the id)
+                                or 16-bit, 0 = background, else the object id
+    masks/<depth file stem>.json  optional, per frame: {"<id>": {"class": "chair", "score": 0.93}, ...} (score
+                                in [0, 1], default 1); gives that frame's classes and scores and takes
+                                precedence over instances.json
+    masks/instances.json        {"<id>": "<class>"} (score 1); optional when every frame has its JSON
     objects/<id>/groundtruth.txt  TUM lines of T_world_object
     objects/<id>/meta.json      {"class": ..., "scale": s, "source": ..., "seed": ...}
     objects/<id>/mesh.ply       canonical mesh; a canonical point p lands in the world at T_world_object (s p)
@@ -19,7 +27,9 @@ and, for the synthetic sequences of this project (and other tools writing the sa
 Intrinsics come from, in this order: the ``intrinsics=`` argument, ``camera.json``, or the fr1/fr2/fr3 preset
 named by the folder (``freiburg1``..``freiburg3`` or ``fr1``..``fr3`` in its name); with none of these the
 reader refuses rather than guess. Everything that does not fit the layout raises :class:`DataError` naming the
-file and what was expected.
+file and what was expected: at open time for what the lists, the JSON files and the image headers tell (a
+missing, empty, binary or malformed list, a folder where a file should be, an image of the wrong mode or size,
+a truncated PNG, rgb and depth that cannot be associated), when a frame is read for its pixels.
 
 Association follows TUM's ``associate.py``: candidate pairs with ``|a - (b + offset)| < max_difference``,
 taken greedily by smallest difference, each stamp used at most once, returned sorted by the first stamp.
@@ -206,10 +216,20 @@ def _split_fields(line: str) -> list[str]:
 
 def _content_lines(path: Path) -> Iterator[tuple[int, str]]:
     with open(path, encoding="utf-8-sig") as f:
-        for lineno, raw in enumerate(f, start=1):
-            line = raw.strip()
-            if line and not line.startswith("#"):
-                yield lineno, line
+        lineno = 0
+        try:
+            for lineno, raw in enumerate(f, start=1):
+                line = raw.strip()
+                if line and not line.startswith("#"):
+                    yield lineno, line
+        except UnicodeDecodeError as e:
+            raise DataError(f"{path}:{lineno + 1}: not a text file ({e.reason} at byte {e.start} of a line)") from None
+
+
+def _is_folder(path: Path, expected: str) -> None:
+    """A DataError if ``path`` is a folder where a file (``expected``) should be."""
+    if path.is_dir():
+        raise DataError(f"{path}: is a folder, expected {expected}")
 
 
 def read_tum_trajectory(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
@@ -226,6 +246,7 @@ def read_tum_trajectory(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray
             quaternion (the message gives the file and line number).
     """
     path = Path(path)
+    _is_folder(path, f"a trajectory file of lines {_TUM_LINE}")
     if not path.is_file():
         raise DataError(f"{path}: trajectory file not found (expected lines {_TUM_LINE})")
     rows = []
@@ -322,15 +343,18 @@ def read_image_list(path: str | os.PathLike) -> tuple[np.ndarray, list[str]]:
 
     Returns:
         ``(timestamps, filenames)``: :math:`(N,)` float64 seconds and the N file names (relative to the
-        sequence folder), in file order.
+        sequence folder), in file order (:class:`TUMSequence` sorts the frames by time).
 
     Raises:
-        DataError: the file is missing, lists nothing, or a line is malformed (file and line number given).
+        DataError: the file is missing or a folder, lists nothing, is not text, a line is malformed or repeats
+            a timestamp (file and line number given).
     """
     path = Path(path)
+    _is_folder(path, "a text file of 'timestamp filename' lines")
     if not path.is_file():
         raise DataError(f"{path}: not found (a TUM sequence lists its images as 'timestamp filename' lines)")
     stamps, names = [], []
+    seen: dict[float, int] = {}
     for lineno, line in _content_lines(path):
         fields = _split_fields(line)
         try:
@@ -341,6 +365,11 @@ def read_image_list(path: str | os.PathLike) -> tuple[np.ndarray, list[str]]:
                 raise ValueError
         except ValueError:
             raise DataError(f"{path}:{lineno}: expected 'timestamp filename', got {line!r}") from None
+        if stamp in seen:
+            raise DataError(
+                f"{path}:{lineno}: timestamp {fields[0]} repeats line {seen[stamp]}; expected one image per timestamp"
+            )
+        seen[stamp] = lineno
         stamps.append(stamp)
         names.append(fields[1])
     if not stamps:
@@ -476,6 +505,7 @@ def read_camera_json(path: str | os.PathLike) -> CameraIntrinsics:
             type, or a principal point outside the image.
     """
     path = Path(path)
+    _is_folder(path, f"a file {_CAMERA_FORMAT}")
     if not path.is_file():
         raise DataError(f"{path}: not found (expected {_CAMERA_FORMAT})")
     data = _read_json_object(path, _CAMERA_KEYS, _CAMERA_FORMAT)
@@ -529,12 +559,34 @@ def write_camera_json(path: str | os.PathLike, camera: CameraIntrinsics) -> None
 
 def _open(path: Path, what: str) -> Image.Image:
     """Open an image lazily (header only), turning every failure into a DataError naming the file."""
+    _is_folder(path, f"the {what} (an image file)")
     if not path.is_file():
         raise DataError(f"{path}: {what} not found")
     try:
         return Image.open(path)
-    except (UnidentifiedImageError, OSError) as e:
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError) as e:
         raise DataError(f"{path}: cannot read the {what} ({e})") from None
+
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+_PNG_END = b"IEND\xaeB`\x82"
+
+
+def _probe(path: Path, what: str) -> tuple[str, tuple[int, int]]:
+    """``(mode, (width, height))`` from the image header, and for a PNG a check that the file is complete
+    (its last chunk, IEND, is there: a truncated PNG fails here rather than when its pixels are decoded)."""
+    with _open(path, what) as im:
+        mode, size, fmt = im.mode, im.size, im.format
+    if fmt == "PNG":
+        with open(path, "rb") as f:
+            head = f.read(len(_PNG_SIGNATURE))
+            f.seek(0, os.SEEK_END)
+            n = f.tell()
+            f.seek(max(0, n - 1024))
+            tail = f.read()
+        if head == _PNG_SIGNATURE and _PNG_END not in tail:
+            raise DataError(f"{path}: truncated {what} ({n} bytes, no PNG end chunk): the file is incomplete")
+    return mode, size
 
 
 def _pixels(path: Path, im: Image.Image, what: str) -> np.ndarray:
@@ -546,18 +598,31 @@ def _pixels(path: Path, im: Image.Image, what: str) -> np.ndarray:
 
 _SIXTEEN_BIT = ("I;16", "I;16L", "I;16B", "I;16N", "I")
 _EIGHT_BIT = ("L", "P", "1", "LA", "PA")
+_FLOAT_DEPTH = ("F",)
+_MASK_MODES = ("L", "P", *_SIXTEEN_BIT)
 
 
-def _check_16bit(path: Path, im: Image.Image, what: str) -> None:
-    if im.mode in _SIXTEEN_BIT:
+def _check_depth_mode(path: Path, mode: str) -> None:
+    if mode in _SIXTEEN_BIT or mode in _FLOAT_DEPTH:
         return
-    got = "8-bit" if im.mode in _EIGHT_BIT else f"mode {im.mode}"
-    raise DataError(f"{path}: expected 16-bit {what}, got {got}")
+    got = "8-bit" if mode in _EIGHT_BIT else f"mode {mode}"
+    raise DataError(
+        f"{path}: expected 16-bit depth, got {got} (a depth image holds depth_factor units per metre in 16 bits, "
+        f"or metres as 32-bit floats)"
+    )
 
 
-def _check_rgb(path: Path, im: Image.Image) -> None:
-    if im.mode not in ("RGB", "RGBA"):
-        raise DataError(f"{path}: expected an 8-bit colour image (RGB), got mode {im.mode}")
+def _check_mask_mode(path: Path, mode: str) -> None:
+    if mode not in _MASK_MODES:
+        raise DataError(
+            f"{path}: expected an 8- or 16-bit instance mask (one channel, mode L, P or I;16: 0 = background, "
+            f"else the instance id), got mode {mode}"
+        )
+
+
+def _check_rgb_mode(path: Path, mode: str) -> None:
+    if mode not in ("RGB", "RGBA"):
+        raise DataError(f"{path}: expected an 8-bit colour image (RGB), got mode {mode}")
 
 
 def _as_uint16(path: Path, a: np.ndarray, what: str) -> np.ndarray:
@@ -566,6 +631,56 @@ def _as_uint16(path: Path, a: np.ndarray, what: str) -> np.ndarray:
             raise DataError(f"{path}: expected 16-bit {what} values in [0, 65535]")
         a = a.astype(np.uint16)
     return a
+
+
+def _depth_metres(path: Path, im: Image.Image, depth_factor: float) -> np.ndarray:
+    """The depth image in metres, float32 :math:`(H, W)`, 0 where there is no measurement.
+
+    16-bit images hold ``depth_factor`` units per metre; 32-bit float images (mode ``F``, e.g. a TIFF) hold
+    metres, NaN and infinities meaning no measurement (written as 0); negative depths are refused.
+    """
+    _check_depth_mode(path, im.mode)
+    if im.mode in _FLOAT_DEPTH:
+        a = _pixels(path, im, "depth image").astype(np.float32)
+        finite = np.isfinite(a)
+        if np.any(a[finite] < 0):
+            raise DataError(f"{path}: expected depth >= 0 in metres (0, NaN or inf = no measurement), found negative")
+        a[~finite] = 0.0
+        return a
+    raw = _as_uint16(path, _pixels(path, im, "depth image"), "depth")
+    return (raw.astype(np.float64) / depth_factor).astype(np.float32)
+
+
+_FRAME_JSON_FORMAT = '{"<id>": {"class": "<class>", "score": <0..1>}, ...}'
+
+
+def _instance_id(path: Path, key) -> int:
+    if not (isinstance(key, str) and key.isdigit() and 0 < int(key) <= 65535):
+        raise DataError(
+            f"{path}: key {key!r} is not an instance id (expected an integer 1..65535; 0 is the background)"
+        )
+    return int(key)
+
+
+def _read_frame_instances(path: Path) -> dict[int, tuple[str, float]]:
+    """A per-frame JSON of a detector, ``masks/<depth file stem>.json``: ``{id: (class, score)}``."""
+    _is_folder(path, f"a JSON file {_FRAME_JSON_FORMAT}")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise DataError(f"{path}: not valid JSON ({e}); expected {_FRAME_JSON_FORMAT}") from None
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: expected a JSON object {_FRAME_JSON_FORMAT}, got {type(data).__name__}")
+    out: dict[int, tuple[str, float]] = {}
+    for key, entry in data.items():
+        i = _instance_id(path, key)
+        if not isinstance(entry, dict) or not isinstance(entry.get("class"), str) or not entry["class"].strip():
+            raise DataError(f'{path}: id {key}: expected {{"class": "<class>", "score": <0..1>}}, got {entry!r}')
+        score = entry.get("score", 1.0)
+        if isinstance(score, bool) or not isinstance(score, (int, float)) or not (0.0 <= score <= 1.0):
+            raise DataError(f"{path}: id {key}: 'score' must be a number in [0, 1], got {score!r}")
+        out[i] = (entry["class"], float(score))
+    return out
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -600,7 +715,10 @@ class TUMSequence:
         gt_poses: ground-truth ``T_world_camera`` :math:`(N, 4, 4)`, float64, NaN for frames without a pose
             (see ``gt_valid``); ``None`` without ``groundtruth.txt``.
         gt_valid: :math:`(N,)` bool, which frames have a ground-truth pose; ``None`` without ground truth.
-        instance_classes: ``{id: class}`` from ``masks/instances.json``, or ``None``.
+        instance_classes: ``{id: class}`` from ``masks/instances.json``, or ``None`` (no masks, or every frame
+            has its own JSON instead).
+        frame_instances: per frame, ``{id: (class, score)}`` from ``masks/<depth file stem>.json`` or ``None``
+            where that frame has no JSON; ``None`` without ``masks/``.
         objects: ``{id: ObjectInfo}`` from ``objects/`` (empty without it).
 
     Raises:
@@ -646,21 +764,28 @@ class TUMSequence:
         self.rgb_paths = [root / rgb_names[i] for i in i_rgb]
         self.depth_paths = [root / depth_names[j] for j in i_depth]
         for p in self.rgb_paths:
+            _is_folder(p, f"a colour image (listed in {rgb_txt})")
             if not p.is_file():
                 raise DataError(f"{p}: colour image listed in {rgb_txt} not found")
         for p in self.depth_paths:
+            _is_folder(p, f"a depth image (listed in {depth_txt})")
             if not p.is_file():
                 raise DataError(f"{p}: depth image listed in {depth_txt} not found")
 
-        # image size and format, from the first frame's headers
-        with (
-            _open(self.rgb_paths[0], "colour image") as im_rgb,
-            _open(self.depth_paths[0], "depth image") as im_d,
-        ):
-            _check_rgb(self.rgb_paths[0], im_rgb)
-            _check_16bit(self.depth_paths[0], im_d, "depth")
-            self._check_same_size(self.rgb_paths[0], im_rgb.size, self.depth_paths[0], im_d.size)
-            self.width, self.height = im_d.size
+        # image sizes and formats, from every frame's headers (cheap: pixels are read with the frame)
+        for k, (rgb_path, depth_path) in enumerate(zip(self.rgb_paths, self.depth_paths, strict=True)):
+            rgb_mode, rgb_size = _probe(rgb_path, "colour image")
+            _check_rgb_mode(rgb_path, rgb_mode)
+            depth_mode, depth_size = _probe(depth_path, "depth image")
+            _check_depth_mode(depth_path, depth_mode)
+            self._check_same_size(rgb_path, rgb_size, depth_path, depth_size)
+            if k == 0:
+                self.width, self.height = depth_size
+            elif depth_size != (self.width, self.height):
+                raise DataError(
+                    f"{depth_path}: is {depth_size[0]}x{depth_size[1]}, expected {self.width}x{self.height} "
+                    f"like the first frame ({self.depth_paths[0]})"
+                )
 
         # intrinsics and depth factor
         self.camera = self._camera(intrinsics)
@@ -741,17 +866,43 @@ class TUMSequence:
         return cam
 
     def _read_masks(self) -> tuple[dict[int, str] | None, list[Path] | None]:
+        """``masks/``: the class of each id (``instances.json``, optional when every frame has its JSON), the
+        mask of each frame (checked: present, 8- or 16-bit, of the frame's size) and the per-frame JSONs
+        (``self.frame_instances``)."""
+        self.frame_instances: list[dict[int, tuple[str, float]] | None] | None = None
         masks_dir = self.root / "masks"
         if not masks_dir.exists():
             return None, None
         if not masks_dir.is_dir():
             raise DataError(f"{masks_dir}: expected a folder of instance masks, got a file")
+        mask_paths = [masks_dir / p.name for p in self.depth_paths]
+        for i, p in enumerate(mask_paths):
+            _is_folder(p, f"the instance mask of frame {i} (an 8- or 16-bit PNG)")
+            if not p.is_file():
+                raise DataError(
+                    f"{p}: instance mask of frame {i} (depth image {self.depth_paths[i]}) not found; masks/ "
+                    f"must hold one instance PNG per depth image, with the same file name"
+                )
+            mode, size = _probe(p, "instance mask")
+            _check_mask_mode(p, mode)
+            if size != (self.width, self.height):
+                raise DataError(
+                    f"{p}: is {size[0]}x{size[1]}, expected {self.width}x{self.height} like {self.depth_paths[i]}"
+                )
+        frame_jsons = [p.with_suffix(".json") for p in mask_paths]
+        self.frame_instances = [_read_frame_instances(j) if j.exists() else None for j in frame_jsons]
         inst_json = masks_dir / "instances.json"
-        if not inst_json.is_file():
-            raise DataError(
-                f"{inst_json}: not found; masks/ holds one 16-bit instance PNG per depth image (same file "
-                f'name) and instances.json mapping each id to its class ({{"<id>": "<class>"}})'
-            )
+        if not inst_json.exists():
+            missing = [j for j, f in zip(frame_jsons, self.frame_instances, strict=True) if f is None]
+            if missing:
+                raise DataError(
+                    f"{inst_json}: not found, and {missing[0]} (frame {frame_jsons.index(missing[0])}) neither: "
+                    f"masks/ holds one 8- or 16-bit instance PNG per depth image (same file name) and "
+                    f'instances.json mapping each id to its class ({{"<id>": "<class>"}}), or beside each mask '
+                    f"a JSON of that frame's ids ({_FRAME_JSON_FORMAT})"
+                )
+            return None, mask_paths
+        _is_folder(inst_json, '{"<id>": "<class>"}')
         try:
             data = json.loads(inst_json.read_text(encoding="utf-8"))
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
@@ -760,21 +911,9 @@ class TUMSequence:
             raise DataError(f'{inst_json}: expected a JSON object {{"<id>": "<class>"}}, got {type(data).__name__}')
         classes: dict[int, str] = {}
         for key, cls in data.items():
-            if not (isinstance(key, str) and key.isdigit() and 0 < int(key) <= 65535):
-                raise DataError(
-                    f"{inst_json}: key {key!r} is not an instance id (expected an integer 1..65535; "
-                    f"0 is the background)"
-                )
-            if not isinstance(cls, str):
-                raise DataError(f"{inst_json}: class of id {key} must be a string, got {cls!r}")
-            classes[int(key)] = cls
-        mask_paths = [masks_dir / p.name for p in self.depth_paths]
-        for i, p in enumerate(mask_paths):
-            if not p.is_file():
-                raise DataError(
-                    f"{p}: instance mask of frame {i} (depth image {self.depth_paths[i]}) not found; masks/ "
-                    f"must hold one instance PNG per depth image, with the same file name"
-                )
+            classes[_instance_id(inst_json, key)] = cls
+            if not isinstance(cls, str) or not cls.strip():
+                raise DataError(f"{inst_json}: class of id {key} must be a non-empty string, got {cls!r}")
         return classes, mask_paths
 
     def _read_objects(self) -> dict[int, ObjectInfo]:
@@ -789,6 +928,7 @@ class TUMSequence:
                 raise DataError(f"{d}: expected object folders named by their instance id (1, 2, ...)")
             obj_id = int(d.name)
             for part in ("groundtruth.txt", "meta.json", "mesh.ply"):
+                _is_folder(d / part, f"a file ({part} of object {obj_id})")
                 if not (d / part).is_file():
                     raise DataError(
                         f"{d / part}: not found; objects/<id>/ holds groundtruth.txt (TUM lines of "
@@ -865,25 +1005,23 @@ class TUMSequence:
         rgb_path, depth_path = self.rgb_paths[i], self.depth_paths[i]
 
         with _open(rgb_path, "colour image") as im:
-            _check_rgb(rgb_path, im)
+            _check_rgb_mode(rgb_path, im.mode)
             rgb_size = im.size
             rgb = _pixels(rgb_path, im, "colour image")[..., :3]
         with _open(depth_path, "depth image") as im:
-            _check_16bit(depth_path, im, "depth")
             self._check_same_size(rgb_path, rgb_size, depth_path, im.size)
             if im.size != (self.width, self.height):
                 raise DataError(
                     f"{depth_path}: is {im.size[0]}x{im.size[1]}, expected {self.width}x{self.height} "
                     f"like the first frame"
                 )
-            raw = _as_uint16(depth_path, _pixels(depth_path, im, "depth image"), "depth")
-        depth = torch.from_numpy((raw.astype(np.float64) / self.depth_factor).astype(np.float32))
+            depth = torch.from_numpy(_depth_metres(depth_path, im, self.depth_factor))
 
-        masks = classes = None
+        masks = classes = scores = None
         if self.mask_paths is not None:
             mask_path = self.mask_paths[i]
             with _open(mask_path, "instance mask") as im:
-                _check_16bit(mask_path, im, "instance mask")
+                _check_mask_mode(mask_path, im.mode)
                 if im.size != (self.width, self.height):
                     raise DataError(
                         f"{mask_path}: is {im.size[0]}x{im.size[1]}, expected {self.width}x{self.height} "
@@ -892,13 +1030,19 @@ class TUMSequence:
                 m = _as_uint16(mask_path, _pixels(mask_path, im, "instance mask"), "instance mask")
             m = m.astype(np.int64)
             ids = [int(v) for v in np.unique(m) if v != 0]
-            unknown = [v for v in ids if v not in self.instance_classes]
+            known = {k: (c, 1.0) for k, c in (self.instance_classes or {}).items()}
+            listed_in = [self.root / "masks" / "instances.json"] if self.instance_classes is not None else []
+            frame_json = self.frame_instances[i] if self.frame_instances is not None else None
+            if frame_json is not None:
+                known.update(frame_json)
+                listed_in.insert(0, mask_path.with_suffix(".json"))
+            unknown = [v for v in ids if v not in known]
             if unknown:
-                raise DataError(
-                    f"{mask_path}: instance id(s) {unknown} are not listed in {self.root / 'masks' / 'instances.json'}"
-                )
+                where = " or ".join(str(p) for p in listed_in)
+                raise DataError(f"{mask_path}: instance id(s) {unknown} are not listed in {where}")
             masks = torch.from_numpy(m)
-            classes = {v: self.instance_classes[v] for v in ids}
+            classes = {v: known[v][0] for v in ids}
+            scores = {v: known[v][1] for v in ids}
 
         T = None
         if self.gt_valid is not None and bool(self.gt_valid[i]):
@@ -912,6 +1056,7 @@ class TUMSequence:
             T_world_camera=T,
             masks=masks,
             instance_classes=classes,
+            instance_scores=scores,
         )
 
     def __repr__(self) -> str:

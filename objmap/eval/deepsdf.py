@@ -528,7 +528,7 @@ def evaluate_deepsdf(
     batch_shapes: int = 50,
     resolution: int = 97,
     chamfer_points: int = 100_000,
-    bf16: bool = True,
+    bf16: bool | None = None,
     seed: int = 0,
     per_shape: bool = False,
 ) -> dict:
@@ -554,7 +554,8 @@ def evaluate_deepsdf(
         resolution: marching-cubes grid over :math:`[-0.55, 0.55]^3` (97: 0.011 a voxel; measured on exact
             chair SDFs, meshing adds ~0.0003 to the Chamfer-L1 at 97 and ~0.001 at 65).
         chamfer_points: surface samples each way.
-        bf16: the network under bf16 autocast (as trained).
+        bf16: the network under bf16 autocast (as trained); ``None``: where the network's device runs bf16
+            natively (:func:`objmap.runtime.native_bf16`; emulated bf16 is several times slower than float32).
         seed: seeds the sampling, the views and the fits.
         per_shape: also return the values of every shape.
 
@@ -575,6 +576,10 @@ def evaluate_deepsdf(
     n = len(ds) if limit is None else min(int(limit), len(ds))
     seeds = [int(ds.files[i]["shape_seed"]) for i in range(n)]
     device = next(net.parameters()).device
+    if bf16 is None:
+        from objmap.runtime import native_bf16
+
+        bf16 = native_bf16(device)
     result: dict = {"split": split, "n_shapes": n, "settings": dict(
         n_iters=n_iters, lr=lr, code_reg=code_reg, partial_code_reg=partial_code_reg, delta=delta,
         samples_per_shape=samples_per_shape, points_per_iter=points_per_iter,

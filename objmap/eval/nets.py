@@ -32,6 +32,7 @@ from typing import Any, Callable
 
 import torch
 
+from objmap.cli import fail, run_main
 from objmap.data.frame import DataError
 from objmap.networks.io import WeightsError, load_weights
 
@@ -147,6 +148,7 @@ def evaluate(
     raise ValueError(f"net: expected one of {', '.join(TEST_CACHES)}, got {net!r}")
 
 
+PROG = "objmap.eval.nets"
 _USAGE = (
     "usage: python -m objmap.eval.nets net=nocs|deepsdf|completion [weights=PATH] [conet_weights=PATH] "
     "[root=DIR] [split=test] [limit=N] [partial=true|false] [out=JSON]"
@@ -154,31 +156,34 @@ _USAGE = (
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line (module docstring); returns the exit status, 2 with one line on stderr for a bad
+    argument, a missing cache or unusable weights."""
     argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print(_USAGE)
+        return 0
     args: dict[str, str] = {}
     for a in argv:
         if "=" not in a:
-            print(f"objmap.eval.nets: argument {a!r}: expected key=value\n{_USAGE}", file=sys.stderr)
-            return 2
+            return fail(PROG, f"argument {a!r}: expected key=value; {_USAGE}")
         k, v = a.split("=", 1)
         args[k] = v
     allowed = {"net", "weights", "conet_weights", "root", "split", "limit", "partial", "out"}
-    if set(args) - allowed or args.get("net") not in TEST_CACHES:
-        bad = sorted(set(args) - allowed)
-        print(
-            f"objmap.eval.nets: need net= one of {', '.join(TEST_CACHES)}"
-            f"{'; unknown ' + ', '.join(bad) if bad else ''}\n{_USAGE}",
-            file=sys.stderr,
-        )
-        return 2
+    bad = sorted(set(args) - allowed)
+    if bad:
+        return fail(PROG, f"unknown key(s) {', '.join(bad)}; valid keys: {', '.join(sorted(allowed))}; {_USAGE}")
+    if args.get("net") not in TEST_CACHES:
+        got = f"got net={args['net']!r}" if "net" in args else "net= is missing"
+        return fail(PROG, f"need net= one of {', '.join(TEST_CACHES)} ({got}); {_USAGE}")
     net = args["net"]
     root = args.get("root", os.environ.get("OBJMAP_CACHE", ".cache/objmap"))
     split = args.get("split", "test")
     try:
         limit = int(args["limit"]) if "limit" in args else None
     except ValueError:
-        print(f"objmap.eval.nets: limit: expected an integer, got {args['limit']!r}", file=sys.stderr)
-        return 2
+        return fail(PROG, f"limit: expected an integer, got {args['limit']!r}")
+    if limit is not None and limit < 1:
+        return fail(PROG, f"limit: expected an integer >= 1, got {limit}")
     partial = args.get("partial", "true").lower() not in ("false", "0", "no")
     out = Path(args.get("out", f"outputs/eval/{net}.json"))
     torch.manual_seed(0)
@@ -186,15 +191,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         metrics = evaluate(net, root, split, args.get("weights"), args.get("conet_weights"), limit, partial)
     except DataError as e:
-        print(
-            f"objmap.eval.nets: {e}\n  the {split} cache is built with: "
-            f"{TEST_CACHES[net].format(root=root, split=split)}",
-            file=sys.stderr,
-        )
-        return 1
+        return fail(PROG, f"{e}; the {split} cache is built with: {TEST_CACHES[net].format(root=root, split=split)}")
     except WeightsError as e:
-        print(f"objmap.eval.nets: {e}", file=sys.stderr)
-        return 1
+        return fail(PROG, e)
     seconds = time.perf_counter() - t0
     targets = check_targets(net, metrics)
     result = {
@@ -218,4 +217,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(PROG, main))

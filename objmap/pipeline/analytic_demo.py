@@ -119,13 +119,18 @@ def run(cfg, out):
     (out / "metrics.json").write_text(json.dumps(result.metrics, indent=2))
     (out / "timing.json").write_text(json.dumps(result.timing, indent=2))
     m = result.metrics
-    log.info("TSDF mesh vs exact surface: Chamfer-L1 %.2f mm (voxel %.1f mm); outputs in %s",
-             1e3 * m["chamfer_l1"], 1e3 * m["voxel_size"], out)
+    log.info(
+        "TSDF mesh vs exact surface: Chamfer-L1 %.2f mm (voxel %.1f mm); outputs in %s",
+        1e3 * m["chamfer_l1"],
+        1e3 * m["voxel_size"],
+        out,
+    )
     return m
 
 
-def main() -> None:
-    """``python -m objmap.pipeline.analytic_demo [hydra overrides]`` (config ``conf/analytic_demo.yaml``)."""
+def main() -> int:
+    """``python -m objmap.pipeline.analytic_demo [hydra overrides]`` (config ``conf/analytic_demo.yaml``); returns
+    the exit status (2 with one line on stderr for a bad setting, :mod:`objmap.cli`)."""
     from pathlib import Path
 
     import hydra
@@ -133,12 +138,18 @@ def main() -> None:
 
     conf = str(Path(__file__).resolve().parents[2] / "conf")
 
+    from objmap.cli import guard, run_main
+
+    prog = "objmap.pipeline.analytic_demo"
+
     @hydra.main(config_path=conf, config_name="analytic_demo", version_base="1.3")
     def _main(cfg):
-        return run(cfg, Path(HydraConfig.get().runtime.output_dir))
+        return guard(prog, run, cfg, Path(HydraConfig.get().runtime.output_dir))
 
-    _main()
+    return run_main(prog, _main)
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+
+    sys.exit(main())

@@ -37,10 +37,11 @@ from objmap.eval.metrics import chamfer_l1
 from objmap.eval.trajectory import ate, object_metrics, rpe
 from objmap.pipeline.mapper import MapperConfig, ObjectMapper
 from objmap.pipeline.outputs import MapWriter
+from objmap.runtime import describe, peak_rss_mb, resolve_threads, rss_mb
 from objmap.tracking.camera import CameraTrackerConfig
 from objmap.tracking.objects import ObjectEstimatorConfig
 
-__all__ = ["mapper_config", "open_sequence", "run_sequence", "evaluate_map"]
+__all__ = ["data_frames", "mapper_config", "open_sequence", "run_sequence", "evaluate_map"]
 
 log = logging.getLogger("objmap.infer")
 
@@ -70,6 +71,36 @@ def data_downsample(data: DictConfig | dict) -> int:
     if isinstance(f, bool) or not isinstance(f, int) or f < 1:
         raise ValueError(f"data.downsample: expected an integer >= 1 (2 maps 640x480 at 320x240), got {f!r}")
     return f
+
+
+def _index_setting(data: DictConfig | dict, key: str, default: int | None, least: int) -> int | None:
+    v = data.get(key, default)
+    if v is None and default is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int) or v < least:
+        raise ValueError(
+            f"data.{key}: expected an integer >= {least}{' or null' if default is None else ''}, got {v!r}"
+        )
+    return v
+
+
+def data_frames(data: DictConfig | dict, n: int, root: Path | str = "the sequence") -> np.ndarray:
+    """The frame indices ``data.start``, ``data.stop`` and ``data.stride`` select from a sequence of ``n``
+    frames (``start`` default 0, ``stop`` null for the end, ``stride`` default 1).
+
+    Raises:
+        ValueError: a setting that is not an integer (``start >= 0``, ``stop >= 1`` or null, ``stride >= 1``).
+        DataError: the settings select no frame (``start`` at or beyond the end, or ``stop <= start``).
+    """
+    start = _index_setting(data, "start", 0, 0)
+    stop = _index_setting(data, "stop", None, 1)
+    stride = _index_setting(data, "stride", 1, 1)
+    end = n if stop is None else min(stop, n)
+    if start >= n:
+        raise DataError(f"data.start={start}: beyond the last frame of {root} ({n} frames: 0..{n - 1})")
+    if end <= start:
+        raise DataError(f"data.stop={stop}: selects no frame after data.start={start} of {root} ({n} frames)")
+    return np.arange(start, end, stride)
 
 
 def open_sequence(data: DictConfig | dict) -> TUMSequence:
@@ -246,14 +277,21 @@ def run_sequence(cfg: DictConfig, out: Path, progress: bool = True) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(int(cfg.get("seed", 0)))
     seq = open_sequence(cfg.data)
+    frames = data_frames(cfg.data, len(seq), seq.root)
     segmenter = instantiate(cfg.segmentation)
     if hasattr(segmenter, "check_sequence"):
         segmenter.check_sequence(seq)
+    torch.set_num_threads(resolve_threads(cfg.get("threads", "auto")))
     mapper = ObjectMapper(mapper_config(cfg.mapper), segmenter)
-    stop = len(seq) if cfg.data.get("stop") is None else min(int(cfg.data.stop), len(seq))
-    frames = np.arange(int(cfg.data.get("start", 0)), stop, int(cfg.data.get("stride", 1)))
-    if len(frames) == 0:
-        raise DataError(f"data: no frames in [{cfg.data.get('start', 0)}, {stop}) of {seq.root}")
+    mapper.state.runtime = describe(mapper.device, f0_autocast=mapper.estimator.f0_autocast)
+    log.info(
+        "running on %s (%s, native bf16: %s): %d thread(s), F0 autocast %s",
+        mapper.state.runtime.get("gpu", mapper.state.runtime["cpu"]),
+        mapper.state.runtime["cpu_capability"],
+        mapper.state.runtime["native_bf16"],
+        torch.get_num_threads(),
+        mapper.estimator.f0_autocast,
+    )
     writer = MapWriter(out, flush_every=int(cfg.output.get("flush_every", 10)))
     recorder = RerunRecorder(out / "map.rrd") if viz == "rerun" else None
     tb = None
@@ -272,8 +310,11 @@ def run_sequence(cfg: DictConfig, out: Path, progress: bool = True) -> dict:
     it = tqdm(frames, desc="mapping", unit="frame", disable=not progress)
     try:
         with writer.autoflush(lambda: mapper.state, prepare):
+            rss = mapper.state.runtime.setdefault("rss_mb", [])
             for f in it:
                 r = mapper.step(seq[int(f)].downsample(downsample))
+                rss.append(round(rss_mb(), 1))
+                mapper.state.runtime["peak_rss_mb"] = round(peak_rss_mb(), 1)
                 writer.step(mapper.state, prepare)
                 it.set_postfix(objects=len(mapper.objects), lost=len(r.lost))
                 if recorder is not None:
@@ -282,6 +323,7 @@ def run_sequence(cfg: DictConfig, out: Path, progress: bool = True) -> dict:
                     tb.add_scalar("camera/lost", float(r.camera_lost), int(f))
                     tb.add_scalar("map/objects", len(mapper.objects), int(f))
                     tb.add_scalar("time/frame_s", mapper.timer.frame_total(mapper.frame_count - 1), int(f))
+                    tb.add_scalar("memory/rss_mb", rss[-1], int(f))
             mapper.finish()
             if recorder is not None:
                 recorder.log_meshes(mapper.objects)

@@ -35,13 +35,15 @@ class MaskCaster:
 
     def __init__(self, half_extent: float = 0.55) -> None:
         self.half_extent = float(half_extent)
-        self._casters: dict[Hashable, tuple[int, _Caster]] = {}
+        self._casters: dict[Hashable, tuple[trimesh.Trimesh, _Caster]] = {}
 
     def _caster(self, key: Hashable, mesh: trimesh.Trimesh) -> _Caster:
+        # the entry keeps the mesh itself: compared by identity, never by id(), whose value a new mesh may
+        # reuse once the old one is freed (a long run re-meshes its objects hundreds of times)
         entry = self._casters.get(key)
-        if entry is None or entry[0] != id(mesh):
+        if entry is None or entry[0] is not mesh:
             V, F = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
-            entry = (id(mesh), _Caster(V, F, np.zeros(3)))
+            entry = (mesh, _Caster(V, F, np.zeros(3)))
             self._casters[key] = entry
         return entry[1]
 

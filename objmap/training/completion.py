@@ -32,9 +32,8 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
-import lightning as L
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -46,6 +45,7 @@ from objmap.data.training_sets import CompletionDataset
 from objmap.eval.completion import occupancy_iou, occupancy_mesh
 from objmap.fusion.tsdf import tsdf_sample
 from objmap.training.base import LatentTable, NetModule, make_grid_image
+from objmap.training.caches import CachedDataModule, CacheSpec, extra_spec
 
 __all__ = [
     "ResidentCompletionDataset",
@@ -72,8 +72,8 @@ class ResidentCompletionDataset(CompletionDataset):
     mirrored cameras: twice the distinct observations for free, the same latent code.
     """
 
-    def __init__(self, root, split, n_points, config=None, mirror_prob: float = 0.0):
-        super().__init__(root, split, n_points, config)
+    def __init__(self, root, split, n_points, config=None, mirror_prob: float = 0.0, shapes: int | None = None):
+        super().__init__(root, split, n_points, config, shapes)
         if not 0.0 <= mirror_prob <= 1.0:
             raise ValueError(f"mirror_prob: expected a probability in [0, 1], got {mirror_prob}")
         self.mirror_prob = float(mirror_prob)
@@ -109,10 +109,13 @@ class CompletionQueries(ResidentCompletionDataset):
     Args:
         root, split: the cache.
         limit: the first ``limit`` observations (``None``: all).
+        config, shapes: as for :class:`~objmap.data.training_sets.CompletionDataset`.
     """
 
-    def __init__(self, root: str | os.PathLike, split: str, limit: int | None = None):
-        super().__init__(root, split, n_points=1)
+    def __init__(
+        self, root: str | os.PathLike, split: str, limit: int | None = None, config=None, shapes: int | None = None
+    ):
+        super().__init__(root, split, n_points=1, config=config, shapes=shapes)
         self.mirror_prob = 0.0
         if limit is not None:
             self.index = self.index[: int(limit)]
@@ -144,8 +147,10 @@ class CompletionQueries(ResidentCompletionDataset):
 SHARED_SETTINGS = ("resolution", "volume_size", "truncation_voxels", "cloud_points", "mesh_voxel")
 
 
-class CompletionDataModule(L.LightningDataModule):
+class CompletionDataModule(CachedDataModule):
     """Partial observations of the ``completion`` caches.
+
+    ``prepare_data`` builds the caches when they are missing or short (:mod:`objmap.training.caches`).
 
     Args:
         root: the cache root (``python -m objmap.data.prepare task=completion out=ROOT split=train|val``).
@@ -158,12 +163,20 @@ class CompletionDataModule(L.LightningDataModule):
         num_workers: DataLoader workers (0: in the training process, one core).
         mirror_prob: probability that a training item is mirrored across :math:`x = 0`
             (:class:`ResidentCompletionDataset`); validation items never are.
-        extra_train_roots: further cache roots whose ``completion/<split>`` observations are trained on too, e.g.
+        extra_train_roots: further caches whose ``completion/<split>`` observations are trained on too, e.g.
             a cache of few-view observations of the same shapes
             (``python -m objmap.data.prepare task=completion out=ROOT/few_views seed=1 views=1,1,2,3``). The split is
             the same, so an observation of a shape uses that shape's latent code whichever cache it comes from.
             Their volumes and clouds must match the main cache's (:data:`SHARED_SETTINGS`), or a ``ValueError``
-            names the cache and the setting.
+            names the cache and the setting. Each is a root (the cache used as it is) or a mapping
+            ``{root: ..., cache_shapes: N, cache_settings: {seed: 1, views: "1,1,2,3"}}`` (built when missing, like
+            the main cache, with the main cache's ``cache_settings`` and its own on top).
+        cache_shapes: shapes of the training cache, the first of the split (the prepare command's ``limit``;
+            ``None``: the cache as it is, never built).
+        val_cache_shapes: shapes of the validation cache (``None``: as it is).
+        cache_settings: prepare settings of both caches beyond the defaults
+            (:class:`~objmap.data.prepare.CompletionConfig`, e.g. ``{"resolution": 64}``).
+        build_missing, overwrite_cache: see :class:`~objmap.training.caches.CachedDataModule`.
     """
 
     def __init__(
@@ -177,9 +190,14 @@ class CompletionDataModule(L.LightningDataModule):
         val_limit: int | None = None,
         num_workers: int = 0,
         mirror_prob: float = 0.0,
-        extra_train_roots: Sequence[str | os.PathLike] = (),
+        extra_train_roots: Sequence[str | os.PathLike | Mapping[str, Any]] = (),
+        cache_shapes: int | None = None,
+        val_cache_shapes: int | None = None,
+        cache_settings: Mapping[str, Any] | None = None,
+        build_missing: bool = True,
+        overwrite_cache: bool = False,
     ) -> None:
-        super().__init__()
+        super().__init__(build_missing, overwrite_cache)
         if n_points < 1 or batch_size < 1 or val_batch_size < 1 or num_workers < 0:
             raise ValueError(
                 "n_points, batch_size, val_batch_size: expected >= 1 and num_workers >= 0, got "
@@ -191,7 +209,16 @@ class CompletionDataModule(L.LightningDataModule):
         if not 0.0 <= mirror_prob <= 1.0:
             raise ValueError(f"mirror_prob: expected a probability in [0, 1], got {mirror_prob}")
         self.mirror_prob = float(mirror_prob)
-        self.extra_train_roots = [str(r) for r in (extra_train_roots or ())]
+        self.train_caches = [CacheSpec("completion", root, split, cache_shapes, cache_settings, "cache_shapes")]
+        self.train_caches += [
+            extra_spec(e, "completion", split, i, cache_settings) for i, e in enumerate(extra_train_roots or ())
+        ]
+        self.extra_train_roots = [spec.root for spec in self.train_caches[1:]]
+        self.val_cache = None
+        if val_split is not None:
+            self.val_cache = CacheSpec(
+                "completion", root, val_split, val_cache_shapes, cache_settings, "val_cache_shapes"
+            )
         self.train_parts: list[ResidentCompletionDataset] = []
         self.train_set: ResidentCompletionDataset | ConcatDataset | None = None
         self.val_set: CompletionQueries | None = None
@@ -210,11 +237,16 @@ class CompletionDataModule(L.LightningDataModule):
             self.setup("fit")
         return float(self.train_parts[0].manifest["config"]["volume_size"])
 
+    def caches(self) -> list[CacheSpec]:
+        return self.train_caches + ([self.val_cache] if self.val_cache is not None else [])
+
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:
             parts = [
-                ResidentCompletionDataset(r, self.split, self.n_points, mirror_prob=self.mirror_prob)
-                for r in [self.root, *self.extra_train_roots]
+                ResidentCompletionDataset(
+                    spec.root, self.split, self.n_points, mirror_prob=self.mirror_prob, **spec.dataset_args()
+                )
+                for spec in self.train_caches
             ]
             main = parts[0].manifest["config"]
             for part in parts[1:]:
@@ -228,8 +260,8 @@ class CompletionDataModule(L.LightningDataModule):
                         )
             self.train_parts = parts
             self.train_set = parts[0] if len(parts) == 1 else ConcatDataset(parts)
-        if self.val_set is None and self.val_split is not None:
-            self.val_set = CompletionQueries(self.root, self.val_split, self.val_limit)
+        if self.val_set is None and self.val_cache is not None:
+            self.val_set = CompletionQueries(self.root, self.val_split, self.val_limit, **self.val_cache.dataset_args())
 
     def train_dataloader(self) -> DataLoader:
         return DataLoader(

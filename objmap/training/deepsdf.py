@@ -33,9 +33,8 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Callable
+from typing import Any, Callable, Mapping
 
-import lightning as L
 import numpy as np
 import torch
 from torch import nn
@@ -46,6 +45,7 @@ from objmap.data.training_sets import SdfSamplesDataset
 from objmap.eval.deepsdf import clamped_l1, fit_latent, sdf_mesh
 from objmap.eval.metrics import chamfer_l1
 from objmap.training.base import LatentTable, NetModule, make_grid_image
+from objmap.training.caches import CachedDataModule, CacheSpec
 
 __all__ = ["ResidentSdfSamples", "DeepSDFDataModule", "DeepSDFModule", "deepsdf_loss"]
 
@@ -79,8 +79,10 @@ class _WithSeed(Dataset):
         return item
 
 
-class DeepSDFDataModule(L.LightningDataModule):
+class DeepSDFDataModule(CachedDataModule):
     """SDF samples of the ``deepsdf`` caches, ``shapes_per_batch`` shapes a batch.
+
+    ``prepare_data`` builds the caches when they are missing or short (:mod:`objmap.training.caches`).
 
     Args:
         root: the cache root (``python -m objmap.data.prepare task=deepsdf out=ROOT split=train``).
@@ -93,6 +95,12 @@ class DeepSDFDataModule(L.LightningDataModule):
         n_val_shapes: validation shapes (the first of the split).
         val_points: SDF samples per validation shape given to the latent fit.
         num_workers: DataLoader workers (0: in the training process, one core).
+        cache_shapes: shapes of the training cache, the first of the split (the prepare command's ``limit``;
+            ``None``: the cache as it is, never built).
+        val_cache_shapes: shapes of the validation cache (``None``: as it is).
+        cache_settings: prepare settings of both caches beyond the defaults
+            (:class:`~objmap.data.prepare.DeepSdfConfig`, e.g. ``{"n_points": 5000}``).
+        build_missing, overwrite_cache: see :class:`~objmap.training.caches.CachedDataModule`.
     """
 
     def __init__(
@@ -106,8 +114,13 @@ class DeepSDFDataModule(L.LightningDataModule):
         n_val_shapes: int = 4,
         val_points: int = 8192,
         num_workers: int = 0,
+        cache_shapes: int | None = None,
+        val_cache_shapes: int | None = None,
+        cache_settings: Mapping[str, Any] | None = None,
+        build_missing: bool = True,
+        overwrite_cache: bool = False,
     ) -> None:
-        super().__init__()
+        super().__init__(build_missing, overwrite_cache)
         if shapes_per_batch < 1 or epoch_repeats < 1 or n_val_shapes < 1:
             raise ValueError(
                 "shapes_per_batch, epoch_repeats, n_val_shapes: expected >= 1, got "
@@ -116,6 +129,10 @@ class DeepSDFDataModule(L.LightningDataModule):
         self.root, self.split, self.val_split = root, split, val_split
         self.n_points, self.shapes_per_batch, self.epoch_repeats = n_points_per_item, shapes_per_batch, epoch_repeats
         self.n_val_shapes, self.val_points, self.num_workers = n_val_shapes, val_points, num_workers
+        self.train_cache = CacheSpec("deepsdf", root, split, cache_shapes, cache_settings, "cache_shapes")
+        self.val_cache = None
+        if val_split is not None:
+            self.val_cache = CacheSpec("deepsdf", root, val_split, val_cache_shapes, cache_settings, "val_cache_shapes")
         self.train_set: ResidentSdfSamples | None = None
         self.val_set: Dataset | None = None
 
@@ -126,11 +143,18 @@ class DeepSDFDataModule(L.LightningDataModule):
             self.setup("fit")
         return 1 + max(int(f["shape_index"]) for f in self.train_set.files)
 
+    def caches(self) -> list[CacheSpec]:
+        return [self.train_cache] + ([self.val_cache] if self.val_cache is not None else [])
+
     def setup(self, stage: str | None = None) -> None:
         if self.train_set is None:
-            self.train_set = ResidentSdfSamples(self.root, self.split, self.n_points, balanced=True)
-        if self.val_set is None and self.val_split is not None:
-            val = SdfSamplesDataset(self.root, self.val_split, self.val_points, balanced=True)
+            self.train_set = ResidentSdfSamples(
+                self.root, self.split, self.n_points, balanced=True, **self.train_cache.dataset_args()
+            )
+        if self.val_set is None and self.val_cache is not None:
+            val = SdfSamplesDataset(
+                self.root, self.val_split, self.val_points, balanced=True, **self.val_cache.dataset_args()
+            )
             self.val_set = _WithSeed(val, self.n_val_shapes)
 
     def train_dataloader(self) -> DataLoader:

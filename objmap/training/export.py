@@ -20,6 +20,7 @@ from pathlib import Path
 import torch
 import yaml
 
+from objmap.cli import fail, run_main
 from objmap.networks.io import NETS, WeightsError, build_net, default_weights, load_weights, save_weights
 
 __all__ = ["export_checkpoint", "model_card", "main"]
@@ -45,7 +46,7 @@ _TASK_OF_NET = {"nocs": "nocs", "deepsdf": "deepsdf", "completion": "completion"
 
 def _caches(run_cfg: dict, net: str) -> list[dict]:
     """Manifests (split, shapes, seeds, config hash) of the caches of ``net``'s task that the run read."""
-    from omegaconf import OmegaConf
+    from omegaconf import DictConfig, OmegaConf
 
     oc = OmegaConf.create(run_cfg)
 
@@ -54,7 +55,8 @@ def _caches(run_cfg: dict, net: str) -> list[dict]:
 
     task = _TASK_OF_NET[net]
     splits = {get(k) for k in ("train_split", "val_split", "split")} - {None}
-    roots = [(get("root"), splits)] + [(r, {get("train_split") or "train"}) for r in (get("extra_train_roots") or [])]
+    extra = [r.get("root") if isinstance(r, (dict, DictConfig)) else r for r in (get("extra_train_roots") or [])]
+    roots = [(get("root"), splits)] + [(r, {get("train_split") or "train"}) for r in extra]
     out = []
     for root, wanted in roots:
         if not root:
@@ -161,36 +163,38 @@ def model_card(net: str, spec: dict, meta: dict, out: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+PROG = "objmap.training.export"
 _USAGE = (
     "usage: python -m objmap.training.export ckpt=PATH net=" + "|".join(NETS) + " [out=PATH] [eval=JSON] [command=...]"
 )
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line; returns the exit status, 2 with one line on stderr for a bad argument or checkpoint."""
     argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print(_USAGE)
+        return 0
     args = {}
     for a in argv:
         if "=" not in a:
-            print(f"objmap.training.export: argument {a!r}: expected key=value\n{_USAGE}", file=sys.stderr)
-            return 2
+            return fail(PROG, f"argument {a!r}: expected key=value; {_USAGE}")
         k, v = a.split("=", 1)
         args[k] = v
-    unknown = set(args) - {"ckpt", "net", "out", "eval", "command"}
-    if unknown or "ckpt" not in args or args.get("net") not in NETS:
-        print(
-            f"objmap.training.export: need ckpt= and net= (one of {', '.join(NETS)}); "
-            f"unknown {sorted(unknown)}\n{_USAGE}",
-            file=sys.stderr,
-        )
-        return 2
+    unknown = sorted(set(args) - {"ckpt", "net", "out", "eval", "command"})
+    if unknown:
+        return fail(PROG, f"unknown key(s) {', '.join(unknown)}; {_USAGE}")
+    if "ckpt" not in args or args.get("net") not in NETS:
+        return fail(PROG, f"need ckpt= and net= (one of {', '.join(NETS)}); {_USAGE}")
+    if not Path(args["ckpt"]).is_file():
+        return fail(PROG, f"ckpt: no checkpoint at {args['ckpt']} (train.py writes <run_dir>/checkpoints/last.ckpt)")
     try:
         out = export_checkpoint(args["ckpt"], args["net"], args.get("out"), args.get("eval"), args.get("command"))
     except WeightsError as e:
-        print(f"objmap.training.export: {e}", file=sys.stderr)
-        return 1
+        return fail(PROG, e)
     print(f"wrote {out} and {out.with_suffix('.md')}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_main(PROG, main))

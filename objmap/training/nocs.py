@@ -37,9 +37,8 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
-import lightning as L
 import torch
 from torch import nn
 from torch.utils.data import ConcatDataset, DataLoader, Dataset
@@ -47,6 +46,7 @@ from torch.utils.data import ConcatDataset, DataLoader, Dataset
 from objmap.data.training_sets import NocsDataset
 from objmap.networks.nocs import pose_errors, pose_from_correspondences, rotation_angle
 from objmap.training.base import NetModule
+from objmap.training.caches import CachedDataModule, CacheSpec, extra_spec
 
 __all__ = ["InMemoryNocs", "NocsDataModule", "NocsModule", "nocs_losses", "augment_batch"]
 
@@ -69,8 +69,10 @@ class InMemoryNocs(Dataset):
         return {k: v[i] for k, v in self.data.items()}
 
 
-class NocsDataModule(L.LightningDataModule):
+class NocsDataModule(CachedDataModule):
     """Batches of the ``nocs`` caches under ``root`` (``python -m objmap.data.prepare task=nocs out=ROOT``).
+
+    ``prepare_data`` builds the caches when they are missing or short (:mod:`objmap.training.caches`).
 
     Args:
         root: the cache root.
@@ -78,9 +80,17 @@ class NocsDataModule(L.LightningDataModule):
         batch_size: clouds per batch.
         num_workers: DataLoader workers.
         in_memory: read each split once into memory (~27 KB a sample) instead of per item.
-        extra_train_roots: further cache roots whose ``train_split`` is trained on too, e.g. a cache made with
+        extra_train_roots: further caches whose ``train_split`` is trained on too, e.g. a cache made with
             other outlier settings (``outlier_fraction=0 seed=1``) so the net does not come to rely on the
-            outliers of the main cache being there.
+            outliers of the main cache being there. Each is a root (the cache used as it is) or a mapping
+            ``{root: ..., cache_shapes: N, cache_settings: {...}}`` (built when missing, like the main cache, with
+            the main cache's ``cache_settings`` and its own on top).
+        cache_shapes: shapes of the training cache, the first of the split (the prepare command's ``limit``;
+            ``None``: the cache as it is, never built).
+        val_cache_shapes: shapes of the validation cache (``None``: as it is).
+        cache_settings: prepare settings of both caches beyond the defaults
+            (:class:`~objmap.data.prepare.NocsConfig`, e.g. ``{"outlier_fraction": 0.2}``).
+        build_missing, overwrite_cache: see :class:`~objmap.training.caches.CachedDataModule`.
     """
 
     def __init__(
@@ -91,26 +101,39 @@ class NocsDataModule(L.LightningDataModule):
         batch_size: int = 16,
         num_workers: int = 0,
         in_memory: bool = True,
-        extra_train_roots: Sequence[str | os.PathLike] = (),
+        extra_train_roots: Sequence[str | os.PathLike | Mapping[str, Any]] = (),
+        cache_shapes: int | None = None,
+        val_cache_shapes: int | None = None,
+        cache_settings: Mapping[str, Any] | None = None,
+        build_missing: bool = True,
+        overwrite_cache: bool = False,
     ) -> None:
-        super().__init__()
+        super().__init__(build_missing, overwrite_cache)
         if batch_size < 1:
             raise ValueError(f"batch_size: expected >= 1, got {batch_size}")
         self.root, self.train_split, self.val_split = root, train_split, val_split
         self.batch_size, self.num_workers, self.in_memory = int(batch_size), int(num_workers), bool(in_memory)
-        self.extra_train_roots = [str(r) for r in (extra_train_roots or ())]
+        self.train_caches = [CacheSpec("nocs", root, train_split, cache_shapes, cache_settings, "cache_shapes")]
+        self.train_caches += [
+            extra_spec(e, "nocs", train_split, i, cache_settings) for i, e in enumerate(extra_train_roots or ())
+        ]
+        self.extra_train_roots = [spec.root for spec in self.train_caches[1:]]
+        self.val_cache = CacheSpec("nocs", root, val_split, val_cache_shapes, cache_settings, "val_cache_shapes")
         self.train_set = self.val_set = None
 
-    def _load(self, root: str | os.PathLike, split: str) -> Dataset:
-        ds = NocsDataset(root, split)
+    def caches(self) -> list[CacheSpec]:
+        return [*self.train_caches, self.val_cache]
+
+    def _load(self, spec: CacheSpec) -> Dataset:
+        ds = NocsDataset(spec.root, spec.split, **spec.dataset_args())
         return InMemoryNocs(ds) if self.in_memory else ds
 
     def setup(self, stage: str | None = None) -> None:
         if stage in (None, "fit") and self.train_set is None:
-            parts = [self._load(r, self.train_split) for r in [self.root, *self.extra_train_roots]]
+            parts = [self._load(spec) for spec in self.train_caches]
             self.train_set = parts[0] if len(parts) == 1 else ConcatDataset(parts)
         if stage in (None, "fit", "validate") and self.val_set is None:
-            self.val_set = self._load(self.root, self.val_split)
+            self.val_set = self._load(self.val_cache)
 
     def train_dataloader(self) -> DataLoader:
         return DataLoader(self.train_set, batch_size=self.batch_size, shuffle=True, drop_last=True,

@@ -645,6 +645,67 @@ class TestSyntheticSequence:
         assert seq[0].masks is None
 
 
+class TestMaskFormats:
+    """8-bit instance masks (L, P) and a detector's per-frame JSON of classes and scores."""
+
+    @pytest.mark.parametrize("mode", ["L", "P"])
+    def test_8_bit_masks_give_the_same_ids(self, synthetic, mode):
+        root, truth = synthetic
+        for k in range(N):
+            im = Image.fromarray(truth["masks"][k].astype(np.uint8), mode="L")
+            if mode == "P":
+                im = im.convert("P")  # a palette image: the palette index is the id
+                assert im.mode == "P"
+            im.save(root / _mask(k))
+        seq = TUMSequence(root)
+        for k in range(N):
+            assert torch.equal(seq[k].masks, torch.from_numpy(truth["masks"][k].astype(np.int64)))
+        assert seq[0].instance_classes == CLASSES and seq[0].instance_scores == {1: 1.0, 2: 1.0}
+
+    def test_frame_json_gives_classes_and_scores_over_instances_json(self, synthetic):
+        root, _ = synthetic
+        (root / _frame_json(1)).write_text(json.dumps({"1": {"class": "armchair", "score": 0.25}}))
+        seq = TUMSequence(root)
+        f0, f1 = seq[0], seq[1]
+        assert f0.instance_classes == CLASSES and f0.instance_scores == {1: 1.0, 2: 1.0}
+        # id 1 from the frame's JSON, id 2 (not in it) from instances.json
+        assert f1.instance_classes == {1: "armchair", 2: "mug"} and f1.instance_scores == {1: 0.25, 2: 1.0}
+
+    def test_instances_json_optional_with_a_json_per_frame(self, synthetic):
+        root, truth = synthetic
+        (root / "masks/instances.json").unlink()
+        for k in range(N):
+            ids = sorted(int(v) for v in np.unique(truth["masks"][k]) if v)
+            entry = {str(i): {"class": CLASSES[i], "score": 0.5 + 0.1 * i} for i in ids}
+            (root / _frame_json(k)).write_text(json.dumps(entry))
+        seq = TUMSequence(root)
+        assert seq.has_masks and seq.instance_classes is None
+        assert seq[3].instance_classes == {1: "chair"} and seq[3].instance_scores == pytest.approx({1: 0.6})
+        assert seq[0].instance_scores == pytest.approx({1: 0.6, 2: 0.7})
+
+
+class TestFloatDepthAndOrder:
+    def test_float_depth_in_metres_with_nan_and_inf_as_no_measurement(self, synthetic):
+        root, _ = synthetic
+        metres = np.full((H, W), 1.25, np.float32)
+        metres[0, 0], metres[1, 1], metres[2, 2] = np.nan, np.inf, -np.inf
+        _save_float_depth(root, 2, metres)
+        seq = TUMSequence(root)
+        d = seq[2].depth
+        assert d.dtype == torch.float32 and bool(torch.isfinite(d).all())
+        assert float(d[0, 0]) == float(d[1, 1]) == float(d[2, 2]) == 0.0
+        assert float(d[5, 5]) == 1.25  # metres as stored: the depth factor does not apply
+
+    def test_lists_out_of_order_are_sorted_by_time(self, synthetic):
+        root, truth = synthetic
+        for name in ("rgb.txt", "depth.txt"):
+            lines = (root / name).read_text().splitlines()
+            (root / name).write_text("\n".join(lines[:3] + lines[3:][::-1]) + "\n")
+        seq = TUMSequence(root)
+        np.testing.assert_array_equal(seq.timestamps.numpy(), np.round(truth["rgb_t"], 6))
+        assert torch.equal(seq[0].rgb, torch.from_numpy(truth["rgb"][0]))
+
+
 # ----------------------------------------------------------------------------------------------------------
 # Bad input: each raises DataError naming the file
 # ----------------------------------------------------------------------------------------------------------
@@ -682,6 +743,29 @@ def _mask(k: int) -> str:
     return "masks/" + Path(_depth(k)).name
 
 
+def _frame_json(k: int) -> str:
+    return str(Path(_mask(k)).with_suffix(".json"))
+
+
+def _depth_tiff(k: int) -> str:
+    return str(Path(_depth(k)).with_suffix(".tiff"))
+
+
+def _save_float_depth(root: Path, k: int, metres: np.ndarray) -> None:
+    """Frame ``k``'s depth as a 32-bit float TIFF in metres, listed in depth.txt in place of its PNG."""
+    Image.fromarray(metres.astype(np.float32), mode="F").save(root / _depth_tiff(k))
+    (root / "depth.txt").write_text((root / "depth.txt").read_text().replace(_depth(k), _depth_tiff(k)))
+    (root / _mask(k)).rename(root / "masks" / Path(_depth_tiff(k)).name)
+
+
+def _corrupt_idat(path: Path) -> None:
+    """Scramble the compressed pixels of a PNG, keeping its header and its end chunk."""
+    data = bytearray(path.read_bytes())
+    i = data.index(b"IDAT") + 8
+    data[i : i + 64] = bytes(64)
+    path.write_bytes(bytes(data))
+
+
 # (id, mutation of the folder, regex the message must match, raised on open or on reading frame 2)
 BAD_INPUTS = [
     ("no-rgb.txt", lambda r: (r / "rgb.txt").unlink(), r"rgb\.txt: not found", "open"),
@@ -715,11 +799,17 @@ BAD_INPUTS = [
         "unreadable-rgb",
         lambda r: (r / _rgb(2)).write_bytes(b"\x89PNG garbage"),
         re.escape(_rgb(2)) + r": cannot read the colour image",
-        "frame",
+        "open",
     ),
     (
         "truncated-depth",
         lambda r: (r / _depth(2)).write_bytes((r / _depth(2)).read_bytes()[:200]),
+        re.escape(_depth(2)) + r": truncated depth image \(200 bytes, no PNG end chunk\)",
+        "open",
+    ),
+    (
+        "corrupt-depth-pixels",
+        lambda r: _corrupt_idat(r / _depth(2)),
         re.escape(_depth(2)) + r": cannot read the depth image",
         "frame",
     ),
@@ -733,12 +823,18 @@ BAD_INPUTS = [
         "8-bit-depth",
         lambda r: _save(r / _depth(2), np.zeros((H, W), np.uint8)),
         re.escape(_depth(2) + ": expected 16-bit depth, got 8-bit"),
-        "frame",
+        "open",
     ),
     (
         "colour-depth",
         lambda r: _save(r / _depth(2), np.zeros((H, W, 3), np.uint8)),
         re.escape(_depth(2) + ": expected 16-bit depth, got mode RGB"),
+        "open",
+    ),
+    (
+        "negative-float-depth",
+        lambda r: _save_float_depth(r, 2, np.full((H, W), -1.0, np.float32)),
+        re.escape(_depth_tiff(2)) + r": expected depth >= 0 in metres",
         "frame",
     ),
     (
@@ -751,7 +847,7 @@ BAD_INPUTS = [
         "sizes-differ",
         lambda r: _save(r / _depth(2), np.zeros((H - 1, W), np.uint16)),
         re.escape(_rgb(2)) + r" is 40x30 but .*" + re.escape(_depth(2)) + " is 40x29",
-        "frame",
+        "open",
     ),
     (
         "size-changes",
@@ -760,7 +856,31 @@ BAD_INPUTS = [
             _save(r / _rgb(2), np.zeros((H - 1, W, 3), np.uint8)),
         ),
         re.escape(_depth(2)) + r": is 40x29, expected 40x30 like the first frame",
-        "frame",
+        "open",
+    ),
+    (
+        "repeated-timestamp",
+        lambda r: _replace_line(r / "rgb.txt", 5, f"1000.000000 {_rgb(1)}"),
+        r"rgb\.txt:5: timestamp 1000\.000000 repeats line 4",
+        "open",
+    ),
+    (
+        "binary-depth.txt",
+        lambda r: (r / "depth.txt").write_bytes(b"\xff\xfe\x00garbage\x80\x81\n"),
+        r"depth\.txt:1: not a text file",
+        "open",
+    ),
+    (
+        "depth.txt-folder",
+        lambda r: ((r / "depth.txt").unlink(), (r / "depth.txt").mkdir()),
+        r"depth\.txt: is a folder, expected a text file",
+        "open",
+    ),
+    (
+        "depth-png-folder",
+        lambda r: ((r / _depth(1)).unlink(), (r / _depth(1)).mkdir()),
+        re.escape(_depth(1)) + r": is a folder, expected a depth image",
+        "open",
     ),
     (
         "no-association",
@@ -825,16 +945,56 @@ BAD_INPUTS = [
         "open",
     ),
     (
-        "mask-8-bit",
-        lambda r: _save(r / _mask(2), np.zeros((H, W), np.uint8)),
-        re.escape(_mask(2) + ": expected 16-bit instance mask, got 8-bit"),
-        "frame",
+        "mask-colour",
+        lambda r: _save(r / _mask(2), np.zeros((H, W, 3), np.uint8)),
+        re.escape(_mask(2) + ": expected an 8- or 16-bit instance mask") + r".*got mode RGB",
+        "open",
     ),
     (
         "mask-size",
         lambda r: _save(r / _mask(2), np.zeros((H, W - 1), np.uint16)),
         re.escape(_mask(2)) + r": is 39x30, expected 40x30",
+        "open",
+    ),
+    (
+        "frame-json-garbage",
+        lambda r: (r / _frame_json(1)).write_text("{not json"),
+        re.escape(_frame_json(1)) + r": not valid JSON",
+        "open",
+    ),
+    (
+        "frame-json-score",
+        lambda r: (r / _frame_json(1)).write_text('{"1": {"class": "chair", "score": 1.5}}'),
+        re.escape(_frame_json(1)) + r": id 1: 'score' must be a number in \[0, 1\], got 1\.5",
+        "open",
+    ),
+    (
+        "frame-json-no-class",
+        lambda r: (r / _frame_json(1)).write_text('{"1": {"score": 0.5}}'),
+        re.escape(_frame_json(1)) + r": id 1: expected \{\"class\"",
+        "open",
+    ),
+    (
+        "frame-json-bad-id",
+        lambda r: (r / _frame_json(1)).write_text('{"0": {"class": "chair"}}'),
+        re.escape(_frame_json(1)) + r": key '0' is not an instance id",
+        "open",
+    ),
+    (
+        "frame-json-missing-id",
+        lambda r: (
+            (r / "masks/instances.json").unlink(),
+            [(r / _frame_json(k)).write_text('{"1": {"class": "chair"}, "2": {"class": "chair"}}') for k in range(N)],
+            _save(r / _mask(2), np.full((H, W), 9, np.uint16)),
+        ),
+        re.escape(_mask(2)) + r": instance id\(s\) \[9\] are not listed in .*" + re.escape(_frame_json(2)) + "$",
         "frame",
+    ),
+    (
+        "no-instances.json-nor-frame-json",
+        lambda r: ((r / "masks/instances.json").unlink(), (r / _frame_json(0)).write_text('{"1": {"class": "c"}}')),
+        r"masks/instances\.json: not found, and .*" + re.escape(_frame_json(1)) + r" \(frame 1\) neither",
+        "open",
     ),
     (
         "mask-unknown-id",

@@ -94,6 +94,13 @@ def test_outputs_are_written(mapped):
     assert written["camera"]["ATE"] == pytest.approx(metrics["camera"]["ATE"])
     timing = json.loads((out / "timing.json").read_text())
     assert "camera_tracking" in json.dumps(timing)
+    # the machine and the choices made on it: autocast by capability, memory per frame
+    from objmap.runtime import native_bf16
+
+    rt = timing["runtime"]
+    assert rt["f0_autocast"] == ("bf16" if native_bf16(rt["device"]) else "none")
+    assert rt["cpu_capability"] and rt["threads"] >= 1
+    assert len(rt["rss_mb"]) == FRAMES and rt["peak_rss_mb"] >= max(rt["rss_mb"]) * 0.99
     assert (out / "summary.png").stat().st_size > 10_000
 
 

@@ -231,6 +231,44 @@ class TestGTSegmenter:
         with pytest.raises(DataError, match="no instance masks"):
             GTSegmenter()(seq[0])
 
+    def test_scores_from_a_detector_json_and_min_score(self, three_instances):
+        f = three_instances._replace(instance_scores={1: 0.9, 2: 0.4})  # id 3: no score given -> 1
+        d = GTSegmenter(min_pixels=1)(f)
+        assert d.ids.tolist() == [1, 2, 3]
+        torch.testing.assert_close(d.scores, torch.tensor([0.9, 0.4, 1.0]))
+        assert GTSegmenter(min_pixels=1, min_score=0.5)(f).ids.tolist() == [1, 3]
+
+    def test_scores_read_from_a_tum_folder(self, tmp_path):
+        """An 8-bit mask PNG with its frame's JSON, read through TUMSequence, scores the detections."""
+        from PIL import Image
+
+        from objmap.data.tum import TUMSequence
+
+        root = tmp_path / "seq"
+        for d in ("rgb", "depth", "masks"):
+            (root / d).mkdir(parents=True)
+        inst = np.zeros((12, 16), np.uint8)
+        inst[2:8, 2:8], inst[6:11, 10:15] = 4, 7
+        Image.fromarray(np.zeros((12, 16, 3), np.uint8)).save(root / "rgb/0.png")
+        Image.fromarray(np.full((12, 16), 5000, np.uint16)).save(root / "depth/0.png")
+        Image.fromarray(inst, mode="L").save(root / "masks/0.png")
+        (root / "masks/0.json").write_text(
+            '{"4": {"class": "chair", "score": 0.8}, "7": {"class": "human", "score": 0.6}}'
+        )
+        (root / "rgb.txt").write_text("0.0 rgb/0.png\n")
+        (root / "depth.txt").write_text("0.0 depth/0.png\n")
+        (root / "camera.json").write_text(
+            '{"width": 16, "height": 12, "fx": 20, "fy": 20, "cx": 7.5, "cy": 5.5, "depth_factor": 5000}'
+        )
+        d = GTSegmenter(min_pixels=1)(TUMSequence(root)[0])
+        assert d.ids.tolist() == [4, 7] and d.classes == ["chair", "person"]
+        torch.testing.assert_close(d.scores, torch.tensor([0.8, 0.6]))
+
+    @pytest.mark.parametrize("bad", [-0.1, 1.5, True, "high"])
+    def test_bad_min_score(self, bad):
+        with pytest.raises(ValueError, match="min_score"):
+            GTSegmenter(min_score=bad)
+
     @pytest.mark.parametrize("bad", [0, -1, 2.5, True])
     def test_bad_min_pixels(self, bad):
         with pytest.raises(ValueError, match="min_pixels"):

@@ -148,6 +148,7 @@ class TestTraining:
         with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
             cfg = compose("train", overrides=[
                 "task=deepsdf", f"cache_root={cache}", "data.val_split=train", "data.shapes_per_batch=2",
+                "data.cache_shapes=null", "data.val_cache_shapes=null",  # the tiny cache as it is
                 "data.n_points_per_item=256", "data.n_val_shapes=1", f"run_dir={tmp_path}", "task_name=deepsdf",
                 "trainer.fast_dev_run=true", "model.net.hidden=32",
                 *[f"model.{k}={v}" for k, v in FAST_VAL.items()],

@@ -140,6 +140,7 @@ class TestTraining:
         with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
             cfg = compose("train", overrides=[
                 "task=nocs", f"cache_root={cache}", "data.val_split=train", "data.batch_size=2",
+                "data.cache_shapes=null", "data.val_cache_shapes=null",  # the tiny cache as it is
                 f"run_dir={tmp_path}", "task_name=nocs", "trainer.fast_dev_run=true",
                 "model.net.n_centres=32", "model.min_points=64",
             ])

@@ -1,0 +1,127 @@
+"""The precision and thread choices of objmap.runtime: by capability, never by what one machine did."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from objmap import runtime
+from objmap.tracking.objects import ObjectEstimator, ObjectEstimatorConfig
+
+
+@pytest.fixture
+def cpu_bf16(monkeypatch):
+    """Pretend the CPU has (``True``) or lacks (``False``) native bfloat16: AVX512-BF16 and AMX flags."""
+
+    def set_native(avx512_bf16: bool, amx: bool = False) -> None:
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16, raising=False)
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx, raising=False)
+
+    return set_native
+
+
+@pytest.mark.parametrize(
+    ("avx512_bf16", "amx", "native"), [(False, False, False), (True, False, True), (False, True, True)]
+)
+def test_native_bf16_follows_the_cpu_flags(cpu_bf16, avx512_bf16, amx, native):
+    cpu_bf16(avx512_bf16, amx)
+    assert runtime.native_bf16("cpu") is native
+    assert runtime.resolve_autocast("auto", "cpu") == ("bf16" if native else "none")
+    # forced settings are kept whatever the machine
+    assert runtime.resolve_autocast("bf16", "cpu") == "bf16"
+    assert runtime.resolve_autocast("none", "cpu") == "none"
+
+
+def test_native_bf16_on_cuda_asks_cuda(monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    for supported in (True, False):
+        monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda s=supported: s)
+        assert runtime.native_bf16("cuda") is supported
+        assert runtime.resolve_autocast("auto", "cuda:0") == ("bf16" if supported else "none")
+    assert runtime.native_bf16("meta") is False
+
+
+def test_bad_autocast_is_named():
+    with pytest.raises(ValueError, match="autocast: expected one of auto, bf16, none, got 'fp8'"):
+        runtime.resolve_autocast("fp8")
+    with pytest.raises(ValueError, match="f0_autocast: expected one of auto, bf16, none"):
+        ObjectEstimatorConfig(f0_autocast="bfloat16")
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_trainer_precision_auto(cpu_bf16, monkeypatch, native):
+    cpu_bf16(native)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    want = "bf16-mixed" if native else "32-true"
+    assert runtime.resolve_trainer_precision("auto", "auto") == want
+    assert runtime.resolve_trainer_precision("auto", "cpu") == want
+    assert runtime.resolve_trainer_precision("16-mixed", "cpu") == "16-mixed"  # explicit: untouched
+    assert runtime.resolve_trainer_precision("bf16-mixed", "cpu") == "bf16-mixed"
+
+
+def test_trainer_precision_auto_on_a_gpu_without_bf16(cpu_bf16, monkeypatch):
+    cpu_bf16(True)  # the CPU's flags do not decide for a GPU run
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda: False)
+    assert runtime.resolve_trainer_precision("auto", "gpu") == "32-true"
+    assert runtime.resolve_trainer_precision("auto", "cpu") == "bf16-mixed"
+
+
+@pytest.mark.parametrize("native", [False, True])
+def test_the_estimator_resolves_its_autocast_for_its_device(cpu_bf16, native):
+    from objmap.networks.completion import CompletionNet
+    from objmap.networks.deepsdf import DeepSDF
+    from objmap.networks.nocs import NocsNet
+
+    cpu_bf16(native)
+    est = ObjectEstimator(NocsNet(), DeepSDF(), CompletionNet(), ObjectEstimatorConfig())
+    assert est.f0_autocast == ("bf16" if native else "none")
+    forced = ObjectEstimator(NocsNet(), DeepSDF(), CompletionNet(), ObjectEstimatorConfig(f0_autocast="bf16"))
+    assert forced.f0_autocast == "bf16"
+
+
+def test_threads_are_capped_by_the_cgroup_quota(monkeypatch):
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(runtime.os, "sched_getaffinity", lambda pid: set(range(8)), raising=False)
+    monkeypatch.setattr(runtime, "_cgroup_quota", lambda: 1.5)
+    assert runtime.available_cpus() == 2
+    monkeypatch.setattr(torch, "get_num_threads", lambda: 8)
+    assert runtime.resolve_threads("auto") == 2
+    monkeypatch.setattr(runtime, "_cgroup_quota", lambda: None)
+    assert runtime.available_cpus() == 8 and runtime.resolve_threads(None) == 8
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")  # the user's own choice wins
+    assert runtime.resolve_threads("auto") == 1
+    assert runtime.resolve_threads(3) == 3
+    with pytest.raises(ValueError, match="threads: expected 'auto' or an integer >= 1, got 0"):
+        runtime.resolve_threads(0)
+
+
+def test_cgroup_quota_is_read_from_cpu_max(tmp_path, monkeypatch):
+    cg = tmp_path / "cpu.max"
+    cg.write_text("150000 100000\n")
+    real = runtime.Path
+
+    def fake(p, *a):
+        return real(cg) if str(p) == "/sys/fs/cgroup/cpu.max" else real(tmp_path / "absent")
+
+    monkeypatch.setattr(runtime, "Path", fake)
+    assert runtime._cgroup_quota() == pytest.approx(1.5)
+    cg.write_text("max 100000\n")
+    assert runtime._cgroup_quota() is None
+
+
+def test_describe_names_the_machine_and_the_choices():
+    d = runtime.describe("cpu", f0_autocast="none")
+    assert d["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert d["threads"] == torch.get_num_threads() and d["f0_autocast"] == "none"
+    assert isinstance(d["native_bf16"], bool) and d["cpu"]
+
+
+def test_resolve_device():
+    assert runtime.resolve_device("cpu") == torch.device("cpu")
+    assert runtime.resolve_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="torch sees no CUDA device"):
+            runtime.resolve_device("cuda")
+    with pytest.raises(ValueError, match="device: expected auto, cpu or cuda"):
+        runtime.resolve_device("gpu0")
