@@ -45,6 +45,9 @@ __all__ = [
     "rss_mb",
 ]
 
+#: torch's own thread count when this module was imported (before anything lowered it)
+_DEFAULT_THREADS = torch.get_num_threads()
+
 #: The values of an autocast setting (``mapper.estimator.f0_autocast``).
 AUTOCAST_CHOICES = ("auto", "bf16", "none")
 
@@ -64,12 +67,19 @@ def native_bf16(device: str | torch.device = "cpu") -> bool:
         device: ``"cpu"``, ``"cuda"``, ``"cuda:1"``, a :class:`torch.device`.
 
     Returns:
-        CUDA: ``torch.cuda.is_bf16_supported()`` (Ampere and later); CPU: AVX512-BF16 or AMX tiles present;
+        CUDA: compute capability 8.0 or more (Ampere and later; ROCm: ``is_bf16_supported``);
+        CPU: AVX512-BF16 or AMX tiles present;
         anything else (MPS, ...): ``False``.
     """
     dev = torch.device(device)
     if dev.type == "cuda":
-        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+        if not torch.cuda.is_available():
+            return False
+        if torch.version.hip is not None:  # ROCm: torch's own answer
+            return bool(torch.cuda.is_bf16_supported())
+        # bf16 tensor cores from Ampere (compute capability 8.0) on; is_bf16_supported() also says yes where
+        # it is emulated (T4, V100)
+        return torch.cuda.get_device_capability(dev)[0] >= 8
     if dev.type == "cpu":
         return _cpu_flag("_is_avx512_bf16_supported") or _cpu_flag("_is_amx_tile_supported")
     return False
@@ -166,8 +176,9 @@ def resolve_threads(setting: int | str | None = "auto") -> int:
     """The intra-op thread count to use.
 
     Args:
-        setting: ``"auto"`` / ``None``: torch's default (one per physical core) capped at
-            :func:`available_cpus`, and ``OMP_NUM_THREADS`` when the user set it; an integer >= 1: that many.
+        setting: ``"auto"`` / ``None``: ``OMP_NUM_THREADS`` where the user set it (taken as it is), else
+            torch's default at import (one per physical core) capped at :func:`available_cpus`; an integer
+            >= 1: that many.
 
     Raises:
         ValueError: anything else.
@@ -175,7 +186,7 @@ def resolve_threads(setting: int | str | None = "auto") -> int:
     if setting is None or setting == "auto":
         if os.environ.get("OMP_NUM_THREADS", "").strip().isdigit():
             return max(1, int(os.environ["OMP_NUM_THREADS"]))
-        return max(1, min(torch.get_num_threads(), available_cpus()))
+        return max(1, min(_DEFAULT_THREADS, available_cpus()))
     if isinstance(setting, bool) or not isinstance(setting, int) or setting < 1:
         raise ValueError(f"threads: expected 'auto' or an integer >= 1, got {setting!r}")
     return int(setting)

@@ -32,10 +32,13 @@ def test_native_bf16_follows_the_cpu_flags(cpu_bf16, avx512_bf16, amx, native):
     assert runtime.resolve_autocast("none", "cpu") == "none"
 
 
-def test_native_bf16_on_cuda_asks_cuda(monkeypatch):
+def test_native_bf16_on_cuda_needs_ampere(monkeypatch):
+    """Compute capability 8.0 and up; a T4 (7.5), where torch.cuda.is_bf16_supported() says yes (emulated), no."""
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    for supported in (True, False):
-        monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda s=supported: s)
+    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda *a, **k: True)
+    monkeypatch.setattr(torch.version, "hip", None)
+    for cap, supported in (((8, 0), True), ((9, 0), True), ((7, 5), False)):
+        monkeypatch.setattr(torch.cuda, "get_device_capability", lambda d=None, c=cap: c)
         assert runtime.native_bf16("cuda") is supported
         assert runtime.resolve_autocast("auto", "cuda:0") == ("bf16" if supported else "none")
     assert runtime.native_bf16("meta") is False
@@ -62,7 +65,8 @@ def test_trainer_precision_auto(cpu_bf16, monkeypatch, native):
 def test_trainer_precision_auto_on_a_gpu_without_bf16(cpu_bf16, monkeypatch):
     cpu_bf16(True)  # the CPU's flags do not decide for a GPU run
     monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
-    monkeypatch.setattr(torch.cuda, "is_bf16_supported", lambda: False)
+    monkeypatch.setattr(torch.version, "hip", None)
+    monkeypatch.setattr(torch.cuda, "get_device_capability", lambda d=None: (7, 0))
     assert runtime.resolve_trainer_precision("auto", "gpu") == "32-true"
     assert runtime.resolve_trainer_precision("auto", "cpu") == "bf16-mixed"
 
@@ -85,7 +89,7 @@ def test_threads_are_capped_by_the_cgroup_quota(monkeypatch):
     monkeypatch.setattr(runtime.os, "sched_getaffinity", lambda pid: set(range(8)), raising=False)
     monkeypatch.setattr(runtime, "_cgroup_quota", lambda: 1.5)
     assert runtime.available_cpus() == 2
-    monkeypatch.setattr(torch, "get_num_threads", lambda: 8)
+    monkeypatch.setattr(runtime, "_DEFAULT_THREADS", 8)
     assert runtime.resolve_threads("auto") == 2
     monkeypatch.setattr(runtime, "_cgroup_quota", lambda: None)
     assert runtime.available_cpus() == 8 and runtime.resolve_threads(None) == 8

@@ -42,6 +42,7 @@ a frame; ray casting of the masks runs on the CPU (Embree) and its masks are mov
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 from collections import deque
@@ -140,10 +141,13 @@ class MapperConfig:
     camera: CameraTrackerConfig = field(default_factory=CameraTrackerConfig)
 
     def __post_init__(self) -> None:
-        for name in ("lost_after", "static_frames", "static_coarse_every", "mesh_every", "coarse_every", "min_pixels"):
+        for name in ("lost_after", "static_coarse_every", "mesh_every", "coarse_every", "min_pixels"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"mapper.{name}: expected an integer >= 1, got {v!r}")
+        v = self.static_frames
+        if isinstance(v, bool) or not isinstance(v, int) or v < 2:
+            raise ValueError(f"mapper.static_frames: expected an integer >= 2 (poses compared), got {v!r}")
         for name in ("iou_threshold", "lost_iou", "reloc_iou"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
@@ -268,7 +272,8 @@ class ObjectMapper:
         self.mapped -= self.ignored  # an ignored class is never an object, whatever else says so
         self.objects: dict[int, MappedObject] = {}
         self.state = MapState()
-        self.timer = Timer(sync=torch.cuda.synchronize if self.device.type == "cuda" else None)
+        sync = functools.partial(torch.cuda.synchronize, self.device) if self.device.type == "cuda" else None
+        self.timer = Timer(sync=sync)
         self.frame_count = 0
         self._next_id = 1
         self.last_detections: Detections | None = None
@@ -276,6 +281,7 @@ class ObjectMapper:
         self.last_exclude: torch.Tensor | None = None
         self.mask_caster = MaskCaster(CANONICAL_HALF)
         self._vis_rays: tuple | None = None
+        self._prev_index: int | None = None  # the index of the last frame stepped
 
     # ------------------------------------------------------------------------------------------ helpers
     def _f64(self, x: torch.Tensor) -> torch.Tensor:
@@ -389,6 +395,9 @@ class ObjectMapper:
         obj.status = "lost" if obj.missed >= self.cfg.lost_after else "untracked"
         obj.static = False
         obj.history.clear()
+        rec = self.state.objects.get(obj.id)
+        if rec is not None:
+            rec.status = obj.status
         log.info(
             "frame %d: object %d not tracked (%s), %d frame(s) in a row%s",
             self.frame_count,
@@ -416,7 +425,6 @@ class ObjectMapper:
             if bool(info.failed) or not (torch.isfinite(P_c).all() and torch.isfinite(z0_c).all()):
                 return False, f"coarse solve failed ({info.status_names})"
             P, z0 = P_c, z0_c
-            obj.last_coarse = self.frame_count
         with self.timer("dense"):
             feats = self._features(obj)
             P_d, z1, info = self.estimator.refine(P, obj.z1, feats, obs)
@@ -432,11 +440,14 @@ class ObjectMapper:
             iou = float(mask_iou(mask[None], rendered[None])[0, 0])
         if iou < cfg.lost_iou:
             return False, f"the refined model overlaps its detection by {iou:.2f} < lost_iou {cfg.lost_iou}"
-        prev = obj.T_world_object
+        pred = obj.T_world_object  # the prediction: the last tracked pose times the velocity
         obj.T_world_object, obj.z0, obj.z1 = T_wo, z0, z1
         obj.missed = 0
+        if coarse:
+            obj.last_coarse = self.frame_count
         self._update_static(obj)
-        obj.velocity = self._eye() if obj.static else torch.linalg.inv(prev) @ T_wo
+        # the motion from the last tracked pose: the velocity the prediction used, times its correction
+        obj.velocity = self._eye() if obj.static else obj.velocity @ torch.linalg.inv(pred) @ T_wo
         with self.timer("fusion"):
             obj.volume.integrate(frame.depth, self._f64(frame.K), P_d, mask=mask)
             obj.features = None
@@ -462,8 +473,7 @@ class ObjectMapper:
             return None
         with self.timer("coarse"):
             P, z0, info = self.estimator.coarse(P, z0, obs, pose_dof=7)
-        T_co, s = sim3_to_pose(P)
-        if bool(info.failed) or not (torch.isfinite(T_co).all() and torch.isfinite(z0).all()):
+        if bool(info.failed) or not (torch.isfinite(P).all() and torch.isfinite(z0).all()):
             log.info(
                 "frame %d: a %s detection: coarse solve failed (%s); not mapped",
                 self.frame_count,
@@ -471,6 +481,7 @@ class ObjectMapper:
                 info.status_names,
             )
             return None
+        T_co, s = sim3_to_pose(P)
         if not 0.05 < float(s) < 10.0:
             log.info(
                 "frame %d: a %s detection estimated at scale %.3g m, outside (0.05, 10); not mapped",
@@ -481,35 +492,24 @@ class ObjectMapper:
             return None
         return T_wc @ T_co, float(s), z0
 
-    def _relocalisation_candidate(self, frame, T_wc, mask, cls, T_wo, s, taken) -> MappedObject | None:
-        """The object of the map that an unmatched detection shows again, by shape (module docstring, step 6):
-        among the objects of ``cls`` not tracked in this frame whose scale agrees with ``s``, the one whose
-        model placed at ``T_wo`` overlaps ``mask`` best, if by at least ``reloc_iou``."""
+    def _relocalisation_candidates(self, frame, T_wc, mask, cls, T_wo, s, taken) -> list[MappedObject]:
+        """The objects of the map that an unmatched detection may show again, by shape (module docstring, step
+        6): among the objects of ``cls`` not tracked in this frame whose scale agrees with ``s``, those whose
+        model placed alone at ``T_wo`` overlaps ``mask`` by at least ``reloc_iou``, best first."""
         cfg = self.cfg
-        cands = [
-            o
-            for o in self.objects.values()
-            if o.id not in taken
-            and o.cls == cls
-            and max(o.scale, s) / max(min(o.scale, s), 1e-9) <= cfg.reloc_scale_ratio
-            and self._render_mesh(o) is not None
-        ]
-        if not cands:
-            return None
         H, W = frame.depth.shape
-        rendered = self._render_masks(cands, T_wc, frame.K, H, W, poses=[T_wo] * len(cands))
-        best, best_iou = None, -1.0
-        for o, r in zip(cands, rendered):
-            # each candidate alone at the new pose (rendering them together would let them occlude each other)
-            if not bool(r.any()):
-                r = self._render_masks([o], T_wc, frame.K, H, W, poses=[T_wo])[0]
+        scored = []
+        for o in self.objects.values():
+            if o.id in taken or o.cls != cls or self._render_mesh(o) is None:
+                continue
+            if max(o.scale, s) / max(min(o.scale, s), 1e-9) > cfg.reloc_scale_ratio:
+                continue
+            r = self._render_masks([o], T_wc, frame.K, H, W, poses=[T_wo])[0]  # alone: nothing occludes it
             iou = float(mask_iou(mask[None], r[None])[0, 0]) if bool(r.any()) else 0.0
-            if iou > best_iou:
-                best, best_iou = o, iou
-        if best_iou < cfg.reloc_iou:
-            log.debug("frame %d: best relocalisation candidate overlaps %.2f < reloc_iou", self.frame_count, best_iou)
-            return None
-        return best
+            if iou >= cfg.reloc_iou:
+                scored.append((iou, o))
+        scored.sort(key=lambda x: -x[0])
+        return [o for _, o in scored]
 
     def _record(self, obj: MappedObject, frame: Frame) -> None:
         rec = self.state.objects.get(obj.id)
@@ -538,7 +538,9 @@ class ObjectMapper:
             return exclude, []
         mapped_idx = [i for i, c in enumerate(det_classes) if c in self.mapped]
         static_det: dict[int, int] = {}
-        statics = [o for o in self.objects.values() if o.static and o.status == "tracked"]
+        statics = [
+            o for o in self.objects.values() if o.static and o.status == "tracked" and o.last_frame == self._prev_index
+        ]
         if statics and mapped_idx:
             T_pred = self._f64(self.camera.predict())
             vis = [o for o in statics if self._visible(o, T_pred, frame.K, H, W)]
@@ -594,6 +596,7 @@ class ObjectMapper:
 
             # predict, find the visible objects, render their masks, associate
             with self.timer("association"):
+                held = {o.id: o.T_world_object for o in self.objects.values()}  # the last tracked poses
                 for obj in self.objects.values():
                     if obj.status != "lost":
                         obj.T_world_object = obj.T_world_object @ obj.velocity
@@ -620,24 +623,26 @@ class ObjectMapper:
                     obj.status, obj.last_frame = "tracked", frame.index
                     matched.append(obj.id)
                     self._record(obj, frame)
-                elif self._miss(obj, why) == "lost":
+                    continue
+                obj.T_world_object = held[obj.id]  # no evidence: back where it was last tracked
+                if self._miss(obj, why) == "lost":
                     lost.append(obj.id)
                 else:
                     untracked.append(obj.id)
-            for mi in assoc.unmatched_models:
-                visible[mi].velocity = self._eye()  # not seen: hold it where it was
+            for obj in self.objects.values():
+                if obj.id not in matched:
+                    obj.velocity = self._eye()  # not seen: hold it where it was
 
             # unmatched detections: relocalise an object of the map (by shape), or start a new one
-            taken = {visible[mi].id for _, mi in assoc.matches}
+            taken = set(matched)
             for di in assoc.unmatched_dets:
                 est = self._start_object(frame, T_wc, det_masks[di], det_classes[di])
                 if est is None:
                     continue
                 T_wo, s, z0 = est
-                obj = self._relocalisation_candidate(frame, T_wc, det_masks[di], det_classes[di], T_wo, s, taken)
-                if obj is not None:
-                    taken.add(obj.id)
-                    held = (obj.T_world_object, obj.velocity)
+                cands = self._relocalisation_candidates(frame, T_wc, det_masks[di], det_classes[di], T_wo, s, taken)
+                for obj in cands:
+                    kept = (obj.T_world_object, obj.velocity, obj.history.copy(), obj.static)
                     obj.T_world_object, obj.velocity = T_wo, self._eye()
                     obj.history.clear()
                     obj.static = False
@@ -645,10 +650,14 @@ class ObjectMapper:
                     if ok:
                         obj.status, obj.last_frame = "relocalised", frame.index
                         relocalised.append(obj.id)
+                        taken.add(obj.id)
                         self._record(obj, frame)
-                    else:
-                        obj.T_world_object, obj.velocity = held
-                        log.info("frame %d: relocalising object %d failed (%s)", self.frame_count, obj.id, why)
+                        break
+                    obj.T_world_object, obj.velocity, obj.history, obj.static = kept
+                    log.info("frame %d: relocalising object %d failed (%s)", self.frame_count, obj.id, why)
+                if cands:
+                    # the detection shows an object of the map (its shape fits) that could not be fitted here: no
+                    # new object from it (it would be a duplicate), and no decision on it this frame
                     continue
                 obj = MappedObject(
                     self._next_id,
@@ -677,6 +686,7 @@ class ObjectMapper:
                 if obj.status != "lost" and self.frame_count - obj.mesh_frame >= cfg.mesh_every:
                     self._update_meshes(obj)
         self.frame_count += 1
+        self._prev_index = frame.index
         return StepResult(
             frame.index, T_wc, camera_lost, len(det), matched, created, relocalised, lost, untracked, static_ids
         )

@@ -180,9 +180,8 @@ def _shape_metrics(
             logits = mapper._completed_logits(obj)(torch.as_tensor(ours, dtype=torch.float32))
             inside = (logits > 0).numpy()
         else:
-            inside = tsdf_occupancy(
-                obj.volume.tsdf, obj.volume.weight, torch.as_tensor(ours, dtype=torch.float32), obj.volume.size
-            ).numpy()
+            q = torch.as_tensor(ours, dtype=torch.float32, device=obj.volume.tsdf.device)
+            inside = tsdf_occupancy(obj.volume.tsdf, obj.volume.weight, q, obj.volume.size).cpu().numpy()
         union = np.logical_or(inside, inside_gt).sum()
         iou = float(np.logical_and(inside, inside_gt).sum() / union) if union else 0.0
         c = chamfer_l1(_to_gt_canonical(mesh, obj.scale, T_est, s_gt, T_gt), gt_mesh, n=n)
@@ -341,10 +340,10 @@ def run_sequence(cfg: DictConfig, out: Path, progress: bool = True) -> dict:
         last = mapper.last_frame
         write_summary_png(
             out / "summary.png",
-            last.rgb.numpy(),
+            last.rgb.cpu().numpy(),
             mapper.last_detections,
             summary_objects(mapper.state.objects, last.index),
-            last.K.numpy(),
+            last.K.cpu().numpy(),
             T_cam[-1],
             T_cam,
             title=f"{seq.root.name}: {len(mapper.objects)} objects, {len(frames)} frames",

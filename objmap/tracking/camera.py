@@ -692,7 +692,9 @@ class CameraTracker:
         m_pts = _backproject(model.depth, Km.to(dt))
         m_nrm = model.normals.to(dt)
         ones = torch.ones_like(m_pts[..., :1])
-        packed = torch.where(model.valid[..., None], torch.cat([m_pts, m_nrm, ones], -1), torch.zeros(7, dtype=dt))
+        packed = torch.where(
+            model.valid[..., None], torch.cat([m_pts, m_nrm, ones], -1), torch.zeros(7, dtype=dt, device=m_pts.device)
+        )
         packed = torch.cat([packed.reshape(-1, 7), torch.zeros(1, 7, dtype=dt, device=packed.device)])
         proj = (float(Km[0, 0]), float(Km[1, 1]), float(Km[0, 2]), float(Km[1, 2]), Hm, Wm, Hm * Wm)
         cos_gate = math.cos(math.radians(c.max_normal_angle_deg))
@@ -731,7 +733,9 @@ class CameraTracker:
                 if ph is not None:
                     M = M + self._photo_system(T, ph)
                 Hs, g = M[:6, :6], M[:6, 6]
-                Hs = Hs + torch.eye(6, dtype=torch.float64) * (1e-9 * float(Hs.diagonal().max()) + 1e-30)
+                Hs = Hs + torch.eye(6, dtype=torch.float64, device=Hs.device) * (
+                    1e-9 * float(Hs.diagonal().max()) + 1e-30
+                )
                 try:
                     delta = -torch.linalg.solve(Hs, g)
                 except RuntimeError:

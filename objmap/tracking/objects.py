@@ -255,7 +255,8 @@ class ObjectEstimator:
         self.cfg = cfg or ObjectEstimatorConfig()
         self.z0_dim = int(deepsdf.config.get("latent_dim", 64))
         self.z1_dim = int(completion.config.get("latent_dim", 32))
-        dev = next(deepsdf.parameters()).device
+        param = next(iter(deepsdf.parameters()), None) if hasattr(deepsdf, "parameters") else None
+        dev = param.device if param is not None else torch.device("cpu")
         #: the autocast in force for F0 (``cfg.f0_autocast`` resolved for the network's device)
         self.f0_autocast = resolve_autocast(self.cfg.f0_autocast, dev)
 
