@@ -28,10 +28,12 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   min_pixels: 300
   reloc_iou: 0.3          # an unmatched detection relocalises the object whose model, placed at its estimate, overlaps it this much
   reloc_scale_ratio: 1.3  # ... and whose scale agrees within this factor (matched by shape, not by where it was)
+  duplicate_distance: 0.5 # ... or, for an object not lost (its detection failed association), lies within this many scales
   static_frames: 5        # an object is static once its pose stayed within these over its last static_frames tracked frames:
-  static_translation: 0.02   # metres
-  static_rotation_deg: 3.0
-  static_coarse_every: 5  # coarse re-estimation of a static object every N frames (dense refinement every frame)
+  static_translation: 0.03   # metres (the demo's static chairs: 1 cm median over 5 frames, the moving one 6 cm)
+  static_rotation_deg: 5.0   # degrees (static: 1.2-1.8 median; moving: 10)
+  static_solve_every: 5   # pose solves of a static object every N frames; in between its pose is kept (verified) and fused
+  static_in_camera: true  # track the camera against the static objects too (false: background only)
   volume_resolution: 32   # each object's canonical TSDF: must match the completion network's training volume
   volume_size: 1.1
   truncation_voxels: 1.5

@@ -13,10 +13,11 @@ For each frame :meth:`ObjectMapper.step`:
 3. finds the **visible objects** (their canonical cube, under the predicted pose, tested against the view by the
    ray–AABB test of its projected box) and **renders their masks** from their current meshes;
 4. **associates** detections with them by mask IoU (Hungarian, same class, threshold ``iou_threshold``);
-5. for each matched object runs **coarse estimation** (pose and :math:`z_0` with :math:`F_0`; for a static
-   object only every ``static_coarse_every`` frames, the dense refinement holding it in between) and **dense
+5. for each matched object runs **coarse estimation** (pose and :math:`z_0` with :math:`F_0`) and **dense
    refinement** (pose and :math:`z_1` with :math:`F_1`), see :mod:`objmap.tracking.objects`, then
-   **integrates** the frame into the object's canonical TSDF with the refined Sim(3);
+   **integrates** the frame into the object's canonical TSDF with the refined Sim(3). A static object is
+   solved only every ``static_solve_every`` frames: in between it keeps its pose — its model must still overlap
+   its detection — and is fused there, so its pose changes only where a solve says so;
 6. for an unmatched detection of a mapped class estimates a pose (:math:`F_n` + weighted Umeyama,
    :math:`z_0 = 0`, coarse estimation with the scale free) and either **relocalises** an object of the map
    that is not tracked in this frame — matched **by shape, not by where it was**: the candidate's own model
@@ -98,12 +99,18 @@ class MapperConfig:
             detection's estimated pose (at the candidate's own scale) for the detection to relocalise that
             object rather than start a new one.
         reloc_scale_ratio: the detection's estimated scale must agree with the candidate's within this factor.
+        duplicate_distance: an unmatched detection whose estimated centre lies within this many object scales of
+            an object that is not lost (it was tracked recently, but its detection failed association this frame,
+            e.g. half hidden by a person) updates that object instead of starting a new one; lost objects are
+            matched by shape only (``reloc_iou``).
         static_frames, static_translation, static_rotation_deg: an object is static once its world pose has
             moved by at most ``static_translation`` metres and ``static_rotation_deg`` degrees over its last
             ``static_frames`` tracked frames. Static objects join the camera tracker's background and are
             predicted not to move.
-        static_coarse_every: frames between coarse re-estimations of a static object (dense refinement runs
-            every frame); 1: every frame.
+        static_solve_every: frames between the pose solves (coarse and dense) of a static object; in between it
+            keeps its pose, verified against its detection, and is fused there; 1: solved every frame.
+        static_in_camera: track the camera against the static objects' pixels too (else: against the
+            background only, every detection of a mapped class excluded).
         volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
             completion network's training volume).
         visibility_stride: pixels between the rays of the visibility test (ray against the object's box).
@@ -124,10 +131,12 @@ class MapperConfig:
     min_pixels: int = 300
     reloc_iou: float = 0.3
     reloc_scale_ratio: float = 1.3
+    duplicate_distance: float = 0.5
     static_frames: int = 5
-    static_translation: float = 0.02
-    static_rotation_deg: float = 3.0
-    static_coarse_every: int = 5
+    static_translation: float = 0.03
+    static_rotation_deg: float = 5.0
+    static_solve_every: int = 5
+    static_in_camera: bool = True
     volume_resolution: int = 32
     volume_size: float = 1.1
     truncation_voxels: float = 1.5
@@ -141,7 +150,7 @@ class MapperConfig:
     camera: CameraTrackerConfig = field(default_factory=CameraTrackerConfig)
 
     def __post_init__(self) -> None:
-        for name in ("lost_after", "static_coarse_every", "mesh_every", "coarse_every", "min_pixels"):
+        for name in ("lost_after", "static_solve_every", "mesh_every", "coarse_every", "min_pixels"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"mapper.{name}: expected an integer >= 1, got {v!r}")
@@ -177,7 +186,7 @@ class MappedObject:
         missed: frames in a row without a usable estimate (``lost_after`` of them: lost).
         history: world poses of its last tracked frames (the static test).
         static: its pose held still over the last ``static_frames`` tracked frames.
-        last_coarse: the mapper's frame count at its last coarse estimation.
+        last_solve: the mapper's frame count at its last pose solve.
         mesh_completed, mesh_tsdf: the latest meshes (canonical frame).
     """
 
@@ -200,7 +209,7 @@ class MappedObject:
     missed: int = 0
     history: deque = field(default_factory=deque)
     static: bool = False
-    last_coarse: int = -(10**9)
+    last_solve: int = -(10**9)
 
     def centre_world(self) -> torch.Tensor:
         return self.T_world_object[:3, 3]
@@ -409,8 +418,9 @@ class ObjectMapper:
         return obj.status
 
     # ------------------------------------------------------------------------------------------ objects
-    def _track_object(self, obj, T_wc, frame, mask, coarse: bool) -> tuple[bool, str]:
-        """Coarse + dense estimation, verification and fusion of one matched object.
+    def _track_object(self, obj, T_wc, frame, mask, coarse: bool, solve: bool = True) -> tuple[bool, str]:
+        """Coarse (``coarse``) + dense estimation (``solve``: else the pose is kept), verification and fusion
+        of one matched object.
 
         Returns ``(ok, reason)``; on failure nothing of the object changes (pose, codes, volume)."""
         cfg = self.cfg
@@ -418,18 +428,19 @@ class ObjectMapper:
         obs = observe(frame.depth, frame.K, mask, cfg.estimator, P, seed=self.frame_count * 1000 + obj.id)
         if obs is None:
             return False, "too few points with depth"
-        z0 = obj.z0
-        if coarse:
+        z0, z1, P_d = obj.z0, obj.z1, P
+        if coarse and solve:
             with self.timer("coarse"):
                 P_c, z0_c, info = self.estimator.coarse(P, obj.z0, obs, pose_dof=6)
             if bool(info.failed) or not (torch.isfinite(P_c).all() and torch.isfinite(z0_c).all()):
                 return False, f"coarse solve failed ({info.status_names})"
             P, z0 = P_c, z0_c
-        with self.timer("dense"):
-            feats = self._features(obj)
-            P_d, z1, info = self.estimator.refine(P, obj.z1, feats, obs)
-        if bool(info.failed) or not (torch.isfinite(P_d).all() and torch.isfinite(z1).all()):
-            return False, f"dense solve failed ({info.status_names})"
+        if solve:
+            with self.timer("dense"):
+                feats = self._features(obj)
+                P_d, z1, info = self.estimator.refine(P, obj.z1, feats, obs)
+            if bool(info.failed) or not (torch.isfinite(P_d).all() and torch.isfinite(z1).all()):
+                return False, f"dense solve failed ({info.status_names})"
         T_co, _ = sim3_to_pose(P_d)
         T_wo = T_wc @ T_co
         # the refined model must still be seen, and overlap the detection
@@ -443,8 +454,8 @@ class ObjectMapper:
         pred = obj.T_world_object  # the prediction: the last tracked pose times the velocity
         obj.T_world_object, obj.z0, obj.z1 = T_wo, z0, z1
         obj.missed = 0
-        if coarse:
-            obj.last_coarse = self.frame_count
+        if solve:
+            obj.last_solve = self.frame_count
         self._update_static(obj)
         # the motion from the last tracked pose: the velocity the prediction used, times its correction
         obj.velocity = self._eye() if obj.static else obj.velocity @ torch.linalg.inv(pred) @ T_wo
@@ -493,23 +504,31 @@ class ObjectMapper:
         return T_wc @ T_co, float(s), z0
 
     def _relocalisation_candidates(self, frame, T_wc, mask, cls, T_wo, s, taken) -> list[MappedObject]:
-        """The objects of the map that an unmatched detection may show again, by shape (module docstring, step
-        6): among the objects of ``cls`` not tracked in this frame whose scale agrees with ``s``, those whose
-        model placed alone at ``T_wo`` overlaps ``mask`` by at least ``reloc_iou``, best first."""
+        """The objects of the map that an unmatched detection may show again (module docstring, step 6), best
+        first: objects of ``cls`` not tracked in this frame that either are not lost and lie within
+        ``duplicate_distance`` scales of the estimate (nearest first: a detection that failed association), or
+        whose scale agrees with ``s`` within ``reloc_scale_ratio`` and whose model placed alone at ``T_wo``
+        overlaps ``mask`` by at least ``reloc_iou`` (by shape: lost objects, wherever they were)."""
         cfg = self.cfg
         H, W = frame.depth.shape
-        scored = []
+        near, scored = [], []
         for o in self.objects.values():
             if o.id in taken or o.cls != cls or self._render_mesh(o) is None:
+                continue
+            dist = float((o.centre_world() - T_wo[:3, 3]).norm())
+            if o.status != "lost" and dist < cfg.duplicate_distance * max(o.scale, s):
+                near.append((dist, o))  # (a partial view's scale is unreliable: not compared here)
                 continue
             if max(o.scale, s) / max(min(o.scale, s), 1e-9) > cfg.reloc_scale_ratio:
                 continue
             r = self._render_masks([o], T_wc, frame.K, H, W, poses=[T_wo])[0]  # alone: nothing occludes it
             iou = float(mask_iou(mask[None], r[None])[0, 0]) if bool(r.any()) else 0.0
+            log.debug("frame %d: relocalisation candidate %d overlaps %.2f", self.frame_count, o.id, iou)
             if iou >= cfg.reloc_iou:
                 scored.append((iou, o))
+        near.sort(key=lambda x: x[0])
         scored.sort(key=lambda x: -x[0])
-        return [o for _, o in scored]
+        return [o for _, o in near] + [o for _, o in scored]
 
     def _record(self, obj: MappedObject, frame: Frame) -> None:
         rec = self.state.objects.get(obj.id)
@@ -541,6 +560,8 @@ class ObjectMapper:
         statics = [
             o for o in self.objects.values() if o.static and o.status == "tracked" and o.last_frame == self._prev_index
         ]
+        if not self.cfg.static_in_camera:
+            statics = []
         if statics and mapped_idx:
             T_pred = self._f64(self.camera.predict())
             vis = [o for o in statics if self._visible(o, T_pred, frame.K, H, W)]
@@ -551,9 +572,13 @@ class ObjectMapper:
                     iou, [det_classes[i] for i in mapped_idx], [o.cls for o in vis], self.cfg.iou_threshold
                 )
                 static_det = {mapped_idx[di]: vis[mi].id for di, mi in a.matches}
+                static_px = {mapped_idx[di]: rendered[mi] for di, mi in a.matches}
         for i, c in enumerate(det_classes):
             if c in self.ignored or (c in self.mapped and i not in static_det):
                 exclude |= det.masks[i]
+            elif i in static_det:
+                # only the pixels that both the detection and the static model explain
+                exclude |= det.masks[i] & ~static_px[i]
         return exclude, sorted(static_det.values())
 
     @torch.no_grad()
@@ -615,10 +640,8 @@ class ObjectMapper:
             every = self.frame_count % max(cfg.coarse_every, 1) == 0
             for di, mi in assoc.matches:
                 obj = visible[mi]
-                coarse = every and (
-                    not obj.static or self.frame_count - obj.last_coarse >= max(cfg.static_coarse_every, 1)
-                )
-                ok, why = self._track_object(obj, T_wc, frame, det_masks[di], coarse)
+                solve = not obj.static or self.frame_count - obj.last_solve >= cfg.static_solve_every
+                ok, why = self._track_object(obj, T_wc, frame, det_masks[di], every, solve)
                 if ok:
                     obj.status, obj.last_frame = "tracked", frame.index
                     matched.append(obj.id)

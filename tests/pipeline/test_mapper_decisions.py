@@ -176,15 +176,16 @@ def test_static_objects_join_camera_tracking(compose_infer, sequence):
             m = det.masks[j]
             if c == "person":
                 assert bool(ex[m].all())
-        # each static object's detection (the one its model overlaps most) is used, not excluded
+        # each static object's detection (the one its model overlaps most) is used where its model explains it
         for oid in r.static:
             obj = mapper.objects[oid]
-            model = mapper._render_masks([obj], r.T_world_camera, seq[i].K, *seq[i].depth.shape)
+            model = mapper._render_masks([obj], r.T_world_camera, seq[i].K, *seq[i].depth.shape)[0]
             chairs = [j for j, c in enumerate(det.classes) if c == "chair"]
-            iou = mask_iou(det.masks[chairs], model)[:, 0]
+            iou = mask_iou(det.masks[chairs], model[None])[:, 0]
             j = chairs[int(iou.argmax())]
             assert float(iou.max()) > 0.15
-            assert not bool(ex[det.masks[j]].any()), (i, oid)
+            used = det.masks[j] & ~ex
+            assert int(used.sum()) > 0.5 * int((det.masks[j] & model).sum()), (i, oid)
         assert float(mapper.camera.last_info.n_valid) > 0
     assert statics, "no object became static in the sequence"
 
