@@ -26,7 +26,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   lost_iou: 0.2           # a refined model overlapping its detection less: not tracked in that frame
   lost_after: 3           # frames in a row without a usable estimate before an object is lost
   min_pixels: 300
-  reloc_iou: 0.3          # an unmatched detection relocalises the object whose model, placed at its estimate, overlaps it this much
+  reloc_iou: 0.1          # a lost object whose model, placed at a detection's estimate, overlaps it this much is fitted to it (kept if it verifies)
   reloc_scale_ratio: 1.3  # ... and whose scale agrees within this factor (matched by shape, not by where it was)
   duplicate_distance: 0.5 # ... or, for an object not lost (its detection failed association), lies within this many scales
   static_frames: 5        # an object is static once its pose stayed within these over its last static_frames tracked frames:

@@ -665,12 +665,7 @@ def _instance_id(path: Path, key) -> int:
 def _read_frame_instances(path: Path) -> dict[int, tuple[str, float]]:
     """A per-frame JSON of a detector, ``masks/<depth file stem>.json``: ``{id: (class, score)}``."""
     _is_folder(path, f"a JSON file {_FRAME_JSON_FORMAT}")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise DataError(f"{path}: not valid JSON ({e}); expected {_FRAME_JSON_FORMAT}") from None
-    if not isinstance(data, dict):
-        raise DataError(f"{path}: expected a JSON object {_FRAME_JSON_FORMAT}, got {type(data).__name__}")
+    data = _read_json_object(path, (), _FRAME_JSON_FORMAT)
     out: dict[int, tuple[str, float]] = {}
     for key, entry in data.items():
         i = _instance_id(path, key)

@@ -20,10 +20,13 @@ For each frame :meth:`ObjectMapper.step`:
    its detection — and is fused there, so its pose changes only where a solve says so;
 6. for an unmatched detection of a mapped class estimates a pose (:math:`F_n` + weighted Umeyama,
    :math:`z_0 = 0`, coarse estimation with the scale free) and either **relocalises** an object of the map
-   that is not tracked in this frame — matched **by shape, not by where it was**: the candidate's own model
-   (its completed mesh at its own scale) placed at the new estimate must overlap the detection by
-   ``reloc_iou`` and its scale agree within ``reloc_scale_ratio``, so a chair carried across the room while
-   unseen keeps its id — or starts a **new object**;
+   that is not tracked in this frame or starts a **new object**. A recently tracked object whose detection
+   failed association is found near the estimate (``duplicate_distance``); a lost one **by shape, not by where
+   it was**: its own model (its completed mesh at its own scale) placed at the new estimate must overlap the
+   detection by ``reloc_iou``, its scale agree within ``reloc_scale_ratio``, and the model, fitted there (coarse
+   + dense), must explain the detection (``lost_iou``), so a chair carried across the room while unseen keeps
+   its id. A detection that some object's shape fits but whose fit fails starts nothing (it would be a
+   duplicate) and decides nothing that frame;
 7. never decides on missing evidence: an object whose frame gives too few points, whose solve failed or went
    non-finite, whose re-rendered model is empty or no longer overlaps its detection (IoU under ``lost_iou``)
    is **not tracked** in that frame (not fused, no pose recorded, its codes unchanged) and is **lost** after
@@ -95,9 +98,11 @@ class MapperConfig:
         lost_after: frames in a row without a usable estimate (too few points, a failed solve, an empty or
             non-overlapping re-rendered model) after which an object is lost.
         min_pixels: fewest mask pixels (with depth) to start or update an object.
-        reloc_iou: least IoU between an unmatched detection and a candidate object's model placed at the
-            detection's estimated pose (at the candidate's own scale) for the detection to relocalise that
-            object rather than start a new one.
+        reloc_iou: least IoU between an unmatched detection and a lost object's model placed at the
+            detection's estimated pose (at the object's own scale) for the object to be fitted to the detection
+            (and relocalised if the fit verifies) rather than a new object started. Low, because a completed
+            model of a partly seen chair overlaps its own detection by only 0.1-0.6 and the fit decides; at 0.3
+            the 600-frame ``long`` sequence mapped its three chairs as seven objects.
         reloc_scale_ratio: the detection's estimated scale must agree with the candidate's within this factor.
         duplicate_distance: an unmatched detection whose estimated centre lies within this many object scales of
             an object that is not lost (it was tracked recently, but its detection failed association this frame,
@@ -129,7 +134,7 @@ class MapperConfig:
     lost_iou: float = 0.2
     lost_after: int = 3
     min_pixels: int = 300
-    reloc_iou: float = 0.3
+    reloc_iou: float = 0.1
     reloc_scale_ratio: float = 1.3
     duplicate_distance: float = 0.5
     static_frames: int = 5
