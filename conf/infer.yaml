@@ -28,7 +28,8 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   min_pixels: 300
   reloc_iou: 0.1          # a lost object whose model, placed at a detection's estimate, overlaps it this much is fitted to it (kept if it verifies)
   reloc_scale_ratio: 1.3  # ... and whose scale agrees within this factor (matched by shape, not by where it was)
-  duplicate_distance: 0.5 # ... or, for an object not lost (its detection failed association), lies within this many scales
+  duplicate_distance: 0.5 # ... or lies within this many scales of the estimate (tried first: a failed association)
+  reloc_max_candidates: 3 # most objects fitted to one unmatched detection in a frame
   static_frames: 5        # an object is static once its pose stayed within these over its last static_frames tracked frames:
   static_translation: 0.03   # metres (the demo's static chairs: 1 cm median over 5 frames, the moving one 6 cm)
   static_rotation_deg: 5.0   # degrees (static: 1.2-1.8 median; moving: 10)

@@ -38,6 +38,24 @@ cache without a manifest is incomplete. ``shape_index`` is the position of the s
 
 The config hash covers what changes the data: every field except ``split``, ``limit`` and ``workers``.
 
+**Real models** (``shapes=DIR[,DIR...]``): the shapes are the readable models of folders of meshes
+(:mod:`objmap.data.mesh_folders`: loose ``.obj``/``.off``/``.ply`` files or ShapeNet model folders, brought into the
+canonical frame by its up setting, ``shapes_up`` (``auto``: ``z`` for a ModelNet path), and its front rule, and
+repaired to a watertight mesh that gives the SDF and the occupancy) instead of the procedural chairs:
+every model of every folder, in folder order and by key (the file path relative to its folder), which is the
+shape's ``shape_index``. ``shapes_ratio`` ``r`` in ``(0, 1]`` is the fraction of real models: for ``r < 1`` the
+first ``round(n_real (1 - r) / r)`` procedural seeds of ``split`` are interleaved evenly with the real models, so
+every ``limit`` prefix holds about that ratio (:func:`shape_items`). With ``shapes``, ``split`` only names the
+cache folder: a folder is a split by itself (ModelNet's ``modelnet10/train`` for training, ``modelnet10/test``
+for evaluation). A real model's file is ``mesh_<folder index>_<key>.npz``, its arrays hold ``shape_seed = -1``
+and ``shape_key``, and its manifest entry ``shape_folder`` / ``shape_key`` (:func:`entry_shape` gives its
+ground truth back); the folders, the ratio, ``shapes_up`` and the keys and fronts of the models found are part
+of the config hash, so a cache of other shapes is refused. Without ``shapes`` these fields are left out of the
+hash and the manifest: procedural caches are unchanged. E.g.::
+
+    python -m objmap.data.prepare task=deepsdf out=.cache/objmap/modelnet shapes=../shared/data/chairs/modelnet10/train
+    python -m objmap.data.prepare task=completion out=.cache/objmap/mix shapes=DIR shapes_ratio=0.5
+
 :func:`ensure_cache` is what ``train.py`` runs (the data modules' ``prepare_data``, :mod:`objmap.training.caches`):
 it leaves a complete cache with the settings asked for alone, builds a missing one, resumes an interrupted one and
 extends a short one (the shapes already written are kept), and refuses, naming the settings, to regenerate shape
@@ -68,6 +86,7 @@ import json
 import logging
 import math
 import os
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -97,6 +116,10 @@ __all__ = [
     "make_config",
     "prepare",
     "ensure_cache",
+    "entry_seed",
+    "entry_shape",
+    "shape_items",
+    "item_file",
     "SECONDS_PER_SHAPE",
     "generate_nocs_shape",
     "generate_deepsdf_shape",
@@ -123,6 +146,10 @@ class _Common:
         seed: base seed; a shape's generator is ``default_rng([seed, task id, shape seed])``.
         mesh_voxel: marching-cubes spacing of the chair meshes (canonical units).
         workers: processes generating shapes in parallel (1: in this process).
+        shapes: folders of real meshes (comma-separated; :mod:`objmap.data.mesh_folders`), ``None``: the
+            procedural chairs only (see "Real models" in the module docstring).
+        shapes_ratio: the fraction of real models among the shapes, in ``(0, 1]`` (with ``shapes``).
+        shapes_up: the up axis of the folders, ``auto`` (``z`` for a ModelNet path), ``y`` or ``z``.
     """
 
     split: str = "train"
@@ -130,6 +157,9 @@ class _Common:
     seed: int = 0
     mesh_voxel: float = 1.0 / 256
     workers: int = 1
+    shapes: Optional[str] = None
+    shapes_ratio: float = 1.0
+    shapes_up: str = "auto"
 
 
 @dataclass
@@ -222,6 +252,14 @@ def validate(cfg: Any) -> None:
         bad("workers", ">= 1")
     if not cfg.mesh_voxel > 0:
         bad("mesh_voxel", "> 0")
+    if cfg.shapes is not None:
+        if not 0 < cfg.shapes_ratio <= 1:
+            bad("shapes_ratio", "a fraction of real models in (0, 1]")
+        if cfg.shapes_up not in ("auto", "y", "z"):
+            bad("shapes_up", "one of auto, y, z")
+        for folder in _folders(cfg):
+            if not Path(folder).is_dir():
+                bad("shapes", f"existing folders of meshes ({folder} not found)")
     if isinstance(cfg, _Camera):
         if not 0 < cfg.scale_min <= cfg.scale_max:
             bad("scale_min", "0 < scale_min <= scale_max")
@@ -296,6 +334,8 @@ def make_config(task: str, **settings: Any) -> Any:
         raise ValueError(f"unknown key {unknown[0]!r} for task {task}; valid keys: {', '.join(valid_keys)}")
     if isinstance(settings.get("views"), (list, tuple)):  # views=1,1,2,3 on Hydra's command line is a list
         settings = {**settings, "views": ",".join(str(v) for v in settings["views"])}
+    if isinstance(settings.get("shapes"), (list, tuple)):  # shapes=A,B on the command line is a list
+        settings = {**settings, "shapes": ",".join(str(v) for v in settings["shapes"])}
     try:
         cfg = OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(cls), settings))
     except OmegaConfBaseException as e:
@@ -305,14 +345,33 @@ def make_config(task: str, **settings: Any) -> Any:
     return cfg
 
 
+_SHAPES_FIELDS = ("shapes", "shapes_ratio", "shapes_up")
+
+
+def _config_dict(cfg: Any) -> dict:
+    """The settings as a dict; without the ``shapes*`` fields when ``shapes`` is not set (so procedural caches
+    keep the hash and manifest they had before those fields existed)."""
+    d = dataclasses.asdict(cfg)
+    if d.get("shapes") is None:
+        for k in _SHAPES_FIELDS:
+            d.pop(k, None)
+    return d
+
+
 def _hashed_fields(cfg: Any) -> dict:
-    return {k: v for k, v in sorted(dataclasses.asdict(cfg).items()) if k not in _NOT_HASHED}
+    return {k: v for k, v in sorted(_config_dict(cfg).items()) if k not in _NOT_HASHED}
 
 
 def config_hash(cfg: Any) -> str:
-    """Hash (16 hex digits) of the task and every setting that changes the data (not split/limit/workers)."""
-    payload = json.dumps({"task": _task_of(cfg), "format": FORMAT_VERSION, **_hashed_fields(cfg)}, sort_keys=True)
-    return hashlib.sha256(payload.encode()).hexdigest()[:16]
+    """Hash (16 hex digits) of the task and every setting that changes the data (not split/limit/workers).
+
+    With ``shapes``, the folders, the ratio, the up setting and the keys (and fronts) of the models found
+    in the folders are part of it, so a cache of other shapes is refused."""
+    payload = {"task": _task_of(cfg), "format": FORMAT_VERSION, **_hashed_fields(cfg)}
+    if cfg.shapes is not None:
+        models = [f"{m.key}:{m.front}" for folder in _mesh_folders(cfg) for m in folder.models]
+        payload["shapes_models"] = hashlib.sha256("\n".join(models).encode()).hexdigest()
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def task_dir(out: str | os.PathLike, task: str, split: str) -> Path:
@@ -325,7 +384,7 @@ def prepare_command(task: str, out: str | os.PathLike, split: str, cfg: Any = No
     args = [f"task={task}", f"out={out}", f"split={split}"]
     if cfg is not None:
         default = dataclasses.asdict(type(cfg)())
-        for k, v in dataclasses.asdict(cfg).items():
+        for k, v in _config_dict(cfg).items():
             if k != "split" and v != default[k]:
                 args.append(f"{k}={'null' if v is None else v}")
     return "python -m objmap.data.prepare " + " ".join(args)
@@ -337,6 +396,113 @@ def _chair(seed: int, voxel: float) -> ProceduralChair:
     chair = make_chair(seed, voxel=voxel)
     _ = chair.mesh  # build once, cached on the object
     return chair
+
+
+# ------------------------------------------------------------------------------------------------ real models
+def _folders(cfg: Any) -> list[str]:
+    """The folders of ``cfg.shapes`` (a comma-separated string), ``[]`` without ``shapes``."""
+    if cfg.shapes is None:
+        return []
+    return [f.strip() for f in str(cfg.shapes).split(",") if f.strip()]
+
+
+def _mesh_folders(cfg: Any) -> list:
+    from objmap.data.mesh_folders import MeshFolder
+
+    return [MeshFolder(f, up=cfg.shapes_up) for f in _folders(cfg)]
+
+
+#: A shape of a cache: a procedural chair's seed, or ``(folder index, MeshModel)`` for a real model.
+Item = Any
+
+
+def shape_items(cfg: Any) -> list[Item]:
+    """The shapes of ``cfg``'s cache in order (the position is the ``shape_index``), the first ``limit``.
+
+    Without ``shapes``: the seeds of ``chair_split(split)``. With ``shapes``: every readable model of the
+    folders (in folder order, then by key) as ``(folder index, MeshModel)``; with ``shapes_ratio`` ``r < 1``
+    the first ``round(n_real (1 - r) / r)`` procedural seeds of the split are interleaved evenly with them
+    (each list spread over ``[0, 1)`` and merged), so every prefix (``limit``) holds about the same ratio.
+    """
+    seeds = chair_split(cfg.split)
+    if cfg.shapes is None:
+        items: list = seeds
+    else:
+        real = [(i, m) for i, folder in enumerate(_mesh_folders(cfg)) for m in folder.models]
+        r = float(cfg.shapes_ratio)
+        n_proc = 0 if r >= 1 else min(len(seeds), int(round(len(real) * (1 - r) / r)))
+        keyed = [((k + 0.5) / len(real), 0, k) for k in range(len(real))]
+        keyed += [((j + 0.5) / n_proc, 1, j) for j in range(n_proc)]
+        items = [real[k] if kind == 0 else seeds[k] for _, kind, k in sorted(keyed)]
+    return items if cfg.limit is None else items[: cfg.limit]
+
+
+def _is_real(item: Item) -> bool:
+    return isinstance(item, tuple)
+
+
+def item_file(item: Item) -> str:
+    """The cache file of a shape: ``shape_<seed>.npz``, or ``mesh_<folder index>_<key>.npz`` (the key's
+    characters other than letters, digits, ``.``, ``-`` and ``_`` replaced by ``_``)."""
+    if not _is_real(item):
+        return shape_file(item)
+    i, model = item
+    return f"mesh_{i}_{re.sub(r'[^A-Za-z0-9._-]+', '_', model.key)}.npz"
+
+
+def _item_seed(item: Item) -> int:
+    """The integer that seeds a shape's generator: its seed, or for a real model a 48-bit hash of its key
+    (offset past the procedural seeds)."""
+    if not _is_real(item):
+        return int(item)
+    return 1_000_000 + int(hashlib.sha256(item[1].key.encode()).hexdigest()[:12], 16)
+
+
+def _ids(item: Item, index: int) -> dict[str, np.ndarray]:
+    """``shape_seed`` (-1 for a real model), ``shape_index`` and, for a real model, ``shape_key``."""
+    if not _is_real(item):
+        return dict(shape_seed=np.int64(item), shape_index=np.int64(index))
+    return dict(shape_seed=np.int64(-1), shape_index=np.int64(index), shape_key=np.array(item[1].key))
+
+
+@functools.lru_cache(maxsize=4)
+def _real_shape(model: Any):
+    from objmap.data.mesh_folders import _load
+
+    shape = _load(model)
+    _ = shape.mesh  # repair once
+    return shape
+
+
+def _shape(cfg: Any, item: Item):
+    """The :class:`~objmap.data.shapes.base.Shape` of a shape item (canonical frame, watertight mesh)."""
+    return _real_shape(item[1]) if _is_real(item) else _chair(int(item), float(cfg.mesh_voxel))
+
+
+def entry_seed(entry: dict) -> int:
+    """The integer that identifies one ``files`` entry of a manifest for seeding (its ``shape_seed``, or for a
+    real model the hash of its key, as the generators use it)."""
+    if "shape_key" not in entry:
+        return int(entry["shape_seed"])
+    return 1_000_000 + int(hashlib.sha256(str(entry["shape_key"]).encode()).hexdigest()[:12], 16)
+
+
+@functools.lru_cache(maxsize=4)
+def _entry_mesh_shape(folder: str, key: str, up: str):
+    from objmap.data.mesh_folders import load_model
+
+    shape = load_model(folder, key, up=up)
+    _ = shape.mesh
+    return shape
+
+
+def entry_shape(manifest: dict, entry: dict):
+    """The ground-truth shape of one ``files`` entry of a manifest: the procedural chair of its seed, or the
+    real model of its ``shape_folder`` / ``shape_key``, canonicalised as when the cache was built."""
+    if "shape_key" not in entry:
+        return make_chair(int(entry["shape_seed"]))
+    up = manifest.get("config", {}).get("shapes_up", "auto")
+    return _entry_mesh_shape(str(entry["shape_folder"]), str(entry["shape_key"]), str(up))
 
 
 def _rng(cfg: Any, shape_seed: int) -> np.random.Generator:
@@ -381,8 +547,8 @@ def generate_nocs_shape(cfg: NocsConfig, shape_seed: int, shape_index: int) -> d
         ``s`` :math:`(S,)` float64 (the object pose in the camera: :math:`x_{cam} = s R x_{can} + t`), ``K``
         :math:`(3, 3)`, ``shape_seed``, ``shape_index``.
     """
-    rng = _rng(cfg, shape_seed)
-    chair = _chair(int(shape_seed), float(cfg.mesh_voxel))
+    rng = _rng(cfg, _item_seed(shape_seed))
+    chair = _shape(cfg, shape_seed)
     lo, hi = chair.bounds
     pad = cfg.outlier_bbox_pad * (hi - lo)
     S, N = cfg.samples_per_shape, cfg.n_points
@@ -439,7 +605,7 @@ def generate_nocs_shape(cfg: NocsConfig, shape_seed: int, shape_index: int) -> d
         out["valid"][i, :n_valid] = True
         out["is_outlier"][i, out_idx] = True
         out["R"][i], out["t"][i], out["s"][i] = R, t, s
-    out.update(K=K, shape_seed=np.int64(shape_seed), shape_index=np.int64(shape_index))
+    out.update(K=K, **_ids(shape_seed, shape_index))
     return out
 
 
@@ -452,8 +618,8 @@ def generate_deepsdf_shape(cfg: DeepSdfConfig, shape_seed: int, shape_index: int
         stored float32 points), ``kind`` :math:`(P,)` uint8 (0: coarse near-surface, 1: fine near-surface,
         2: uniform), ``shape_seed``, ``shape_index``.
     """
-    rng = _rng(cfg, shape_seed)
-    chair = _chair(int(shape_seed), float(cfg.mesh_voxel))
+    rng = _rng(cfg, _item_seed(shape_seed))
+    chair = _shape(cfg, shape_seed)
     n_uni = int(round(cfg.uniform_fraction * cfg.n_points))
     n_near = cfg.n_points - n_uni
     n_coarse = n_near // 2
@@ -467,7 +633,7 @@ def generate_deepsdf_shape(cfg: DeepSdfConfig, shape_seed: int, shape_index: int
     points = np.concatenate([near, uni]).astype(np.float32)
     kind = np.concatenate([np.zeros(n_coarse), np.ones(n_fine), np.full(n_uni, 2)]).astype(np.uint8)
     sdf = chair.sdf(torch.as_tensor(points, dtype=torch.float64)).numpy().astype(np.float32)
-    return dict(points=points, sdf=sdf, kind=kind, shape_seed=np.int64(shape_seed), shape_index=np.int64(shape_index))
+    return dict(points=points, sdf=sdf, kind=kind, **_ids(shape_seed, shape_index))
 
 
 # ------------------------------------------------------------------------------------------------ completion
@@ -496,8 +662,8 @@ def generate_completion_shape(cfg: CompletionConfig, shape_seed: int, shape_inde
         ``K``, ``scale`` (the object's metric scale), ``points`` :math:`(Q, 3)` float32 canonical query
         points, ``occ`` :math:`(Q,)` bool, ``truncation``, ``volume_size``, ``shape_seed``, ``shape_index``.
     """
-    rng = _rng(cfg, shape_seed)
-    chair = _chair(int(shape_seed), float(cfg.mesh_voxel))
+    rng = _rng(cfg, _item_seed(shape_seed))
+    chair = _shape(cfg, shape_seed)
     s = rng.uniform(cfg.scale_min, cfg.scale_max)
     T_wo = np.eye(4)  # the world is the canonical frame scaled by s
     P = cfg.view_pool
@@ -558,8 +724,7 @@ def generate_completion_shape(cfg: CompletionConfig, shape_seed: int, shape_inde
         cloud_valid=cloud_valid,
         truncation=np.float64(trunc),
         volume_size=np.float64(cfg.volume_size),
-        shape_seed=np.int64(shape_seed),
-        shape_index=np.int64(shape_index),
+        **_ids(shape_seed, shape_index),
     )
 
 
@@ -591,7 +756,7 @@ def _existing_ok(path: Path, cfg: Any) -> int | None:
 
 def _generate_one(args: tuple) -> tuple[str, int, int, float, bool]:
     cfg, directory, index, seed = args
-    path = Path(directory) / shape_file(seed)
+    path = Path(directory) / item_file(seed)
     n = _existing_ok(path, cfg)
     if n is not None:
         return path.name, seed, index, 0.0, False
@@ -631,12 +796,10 @@ def prepare(cfg: Any, out: str | os.PathLike, progress: bool = False) -> dict:
     manifest_path = directory / MANIFEST
     if manifest_path.exists():
         manifest_path.unlink()  # the cache is incomplete until this run's manifest is written
-    seeds = chair_split(cfg.split)
-    if cfg.limit is not None:
-        seeds = seeds[: cfg.limit]
+    seeds = shape_items(cfg)
     jobs = [(cfg, str(directory), i, seed) for i, seed in enumerate(seeds)]
-    done = {i for i, seed in enumerate(seeds) if _existing_ok(directory / shape_file(seed), cfg) is not None}
-    results = [(shape_file(seed), seed, i, 0.0, False) for i, seed in enumerate(seeds) if i in done]
+    done = {i for i, seed in enumerate(seeds) if _existing_ok(directory / item_file(seed), cfg) is not None}
+    results = [(item_file(seed), seed, i, 0.0, False) for i, seed in enumerate(seeds) if i in done]
     todo = [job for job in jobs if job[2] not in done]
     bar = tqdm(
         total=len(jobs),
@@ -664,14 +827,18 @@ def prepare(cfg: Any, out: str | os.PathLike, progress: bool = False) -> dict:
     for name, seed, index, _, _ in results:
         with np.load(directory / name) as z:
             n = int(z["n_samples"])
-        files.append({"file": name, "shape_seed": int(seed), "shape_index": int(index), "n_samples": n})
+        if _is_real(seed):
+            entry = {"file": name, "shape_seed": -1, "shape_folder": seed[1].folder, "shape_key": seed[1].key}
+            files.append({**entry, "shape_index": int(index), "n_samples": n})
+        else:
+            files.append({"file": name, "shape_seed": int(seed), "shape_index": int(index), "n_samples": n})
     times = [r[3] for r in results if r[4]]
     manifest = {
         "task": task,
         "split": cfg.split,
         "format_version": FORMAT_VERSION,
         "objmap_version": objmap.__version__,
-        "config": dataclasses.asdict(cfg),
+        "config": _config_dict(cfg),
         "config_hash": config_hash(cfg),
         "files": files,
         "counts": {"shapes": len(files), "samples": sum(f["n_samples"] for f in files)},
@@ -767,7 +934,7 @@ def ensure_cache(
         ValueError: an unknown or invalid setting, or a ``limit`` beyond the split.
     """
     cfg = make_config(task, split=split, limit=limit, **settings)
-    seeds = chair_split(split)
+    seeds = shape_items(dataclasses.replace(cfg, limit=None))
     if limit is not None and limit > len(seeds):
         raise ValueError(f"limit: the {split} split has {len(seeds)} shapes, asked for {limit}")
     seeds = seeds if limit is None else seeds[:limit]
@@ -777,12 +944,12 @@ def ensure_cache(
     same = manifest is not None and manifest.get("config_hash") == config_hash(cfg) and manifest.get("task") == task
     if same:
         listed = [f["file"] for f in manifest.get("files", [])]
-        if set(map(shape_file, seeds)) <= set(listed) and all((directory / f).is_file() for f in listed):
+        if set(map(item_file, seeds)) <= set(listed) and all((directory / f).is_file() for f in listed):
             return manifest
         # keep every shape the manifest listed in the rebuilt one
         cfg = dataclasses.replace(cfg, limit=max(len(seeds), len(listed)))
     ours = _meta(cfg)
-    metas = {seed: _file_meta(directory / shape_file(seed)) for seed in seeds}
+    metas = {item_file(seed): _file_meta(directory / item_file(seed)) for seed in seeds}
     foreign = [seed for seed, m in metas.items() if m is not None and m != ours]
     n_todo = sum(m != ours for m in metas.values())
     if foreign and not overwrite_cache:

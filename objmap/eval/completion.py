@@ -2,7 +2,8 @@ r"""Shape completion on the held-out test chairs: :math:`F_1`, the ConvONet-styl
 
 A test cache holds, per shape, one fused observation per view count (``python -m objmap.data.prepare
 task=completion out=ROOT split=test limit=50 views=1,2,5,10``). For every observation three reconstructions
-are compared with the ground-truth chair (:func:`~objmap.data.shapes.chairs.make_chair` of the shape's seed):
+are compared with the ground-truth chair (:func:`~objmap.data.shapes.chairs.make_chair` of the shape's seed, or
+for a cache of real models, ``shapes=DIR``, the repaired model, :func:`~objmap.data.prepare.entry_shape`):
 
 - ``completion``: :math:`F_1` with :math:`z_1 = 0` (the mapper's starting code), occupancy ``logit > 0``;
 - ``conet``: the ConvONet-style baseline from the same views' partial point cloud;
@@ -44,7 +45,7 @@ import torch.nn.functional as F
 import trimesh
 from scipy.spatial import cKDTree
 
-from objmap.data.prepare import read_manifest
+from objmap.data.prepare import entry_seed, entry_shape, read_manifest
 from objmap.data.shapes.chairs import make_chair
 from objmap.fusion.tsdf import tsdf_extract_mesh, tsdf_sample
 from objmap.geometry.checks import check_shape
@@ -303,10 +304,10 @@ def evaluate_completion(
                 f"views: {directory / f['file']} holds observations of {have} views, not {missing}; build the "
                 f"cache with views=1,2,5,10"
             )
-        chair = _chair(int(a["shape_seed"]))
+        chair = _chair(int(a["shape_seed"])) if "shape_key" not in f else entry_shape(manifest, f)
         gt_mesh = chair.mesh
         lo, hi = chair.bounds
-        rng = np.random.default_rng([seed, int(a["shape_seed"])])
+        rng = np.random.default_rng([seed, entry_seed(f)])
         q = torch.as_tensor(rng.uniform(lo, hi, (n_iou, 3)))
         gt_occ = chair.occupancy(q)
         q = q.float()
@@ -343,7 +344,7 @@ def evaluate_completion(
                     empty[n][m] += 1
         if progress:
             print(
-                f"[completion eval] {si + 1}/{len(files)} shape {int(a['shape_seed'])}: "
+                f"[completion eval] {si + 1}/{len(files)} shape {f.get('shape_key', int(a['shape_seed']))}: "
                 + ", ".join(f"{m} {rows[views[0]][m]['iou'][-1]:.3f}" for m in methods)
                 + f" (IoU at {views[0]} view{'s' if views[0] > 1 else ''}) {time.perf_counter() - ts:.1f} s",
                 flush=True,

@@ -538,7 +538,8 @@ def evaluate_deepsdf(
     split=test limit=50``): (a) :func:`fit_latent` on ``samples_per_shape`` of its SDF samples (half inside,
     half outside); (b) with ``partial``, :func:`fit_latent_partial` on one view (:func:`render_partial_view`,
     samples by :func:`partial_view_samples`); each code is meshed (:func:`sdf_mesh`) and compared with the
-    ground-truth mesh ``make_chair(shape_seed).mesh`` by :func:`~objmap.eval.metrics.chamfer_l1`
+    ground-truth mesh ``make_chair(shape_seed).mesh`` (a real model's repaired mesh in a cache of ``shapes``,
+    :func:`~objmap.data.prepare.entry_shape`) by :func:`~objmap.eval.metrics.chamfer_l1`
     (``chamfer_points`` each way). Codes are fitted ``batch_shapes`` shapes at a time.
 
     Args:
@@ -568,13 +569,14 @@ def evaluate_deepsdf(
     Raises:
         DataError: the cache is missing, incomplete or stale (the message names the command to build it).
     """
-    from objmap.data.shapes.chairs import make_chair
+    from objmap.data.prepare import entry_seed, entry_shape
     from objmap.data.training_sets import SdfSamplesDataset
 
     t0 = time.perf_counter()
     ds = SdfSamplesDataset(root, split, samples_per_shape, balanced=True)
     n = len(ds) if limit is None else min(int(limit), len(ds))
-    seeds = [int(ds.files[i]["shape_seed"]) for i in range(n)]
+    seeds = [int(ds.files[i]["shape_seed"]) for i in range(n)]  # -1 for a real model
+    view_seeds = [entry_seed(ds.files[i]) for i in range(n)]
     device = next(net.parameters()).device
     if bf16 is None:
         from objmap.runtime import native_bf16
@@ -596,7 +598,7 @@ def evaluate_deepsdf(
         sdf = torch.stack([items[i]["sdf"] for i in block]).to(device)
         z = fit_latent(net, pts, sdf, n_iters, lr, code_reg, delta, points_per_iter, bf16=bf16, seed=seed + start)
         for j, i in enumerate(block):
-            gts[i] = make_chair(seeds[i]).mesh
+            gts[i] = entry_shape(ds.manifest, ds.files[i]).mesh
             full_cd.append(_chamfer_or_inf(sdf_mesh(net, z[j], resolution, bf16=bf16), gts[i], chamfer_points))
     t_full = time.perf_counter() - t0
     result["full"] = {"chamfer_l1": _summary(full_cd)}
@@ -606,7 +608,7 @@ def evaluate_deepsdf(
             block = range(start, min(n, start + batch_shapes))
             surf, free, fmax = [], [], []
             for i in block:
-                depth, mask, K, T = render_partial_view(seeds[i], gts[i], seed=seed)
+                depth, mask, K, T = render_partial_view(view_seeds[i], gts[i], seed=seed)
                 s, f, m = partial_view_samples(depth, mask, K, T, 4096, 4096, generator=g)
                 surf.append(s), free.append(f), fmax.append(m)
             z = fit_latent_partial(net, torch.stack(surf).to(device), torch.stack(free).to(device),

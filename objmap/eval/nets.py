@@ -6,6 +6,12 @@ r"""Evaluate the trained networks on the held-out test split of the procedural c
     python -m objmap.eval.nets net=deepsdf     [weights=PATH] [partial=true] ...
     python -m objmap.eval.nets net=completion  [weights=PATH] [conet_weights=PATH] ...
 
+With ``shapes=DIR[,DIR...]`` (folders of meshes, :mod:`objmap.data.mesh_folders`; ``shapes_up=auto|y|z``) the
+networks are evaluated on those real models instead: a test cache of them (every readable model, or the first
+``limit``) is built, or reused, under ``<root>/shapes-<hash of the folders>/`` with the settings of
+:data:`TEST_CACHES`, e.g. ``python -m objmap.eval.nets net=completion
+shapes=../shared/data/chairs/modelnet10/test`` (ModelNet's own test split).
+
 ``weights`` defaults to the shipped file (``objmap/weights/<net>.pt``); a ``train.py`` checkpoint works too.
 Prints the metrics and the issue's targets with PASS/FAIL and writes them as JSON (``out``, default
 ``outputs/eval/<net>.json``). The test caches are built once with (:data:`TEST_CACHES`)::
@@ -36,7 +42,7 @@ from objmap.cli import fail, run_main
 from objmap.data.frame import DataError
 from objmap.networks.io import WeightsError, load_weights
 
-__all__ = ["TEST_CACHES", "TARGETS", "evaluate", "check_targets", "main"]
+__all__ = ["TEST_CACHES", "TARGETS", "evaluate", "check_targets", "ensure_shapes_cache", "shapes_root", "main"]
 
 TEST_CACHES = {
     "nocs": "python -m objmap.data.prepare task=nocs out={root} split={split} limit=100 samples_per_shape=4",
@@ -116,6 +122,29 @@ def check_targets(net: str, metrics: dict) -> list[dict]:
     return rows
 
 
+def shapes_root(root: str | os.PathLike, shapes: str) -> Path:
+    """Where the test caches of the real models of ``shapes`` go: ``<root>/shapes-<12 hex digits of the folders>``."""
+    import hashlib
+
+    folders = ",".join(os.path.abspath(f.strip()) for f in str(shapes).split(",") if f.strip())
+    return Path(root) / f"shapes-{hashlib.sha256(folders.encode()).hexdigest()[:12]}"
+
+
+#: Settings of the test caches (the commands of :data:`TEST_CACHES`), used with ``shapes``.
+TEST_SETTINGS = {"nocs": {"samples_per_shape": 4}, "deepsdf": {}, "completion": {"views": "1,2,5,10"}}
+
+
+def ensure_shapes_cache(
+    net: str, root: str | os.PathLike, shapes: str, shapes_up: str = "auto", limit: int | None = None
+) -> Path:
+    """Build (or reuse) the test cache of ``net``'s task for the real models of ``shapes``; returns its root."""
+    from objmap.data.prepare import ensure_cache
+
+    out = shapes_root(root, shapes)
+    ensure_cache(net, out, split="test", limit=limit, shapes=shapes, shapes_up=shapes_up, **TEST_SETTINGS[net])
+    return out
+
+
 def evaluate(
     net: str,
     root: str | os.PathLike,
@@ -151,7 +180,7 @@ def evaluate(
 PROG = "objmap.eval.nets"
 _USAGE = (
     "usage: python -m objmap.eval.nets net=nocs|deepsdf|completion [weights=PATH] [conet_weights=PATH] "
-    "[root=DIR] [split=test] [limit=N] [partial=true|false] [out=JSON]"
+    "[root=DIR] [split=test] [limit=N] [partial=true|false] [out=JSON] [shapes=DIR[,DIR...]] [shapes_up=auto|y|z]"
 )
 
 
@@ -168,7 +197,7 @@ def main(argv: list[str] | None = None) -> int:
             return fail(PROG, f"argument {a!r}: expected key=value; {_USAGE}")
         k, v = a.split("=", 1)
         args[k] = v
-    allowed = {"net", "weights", "conet_weights", "root", "split", "limit", "partial", "out"}
+    allowed = {"net", "weights", "conet_weights", "root", "split", "limit", "partial", "out", "shapes", "shapes_up"}
     bad = sorted(set(args) - allowed)
     if bad:
         return fail(PROG, f"unknown key(s) {', '.join(bad)}; valid keys: {', '.join(sorted(allowed))}; {_USAGE}")
@@ -188,10 +217,24 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.get("out", f"outputs/eval/{net}.json"))
     torch.manual_seed(0)
     t0 = time.perf_counter()
+    shapes = args.get("shapes")
     try:
+        if shapes is not None:
+            if net == "nocs" and limit is not None:
+                return fail(PROG, "limit: the nocs evaluation uses the whole cache; with shapes= it has every model")
+            root = ensure_shapes_cache(
+                net, root, shapes, args.get("shapes_up", "auto"), None if net == "nocs" else limit
+            )
+            split = "test"
         metrics = evaluate(net, root, split, args.get("weights"), args.get("conet_weights"), limit, partial)
     except DataError as e:
+        if shapes is not None:
+            return fail(PROG, str(e))
         return fail(PROG, f"{e}; the {split} cache is built with: {TEST_CACHES[net].format(root=root, split=split)}")
+    except ValueError as e:
+        if shapes is None:
+            raise
+        return fail(PROG, str(e))
     except WeightsError as e:
         return fail(PROG, e)
     seconds = time.perf_counter() - t0
@@ -200,6 +243,7 @@ def main(argv: list[str] | None = None) -> int:
         "net": net,
         "split": split,
         "root": str(root),
+        "shapes": shapes,
         "weights": args.get("weights") or "shipped",
         "seconds": seconds,
         "metrics": metrics,

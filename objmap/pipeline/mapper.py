@@ -105,9 +105,11 @@ class MapperConfig:
             the 600-frame ``long`` sequence mapped its three chairs as seven objects.
         reloc_scale_ratio: the detection's estimated scale must agree with the candidate's within this factor.
         duplicate_distance: an unmatched detection whose estimated centre lies within this many object scales of
-            an object that is not lost (it was tracked recently, but its detection failed association this frame,
-            e.g. half hidden by a person) updates that object instead of starting a new one; lost objects are
-            matched by shape only (``reloc_iou``).
+            an object not tracked this frame (its detection failed association, e.g. half hidden by a person, or
+            it was lost where it stands) is fitted to that object first; farther objects are matched by shape
+            (``reloc_iou``).
+        reloc_max_candidates: most objects fitted to one unmatched detection in a frame (each fit is a coarse
+            and a dense solve).
         static_frames, static_translation, static_rotation_deg: an object is static once its world pose has
             moved by at most ``static_translation`` metres and ``static_rotation_deg`` degrees over its last
             ``static_frames`` tracked frames. Static objects join the camera tracker's background and are
@@ -137,6 +139,7 @@ class MapperConfig:
     reloc_iou: float = 0.1
     reloc_scale_ratio: float = 1.3
     duplicate_distance: float = 0.5
+    reloc_max_candidates: int = 3
     static_frames: int = 5
     static_translation: float = 0.03
     static_rotation_deg: float = 5.0
@@ -155,7 +158,14 @@ class MapperConfig:
     camera: CameraTrackerConfig = field(default_factory=CameraTrackerConfig)
 
     def __post_init__(self) -> None:
-        for name in ("lost_after", "static_solve_every", "mesh_every", "coarse_every", "min_pixels"):
+        for name in (
+            "lost_after",
+            "static_solve_every",
+            "reloc_max_candidates",
+            "mesh_every",
+            "coarse_every",
+            "min_pixels",
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"mapper.{name}: expected an integer >= 1, got {v!r}")
@@ -510,10 +520,11 @@ class ObjectMapper:
 
     def _relocalisation_candidates(self, frame, T_wc, mask, cls, T_wo, s, taken) -> list[MappedObject]:
         """The objects of the map that an unmatched detection may show again (module docstring, step 6), best
-        first: objects of ``cls`` not tracked in this frame that either are not lost and lie within
-        ``duplicate_distance`` scales of the estimate (nearest first: a detection that failed association), or
-        whose scale agrees with ``s`` within ``reloc_scale_ratio`` and whose model placed alone at ``T_wo``
-        overlaps ``mask`` by at least ``reloc_iou`` (by shape: lost objects, wherever they were)."""
+        first, at most ``reloc_max_candidates``: objects of ``cls`` not tracked in this frame that either lie
+        within ``duplicate_distance`` scales of the estimate (nearest first: a detection that failed association,
+        an object lost where it stands), or whose scale agrees with ``s`` within ``reloc_scale_ratio`` and whose
+        model placed alone at ``T_wo`` overlaps ``mask`` by at least ``reloc_iou`` (by shape: objects wherever
+        they were, e.g. carried away while unseen)."""
         cfg = self.cfg
         H, W = frame.depth.shape
         near, scored = [], []
@@ -521,7 +532,7 @@ class ObjectMapper:
             if o.id in taken or o.cls != cls or self._render_mesh(o) is None:
                 continue
             dist = float((o.centre_world() - T_wo[:3, 3]).norm())
-            if o.status != "lost" and dist < cfg.duplicate_distance * max(o.scale, s):
+            if dist < cfg.duplicate_distance * max(o.scale, s):
                 near.append((dist, o))  # (a partial view's scale is unreliable: not compared here)
                 continue
             if max(o.scale, s) / max(min(o.scale, s), 1e-9) > cfg.reloc_scale_ratio:
@@ -533,7 +544,7 @@ class ObjectMapper:
                 scored.append((iou, o))
         near.sort(key=lambda x: x[0])
         scored.sort(key=lambda x: -x[0])
-        return [o for _, o in near] + [o for _, o in scored]
+        return ([o for _, o in near] + [o for _, o in scored])[: cfg.reloc_max_candidates]
 
     def _record(self, obj: MappedObject, frame: Frame) -> None:
         rec = self.state.objects.get(obj.id)

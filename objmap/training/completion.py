@@ -356,7 +356,8 @@ class _OccupancyModule(NetModule):
         t, w = tsdf_sample(tsdf, weight, plane, size)
         with torch.no_grad():
             pred = torch.sigmoid(self.decode_one(batch, 0, plane)).float()
-        true = make_chair(int(batch["shape_seed"][0])).occupancy(plane.double().cpu()).float()
+        seed = int(batch["shape_seed"][0])  # -1: a real model (a cache of `shapes`), no procedural truth: blank
+        true = make_chair(seed).occupancy(plane.double().cpu()).float() if seed >= 0 else torch.zeros(len(plane))
         w_max = float(getattr(self.net, "weight_max", 10.0))
         slices = torch.stack([(t.cpu() + 1) / 2, (w.cpu() / w_max).clamp(0, 1), pred.cpu(), true]).reshape(4, res, res)
         writer.add_image("val/x0_tsdf_weight_pred_true", make_grid_image(slices, 0.0, 1.0), self.global_step)

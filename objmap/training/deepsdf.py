@@ -288,8 +288,9 @@ class DeepSDFModule(LatentTable, NetModule):
         for j, seed in enumerate(seeds):
             mesh = sdf_mesh(self.net, z[j].float(), hp.val_mesh_resolution)
             meshes.append(mesh)
+            # a real model (shape_seed -1, a cache of `shapes`) has no procedural ground truth here: NaN
             cds.append(chamfer_l1(mesh, self._gt_mesh(seed), n=hp.val_chamfer_points)["chamfer_l1"]
-                       if len(mesh.faces) else math.nan)
+                       if len(mesh.faces) and seed >= 0 else math.nan)
         finite = [c for c in cds if math.isfinite(c)]
         bs = len(seeds)
         self.log("val/sdf_l1", fit, batch_size=bs)

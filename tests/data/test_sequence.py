@@ -23,6 +23,7 @@ from objmap.data.sequence import (
     demo_preset,
     reconstruction_preset,
     simulate,
+    long_preset,
     tracking_preset,
     write_sequence,
 )
@@ -210,6 +211,26 @@ class TestMotion:
         assert step.mean() == pytest.approx(tracking_preset().trans_per_frame, rel=1e-6)
         # rotation about the vertical only
         np.testing.assert_allclose(T[:, :3, 1], np.tile([0.0, 1.0, 0.0], (200, 1)), atol=1e-12)
+
+    def test_pan_takes_the_chairs_out_of_the_view_and_back(self):
+        """The long preset's camera stays where it stands and turns: every chair is in view at frame 0, all are
+        out of view at the swing's extremes, and each comes back (chair centres projected with the intrinsics)."""
+        sim = simulate(replace(long_preset(), chair_voxel=VOXEL))
+        eye = sim.T_room_camera[:, :3, 3]
+        np.testing.assert_allclose(eye - eye[0], 0.0, atol=0.05)  # only the hand-held jitter
+        W, H = sim.config.width, sim.config.height
+        seen = np.zeros((len(sim.chairs), len(eye)), bool)
+        for k, c in enumerate(sim.chairs):
+            centre = c.T_room_object[:, :3, 3]
+            p = np.einsum("nji,nj->ni", sim.T_room_camera[:, :3, :3], centre - eye)  # camera frame
+            uv = p[:, :2] / p[:, 2:3] * sim.K[[0, 1], [0, 1]] + sim.K[:2, 2]
+            seen[k] = (p[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+        assert seen[:, 0].all()
+        period = int(sim.config.pan_period)
+        for extreme in (period // 4, 3 * period // 4):  # sin = +1 and -1
+            assert not seen[:, extreme].any(), extreme
+        for k in range(len(sim.chairs)):  # each chair leaves and re-enters at least twice
+            assert int((np.diff(seen[k].astype(int)) == 1).sum()) >= 2
 
     def test_tilted_chairs_stay_on_the_floor(self):
         sim = simulate(replace(tracking_preset(), frames=40, tilt_deg=6.0, chair_voxel=VOXEL))
