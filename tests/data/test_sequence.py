@@ -21,9 +21,9 @@ from objmap.data.sequence import (
     PRESETS,
     chair_trajectories,
     demo_preset,
+    long_preset,
     reconstruction_preset,
     simulate,
-    long_preset,
     tracking_preset,
     write_sequence,
 )
