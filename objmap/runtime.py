@@ -33,6 +33,7 @@ import torch
 
 __all__ = [
     "AUTOCAST_CHOICES",
+    "TRAINER_PRECISIONS",
     "available_cpus",
     "cpu_name",
     "describe",
@@ -47,6 +48,12 @@ __all__ = [
 
 #: torch's own thread count when this module was imported (before anything lowered it)
 _DEFAULT_THREADS = torch.get_num_threads()
+
+#: Lightning's ``precision`` values, and ``auto`` (checked before a Trainer is built: one clear line)
+TRAINER_PRECISIONS = (
+    "auto", "32-true", "bf16-mixed", "16-mixed", "bf16-true", "16-true", "64-true",
+    "transformer-engine", "transformer-engine-float16", "64", "32", "16", "bf16",
+)  # fmt: skip
 
 #: The values of an autocast setting (``mapper.estimator.f0_autocast``).
 AUTOCAST_CHOICES = ("auto", "bf16", "none")
@@ -131,7 +138,12 @@ def resolve_trainer_precision(precision, accelerator: str = "auto") -> str:
 
     Returns:
         ``"bf16-mixed"`` where that accelerator runs bfloat16 natively, else ``"32-true"`` (for ``"auto"``).
+
+    Raises:
+        ValueError: a value Lightning does not know (named, with the valid ones).
     """
+    if str(precision) not in TRAINER_PRECISIONS:
+        raise ValueError(f"trainer.precision: expected one of {', '.join(TRAINER_PRECISIONS)}, got {precision!r}")
     if str(precision) != "auto":
         return str(precision)
     acc = str(accelerator)

@@ -60,6 +60,9 @@ def test_trainer_precision_auto(cpu_bf16, monkeypatch, native):
     assert runtime.resolve_trainer_precision("auto", "cpu") == want
     assert runtime.resolve_trainer_precision("16-mixed", "cpu") == "16-mixed"  # explicit: untouched
     assert runtime.resolve_trainer_precision("bf16-mixed", "cpu") == "bf16-mixed"
+    assert runtime.resolve_trainer_precision(32, "cpu") == "32"
+    with pytest.raises(ValueError, match="trainer.precision: expected one of auto, 32-true"):
+        runtime.resolve_trainer_precision("fp7", "cpu")
 
 
 def test_trainer_precision_auto_on_a_gpu_without_bf16(cpu_bf16, monkeypatch):

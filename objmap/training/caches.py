@@ -124,7 +124,7 @@ class CachedDataModule(L.LightningDataModule):
 
     def caches(self) -> list[CacheSpec]:
         """Every cache this data module reads."""
-        raise NotImplementedError
+        raise NotImplementedError(f"{type(self).__name__}.caches(): return the CacheSpec of every cache it reads")
 
     def cache_specs(self) -> list[CacheSpec]:
         """:meth:`caches` with the specs of one folder merged (the most shapes); conflicting settings for one
