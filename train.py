@@ -73,6 +73,27 @@ def build_trainer(trainer_cfg: DictConfig, **kwargs):
     return instantiate(trainer_cfg, precision=precision, **kwargs)
 
 
+def init_net(model, weights: str) -> None:
+    """Start ``model.net`` from a weights file or a ``train.py`` checkpoint (``shipped``: the file shipped in
+    :mod:`objmap.weights`) for fine-tuning; the latent table and the optimiser start afresh. The file must hold
+    the task's network with the same config (:class:`~objmap.networks.io.WeightsError` naming the difference)."""
+    from objmap.networks.io import WeightsError, load_weights, net_spec
+
+    name = getattr(model, "net_name", None)
+    if not name:
+        raise ValueError(f"init_weights: the task's model ({type(model).__name__}) has no network to start from")
+    net = load_weights(None if str(weights) == "shipped" else weights, name)
+    ours, theirs = net_spec(model.net)["config"], net_spec(net)["config"]
+    diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+    if diff:
+        raise WeightsError(
+            f"init_weights={weights}: the {name} network there differs from model.net in "
+            + ", ".join(f"{k} ({theirs.get(k)!r} vs {ours.get(k)!r})" for k in diff[:5])
+        )
+    model.net.load_state_dict(net.state_dict())
+    log.info("init_weights: %s network started from %s", name, weights)
+
+
 def train(cfg: DictConfig) -> dict:
     """Fit the task that ``cfg`` describes; returns the final logged metrics."""
     import lightning as L  # here, so that a bad command line is reported without importing Lightning
@@ -89,6 +110,8 @@ def train(cfg: DictConfig) -> dict:
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
     if logger is None:
         callbacks = [c for c in callbacks if not isinstance(c, L.pytorch.callbacks.LearningRateMonitor)]
+    if cfg.get("init_weights") is not None and cfg.ckpt_path is None:
+        init_net(model, cfg.init_weights)
     trainer = build_trainer(cfg.trainer, logger=logger, callbacks=callbacks)
     trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}

@@ -13,6 +13,7 @@ defaults:
 seed: 0
 cache_root: ${oc.env:OBJMAP_CACHE,.cache/objmap}   # training-set caches (python -m objmap.data.prepare out=...)
 ckpt_path: null          # resume from a checkpoint
+init_weights: null       # fine-tune: start the task's network from a weights file or checkpoint (shipped: the shipped file)
 run_dir: ${hydra:runtime.output_dir}
 
 hydra:

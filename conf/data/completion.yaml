@@ -19,3 +19,5 @@ val_cache_shapes: 20      # shapes of the validation cache
 cache_settings: {}        # prepare settings of the caches beyond the defaults (CompletionConfig), e.g. +data.cache_settings.resolution=64
 build_missing: true       # false: a missing or short cache is a DataError naming the prepare command
 overwrite_cache: false    # true: regenerate a cache made with other settings (false: refused, naming the settings)
+val_root: null            # the validation cache's root and settings (null: root and cache_settings)
+val_cache_settings: null

@@ -116,12 +116,16 @@ class MapperConfig:
             predicted not to move.
         static_solve_every: frames between the pose solves (coarse and dense) of a static object; in between it
             keeps its pose, verified against its detection, and is fused there; 1: solved every frame.
+        border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
+            so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
+            towards the visible part (0: no such rule).
         static_in_camera: track the camera against the static objects' pixels too (else: against the
             background only, every detection of a mapped class excluded).
         volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
             completion network's training volume).
         visibility_stride: pixels between the rays of the visibility test (ray against the object's box).
-        mesh_every: frames between updates of an object's meshes (also done at the end).
+        mesh_every: frames between updates of an object's meshes (also done at the end); an object that fused
+            nothing since its last meshes (out of view, lost) keeps them.
         mesh_resolution: marching-cubes grid of the completed mesh.
         coarse_every: frames between coarse re-estimations of a tracked object (1: every frame, the paper's).
         weights: network weights files (``None``: the shipped ones).
@@ -145,6 +149,7 @@ class MapperConfig:
     static_rotation_deg: float = 5.0
     static_solve_every: int = 5
     static_in_camera: bool = True
+    border_pixels: int = 2
     volume_resolution: int = 32
     volume_size: float = 1.1
     truncation_voxels: float = 1.5
@@ -169,6 +174,9 @@ class MapperConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"mapper.{name}: expected an integer >= 1, got {v!r}")
+        v = self.border_pixels
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ValueError(f"mapper.border_pixels: expected an integer >= 0, got {v!r}")
         v = self.static_frames
         if isinstance(v, bool) or not isinstance(v, int) or v < 2:
             raise ValueError(f"mapper.static_frames: expected an integer >= 2 (poses compared), got {v!r}")
@@ -202,7 +210,8 @@ class MappedObject:
         history: world poses of its last tracked frames (the static test).
         static: its pose held still over the last ``static_frames`` tracked frames.
         last_solve: the mapper's frame count at its last pose solve.
-        mesh_completed, mesh_tsdf: the latest meshes (canonical frame).
+        mesh_completed, mesh_tsdf: the latest meshes (canonical frame); mesh_frame, mesh_fused: the frame count
+            and ``n_fused`` when they were made.
     """
 
     id: int
@@ -220,6 +229,7 @@ class MappedObject:
     mesh_completed: trimesh.Trimesh | None = None
     mesh_tsdf: trimesh.Trimesh | None = None
     mesh_frame: int = -1
+    mesh_fused: int = -1
     features: Any = None
     missed: int = 0
     history: deque = field(default_factory=deque)
@@ -352,6 +362,7 @@ class ObjectMapper:
             obj.mesh_completed = self.completed_mesh(obj.id)
             obj.mesh_tsdf = obj.volume.extract_mesh()
             obj.mesh_frame = self.frame_count
+            obj.mesh_fused = obj.n_fused
 
     def _render_mesh(self, obj: MappedObject) -> trimesh.Trimesh | None:
         m = obj.mesh_completed
@@ -417,8 +428,8 @@ class ObjectMapper:
         obj.missed += 1
         obj.velocity = self._eye()
         obj.status = "lost" if obj.missed >= self.cfg.lost_after else "untracked"
-        obj.static = False
-        obj.history.clear()
+        # its history and static flag stay: a static chair that fails while leaving the view is still where
+        # it stood when it comes back (the next tracked pose joins the history and decides)
         rec = self.state.objects.get(obj.id)
         if rec is not None:
             rec.status = obj.status
@@ -457,7 +468,7 @@ class ObjectMapper:
             if bool(info.failed) or not (torch.isfinite(P_d).all() and torch.isfinite(z1).all()):
                 return False, f"dense solve failed ({info.status_names})"
         T_co, _ = sim3_to_pose(P_d)
-        T_wo = T_wc @ T_co
+        T_wo = T_wc @ T_co if solve else obj.T_world_object  # kept exactly where no solve says otherwise
         # the refined model must still be seen, and overlap the detection
         with self.timer("verify"):
             rendered = self._render_masks([obj], T_wc, frame.K, *frame.depth.shape, poses=[T_wo])[0]
@@ -518,18 +529,34 @@ class ObjectMapper:
             return None
         return T_wc @ T_co, float(s), z0
 
-    def _relocalisation_candidates(self, frame, T_wc, mask, cls, T_wo, s, taken) -> list[MappedObject]:
+    def _at_border(self, mask: torch.Tensor) -> bool:
+        """Whether a detection touches the image border (within ``border_pixels``): the object is cut by it."""
+        b = self.cfg.border_pixels
+        if b <= 0:
+            return False
+        return bool(mask[:b].any() or mask[-b:].any() or mask[:, :b].any() or mask[:, -b:].any())
+
+    def _displaced(self, o: MappedObject, in_view: set) -> bool:
+        """Whether the map has evidence that ``o`` may no longer be where it was last tracked: it is lost or was
+        not tracked in the last frame it was matched, its place is in view and no detection took it, or it was
+        moving when last tracked. A static object out of view is where it was (object permanence): no
+        detection elsewhere takes its id."""
+        return o.status in ("lost", "untracked") or o.id in in_view or not o.static
+
+    def _relocalisation_candidates(self, frame, T_wc, mask, cls, T_wo, s, taken, in_view) -> list[MappedObject]:
         """The objects of the map that an unmatched detection may show again (module docstring, step 6), best
-        first, at most ``reloc_max_candidates``: objects of ``cls`` not tracked in this frame that either lie
-        within ``duplicate_distance`` scales of the estimate (nearest first: a detection that failed association,
-        an object lost where it stands), or whose scale agrees with ``s`` within ``reloc_scale_ratio`` and whose
-        model placed alone at ``T_wo`` overlaps ``mask`` by at least ``reloc_iou`` (by shape: objects wherever
-        they were, e.g. carried away while unseen)."""
+        first, at most ``reloc_max_candidates``: objects of ``cls`` not tracked in this frame and *displaced*
+        (:meth:`_displaced`) that either lie within ``duplicate_distance`` scales of the estimate (nearest
+        first: a detection that failed association, an object lost where it stands), or whose scale agrees with
+        ``s`` within ``reloc_scale_ratio`` and whose model placed alone at ``T_wo`` overlaps ``mask`` by at least
+        ``reloc_iou`` (by shape: objects wherever they were, e.g. carried away while unseen)."""
         cfg = self.cfg
         H, W = frame.depth.shape
         near, scored = [], []
         for o in self.objects.values():
             if o.id in taken or o.cls != cls or self._render_mesh(o) is None:
+                continue
+            if not self._displaced(o, in_view):
                 continue
             dist = float((o.centre_world() - T_wo[:3, 3]).norm())
             if dist < cfg.duplicate_distance * max(o.scale, s):
@@ -557,7 +584,7 @@ class ObjectMapper:
     def finish(self) -> None:
         """Extract every object's meshes now (call at the end of a sequence, before writing)."""
         for obj in self.objects.values():
-            if obj.mesh_frame != self.frame_count:
+            if obj.mesh_frame != self.frame_count and obj.mesh_fused != obj.n_fused:
                 self._update_meshes(obj)
             rec = self.state.objects.get(obj.id)
             if rec is not None:
@@ -641,9 +668,9 @@ class ObjectMapper:
                 for obj in self.objects.values():
                     if obj.status != "lost":
                         obj.T_world_object = obj.T_world_object @ obj.velocity
-                visible = [
-                    o for o in self.objects.values() if o.status != "lost" and self._visible(o, T_wc, frame.K, H, W)
-                ]
+                # lost objects too, where they were last tracked: a static object that failed while leaving
+                # the view is found again where it stands
+                visible = [o for o in self.objects.values() if self._visible(o, T_wc, frame.K, H, W)]
                 model_masks = self._render_masks(visible, T_wc, frame.K, H, W)
                 iou = (
                     mask_iou(det_masks, model_masks)
@@ -656,8 +683,19 @@ class ObjectMapper:
             every = self.frame_count % max(cfg.coarse_every, 1) == 0
             for di, mi in assoc.matches:
                 obj = visible[mi]
-                solve = not obj.static or self.frame_count - obj.last_solve >= cfg.static_solve_every
-                ok, why = self._track_object(obj, T_wc, frame, det_masks[di], every, solve)
+                was_lost = obj.status == "lost"
+                if obj.static and self._at_border(det_masks[di]):
+                    solve = False  # a static object seen cut by the border keeps its pose (verified)
+                else:
+                    due = self.frame_count - obj.last_solve >= cfg.static_solve_every
+                    solve = not obj.static or obj.missed > 0 or due
+                ok, why = self._track_object(obj, T_wc, frame, det_masks[di], every or obj.missed > 0, solve)
+                if ok and was_lost:
+                    log.info("frame %d: object %d found again where it was lost", self.frame_count, obj.id)
+                    obj.status, obj.last_frame = "relocalised", frame.index
+                    relocalised.append(obj.id)
+                    self._record(obj, frame)
+                    continue
                 if ok:
                     obj.status, obj.last_frame = "tracked", frame.index
                     matched.append(obj.id)
@@ -673,20 +711,28 @@ class ObjectMapper:
                     obj.velocity = self._eye()  # not seen: hold it where it was
 
             # unmatched detections: relocalise an object of the map (by shape), or start a new one
-            taken = set(matched)
+            taken = set(matched) | set(relocalised)
+            in_view = {o.id for o in visible}
             for di in assoc.unmatched_dets:
                 est = self._start_object(frame, T_wc, det_masks[di], det_classes[di])
                 if est is None:
                     continue
                 T_wo, s, z0 = est
-                cands = self._relocalisation_candidates(frame, T_wc, det_masks[di], det_classes[di], T_wo, s, taken)
+                cands = self._relocalisation_candidates(
+                    frame, T_wc, det_masks[di], det_classes[di], T_wo, s, taken, in_view
+                )
                 for obj in cands:
                     kept = (obj.T_world_object, obj.velocity, obj.history.copy(), obj.static)
                     obj.T_world_object, obj.velocity = T_wo, self._eye()
-                    obj.history.clear()
-                    obj.static = False
                     ok, why = self._track_object(obj, T_wc, frame, det_masks[di], coarse=True)
                     if ok:
+                        log.info(
+                            "frame %d: object %d relocalised (last seen at frame %d, %.2f m away)",
+                            self.frame_count,
+                            obj.id,
+                            obj.last_frame,
+                            float((kept[0][:3, 3] - obj.T_world_object[:3, 3]).norm()),
+                        )
                         obj.status, obj.last_frame = "relocalised", frame.index
                         relocalised.append(obj.id)
                         taken.add(obj.id)
@@ -719,10 +765,13 @@ class ObjectMapper:
                 self._update_meshes(obj)
                 taken.add(obj.id)
                 created.append(obj.id)
+                log.info("frame %d: new object %d (%s, scale %.2f m)", self.frame_count, obj.id, obj.cls, s)
                 self._record(obj, frame)
 
             for obj in self.objects.values():
-                if obj.status != "lost" and self.frame_count - obj.mesh_frame >= cfg.mesh_every:
+                # (an object fused nothing since its last meshes, e.g. out of view, keeps them)
+                stale = obj.n_fused != obj.mesh_fused
+                if obj.status != "lost" and stale and self.frame_count - obj.mesh_frame >= cfg.mesh_every:
                     self._update_meshes(obj)
         self.frame_count += 1
         self._prev_index = frame.index

@@ -174,6 +174,9 @@ class CompletionDataModule(CachedDataModule):
         cache_shapes: shapes of the training cache, the first of the split (the prepare command's ``limit``;
             ``None``: the cache as it is, never built).
         val_cache_shapes: shapes of the validation cache (``None``: as it is).
+        val_root, val_cache_settings: root and prepare settings of the validation cache (``None``: ``root`` and
+            ``cache_settings``), e.g. the procedural validation chairs for a cache of real models, whose folder
+            is a split by itself.
         cache_settings: prepare settings of both caches beyond the defaults
             (:class:`~objmap.data.prepare.CompletionConfig`, e.g. ``{"resolution": 64}``).
         build_missing, overwrite_cache: see :class:`~objmap.training.caches.CachedDataModule`.
@@ -196,6 +199,8 @@ class CompletionDataModule(CachedDataModule):
         cache_settings: Mapping[str, Any] | None = None,
         build_missing: bool = True,
         overwrite_cache: bool = False,
+        val_root: str | os.PathLike | None = None,
+        val_cache_settings: Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__(build_missing, overwrite_cache)
         if n_points < 1 or batch_size < 1 or val_batch_size < 1 or num_workers < 0:
@@ -215,9 +220,11 @@ class CompletionDataModule(CachedDataModule):
         ]
         self.extra_train_roots = [spec.root for spec in self.train_caches[1:]]
         self.val_cache = None
+        self.val_root = root if val_root is None else val_root
         if val_split is not None:
+            settings = cache_settings if val_cache_settings is None else val_cache_settings
             self.val_cache = CacheSpec(
-                "completion", root, val_split, val_cache_shapes, cache_settings, "val_cache_shapes"
+                "completion", self.val_root, val_split, val_cache_shapes, settings, "val_cache_shapes"
             )
         self.train_parts: list[ResidentCompletionDataset] = []
         self.train_set: ResidentCompletionDataset | ConcatDataset | None = None
@@ -261,7 +268,7 @@ class CompletionDataModule(CachedDataModule):
             self.train_parts = parts
             self.train_set = parts[0] if len(parts) == 1 else ConcatDataset(parts)
         if self.val_set is None and self.val_cache is not None:
-            self.val_set = CompletionQueries(self.root, self.val_split, self.val_limit, **self.val_cache.dataset_args())
+            self.val_set = CompletionQueries(self.val_root, self.val_split, self.val_limit, **self.val_cache.dataset_args())
 
     def train_dataloader(self) -> DataLoader:
         return DataLoader(

@@ -121,6 +121,85 @@ def test_relocalisation_by_shape_keeps_the_id_far_from_where_it_was(compose_infe
     assert float((obj.T_world_object[:3, 3] - good[:3, 3]).norm()) < 0.06
 
 
+@pytest.mark.parametrize("static", [True, False])
+def test_a_static_object_out_of_view_keeps_its_place(compose_infer, sequence, static):
+    """Object permanence: a static object out of view is where it was, so the detections that match nothing
+    of the map (its own, and another chair's) start new objects instead of taking its id (on the 600-frame run, chairs swapped ids
+    this way); an object that was moving when last seen may be anywhere, and the same detection relocalises
+    it (which shows that its shape fits the detection: the rule, not the fit, decides)."""
+    mapper, seq = _mapper(compose_infer, sequence, ["mapper.static_frames=2"])
+    for i in range(3):
+        mapper.step(seq[i])
+    assert len(mapper.objects) >= 2
+    x, y = sorted(mapper.objects.values(), key=lambda o: -o.n_fused)[:2]
+    away = x.T_world_object.clone()
+    away[:3, 3] += torch.tensor([6.0, 0.0, 0.0], dtype=torch.float64)  # out of view
+    x.T_world_object, x.status, x.static = away, "tracked", static
+    x.velocity = torch.eye(4, dtype=torch.float64)
+    del mapper.objects[y.id]  # its detection now matches nothing of the map (nor does x's own detection)
+    r = mapper.step(seq[3])
+    if static:
+        assert x.id not in r.relocalised and len(r.created) == 2, r
+        assert torch.equal(x.T_world_object, away)
+    else:
+        assert x.id in r.relocalised and len(r.created) == 1, r
+        assert float((x.T_world_object[:3, 3] - away[:3, 3]).norm()) > 1.0
+
+
+def test_a_static_object_cut_by_the_border_keeps_its_pose(compose_infer, sequence):
+    """A static object whose detection touches the image border is not re-solved on the partial view: its
+    pose stays, is verified against the detection and the frame is fused there; a detection inside the image
+    is solved as usual (``static_solve_every=1``)."""
+    mapper, seq = _mapper(compose_infer, sequence, ["mapper.static_frames=2", "mapper.static_solve_every=1"])
+    solves = []
+    refine = mapper.estimator.refine
+
+    def counting(*a, **k):
+        solves.append(1)
+        return refine(*a, **k)
+
+    mapper.estimator.refine = counting
+    statics = []
+    for i in range(len(seq) - 1):
+        mapper.step(seq[i])
+        statics = [o for o in mapper.objects.values() if o.static and o.status == "tracked"]
+        if statics:
+            break
+    assert statics, "no object became static"
+    before = {o.id: (o.T_world_object.clone(), o.n_fused) for o in statics}
+    mapper._at_border = lambda mask: True
+    solves.clear()
+    r = mapper.step(seq[i + 1])
+    kept = [o for o in statics if o.id in r.matched]
+    assert kept, r
+    for o in kept:
+        T, n = before[o.id]
+        assert torch.equal(o.T_world_object, T) and o.n_fused == n + 1
+    moving = [o for o in mapper.objects.values() if o.id in r.matched and o.id not in before]
+    assert len(solves) == len(moving)  # only the objects that were not static were solved
+
+
+def test_border_test():
+    """``_at_border``: a mask with a pixel within ``border_pixels`` of an edge is cut by it."""
+    from objmap.pipeline.mapper import MapperConfig, ObjectMapper
+
+    mapper = ObjectMapper.__new__(ObjectMapper)
+    mapper.cfg = MapperConfig(border_pixels=2)
+    m = torch.zeros(40, 60, dtype=torch.bool)
+    m[10:20, 10:20] = True
+    assert not mapper._at_border(m)
+    for sl in [(slice(38, 39), slice(30, 31)), (slice(5, 6), slice(1, 2)), (slice(0, 1), slice(5, 6)),
+               (slice(20, 21), slice(58, 59))]:  # fmt: skip
+        e = m.clone()
+        e[sl] = True
+        assert mapper._at_border(e), sl
+    e = m.clone()
+    e[2, 2] = True  # 2 pixels in: not within the first 2 rows/columns
+    assert not mapper._at_border(e)
+    mapper.cfg = MapperConfig(border_pixels=0)
+    assert not mapper._at_border(torch.ones(4, 4, dtype=torch.bool))
+
+
 class _Relabel:
     """The ``gt`` detections with the first chair's detection called a person (the demo's person walks in late)."""
 
