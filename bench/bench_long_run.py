@@ -8,7 +8,9 @@ on 2 cores) into ``$OBJMAP_CACHE/sequences/long_seed0``, maps it with ``python i
 ``metrics.json`` and ``timing.json``. Prints, and writes to ``<out>/long_run.json``: the objects mapped against
 the chairs in the scene, each chair's mapped id, duplicates and ATE, the camera ATE, the time per frame, and
 the resident memory (RSS) per frame — at the first frame, after the warm-up (frame 100), at the end, its peak,
-and its growth over the second half of the run (MiB per 100 frames, a least-squares slope; flat is about 0).
+its maximum in each quarter of the run, and its growth over the second half of the run (MiB per 100 frames, a
+least-squares slope; flat is about 0, but the RSS saw-tooths by 50-100 MiB, so the quarters' maxima are the
+steadier view).
 """
 
 from __future__ import annotations
@@ -67,6 +69,9 @@ def main(argv: list[str] | None = None) -> int:
             "last": float(rss[-1]),
             "peak": float(timing["runtime"]["peak_rss_mb"]),
             "growth_per_100_frames_second_half": slope,
+            # the RSS saw-tooths by 50-100 MB as meshes and solves come and go: its maximum per quarter of the
+            # run is the robust view of growth (flat: the last quarter's maximum near the second's)
+            "max_per_quarter": [float(q.max()) for q in np.array_split(rss, 4)],
         },
         "runtime": {k: v for k, v in timing["runtime"].items() if k != "rss_mb"},
     }

@@ -36,6 +36,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   static_solve_every: 5   # pose solves of a static object every N frames; in between its pose is kept (verified) and fused
   static_in_camera: true  # track the camera against the static objects too (false: background only)
   border_pixels: 2        # a detection this close to the image border is cut by it: a static object so seen keeps its pose
+  static_average: 10      # a static object's pose: the mean of its last N solves within the static thresholds (motion test)
   volume_resolution: 32   # each object's canonical TSDF: must match the completion network's training volume
   volume_size: 1.1
   truncation_voxels: 1.5

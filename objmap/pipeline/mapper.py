@@ -116,6 +116,8 @@ class MapperConfig:
             predicted not to move.
         static_solve_every: frames between the pose solves (coarse and dense) of a static object; in between it
             keeps its pose, verified against its detection, and is fused there; 1: solved every frame.
+        static_average: a static object's pose is the mean of its last this many solves that stayed within the
+            static thresholds of it (the motion test: such a solve is noise, not motion); 1: each solve as is.
         border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
             so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
             towards the visible part (0: no such rule).
@@ -150,6 +152,7 @@ class MapperConfig:
     static_solve_every: int = 5
     static_in_camera: bool = True
     border_pixels: int = 2
+    static_average: int = 10
     volume_resolution: int = 32
     volume_size: float = 1.1
     truncation_voxels: float = 1.5
@@ -166,6 +169,7 @@ class MapperConfig:
         for name in (
             "lost_after",
             "static_solve_every",
+            "static_average",
             "reloc_max_candidates",
             "mesh_every",
             "coarse_every",
@@ -209,6 +213,9 @@ class MappedObject:
         missed: frames in a row without a usable estimate (``lost_after`` of them: lost).
         history: world poses of its last tracked frames (the static test).
         static: its pose held still over the last ``static_frames`` tracked frames.
+        solves: its last solved poses while static (the motion test's mean).
+        anchor, travelled: where it was first seen (world) and the farthest it has been tracked from there.
+        vanished: its place was seen empty (:meth:`ObjectMapper._seen_empty`; until tracked again).
         last_solve: the mapper's frame count at its last pose solve.
         mesh_completed, mesh_tsdf: the latest meshes (canonical frame); mesh_frame, mesh_fused: the frame count
             and ``n_fused`` when they were made.
@@ -233,6 +240,14 @@ class MappedObject:
     features: Any = None
     missed: int = 0
     history: deque = field(default_factory=deque)
+    solves: deque = field(default_factory=deque)
+    anchor: torch.Tensor | None = None
+    travelled: float = 0.0
+    vanished: bool = False
+
+    def __post_init__(self) -> None:
+        if self.anchor is None:
+            self.anchor = self.T_world_object[:3, 3].clone()
     static: bool = False
     last_solve: int = -(10**9)
 
@@ -423,6 +438,37 @@ class ObjectMapper:
                 break
         obj.static = still
 
+    def _static_motion_test(self, obj: MappedObject, T_wo: torch.Tensor) -> torch.Tensor:
+        """The pose a solve of ``obj`` gives it. A static object's solve within ``static_translation`` /
+        ``static_rotation_deg`` of its held pose is not evidence of motion: the pose becomes the mean of its
+        last ``static_average`` such solves (translations averaged, rotations by the chordal mean), so a
+        static object's pose does not jump with each solve's noise; a solve beyond the thresholds is taken as
+        it is (the object moved: its static test then fails and the averaging restarts)."""
+        c = self.cfg
+        if c.static_average <= 1 or not obj.static:
+            obj.solves.clear()
+            return T_wo
+        dt, dr = self._pose_change(obj.T_world_object, T_wo)
+        if dt > c.static_translation or dr > c.static_rotation_deg:
+            obj.solves.clear()
+            return T_wo
+        kept = []  # only the earlier solves that agree with this one (e.g. not those of before a relocalisation)
+        for T in obj.solves:
+            dt, dr = self._pose_change(T, T_wo)
+            if dt <= c.static_translation and dr <= c.static_rotation_deg:
+                kept.append(T)
+        obj.solves = deque(kept + [T_wo.clone()])
+        while len(obj.solves) > c.static_average:
+            obj.solves.popleft()
+        Ts = torch.stack(list(obj.solves))
+        U, _, Vh = torch.linalg.svd(Ts[:, :3, :3].mean(0))
+        R = U @ Vh
+        if torch.linalg.det(R) < 0:
+            R = U @ torch.diag(R.new_tensor([1.0, 1.0, -1.0])) @ Vh
+        out = T_wo.clone()
+        out[:3, :3], out[:3, 3] = R, Ts[:, :3, 3].mean(0)
+        return out
+
     def _miss(self, obj: MappedObject, reason: str) -> str:
         """No usable estimate for ``obj`` this frame: not tracked, lost after ``lost_after`` in a row."""
         obj.missed += 1
@@ -478,8 +524,11 @@ class ObjectMapper:
         if iou < cfg.lost_iou:
             return False, f"the refined model overlaps its detection by {iou:.2f} < lost_iou {cfg.lost_iou}"
         pred = obj.T_world_object  # the prediction: the last tracked pose times the velocity
+        if solve:
+            T_wo = self._static_motion_test(obj, T_wo)
         obj.T_world_object, obj.z0, obj.z1 = T_wo, z0, z1
-        obj.missed = 0
+        obj.travelled = max(obj.travelled, float((T_wo[:3, 3] - obj.anchor).norm()))
+        obj.missed, obj.vanished = 0, False
         if solve:
             obj.last_solve = self.frame_count
         self._update_static(obj)
@@ -536,32 +585,47 @@ class ObjectMapper:
             return False
         return bool(mask[:b].any() or mask[-b:].any() or mask[:, :b].any() or mask[:, -b:].any())
 
-    def _displaced(self, o: MappedObject, in_view: set) -> bool:
-        """Whether the map has evidence that ``o`` may no longer be where it was last tracked: it is lost or was
-        not tracked in the last frame it was matched, its place is in view and no detection took it, or it was
-        moving when last tracked. A static object out of view is where it was (object permanence): no
-        detection elsewhere takes its id."""
-        return o.status in ("lost", "untracked") or o.id in in_view or not o.static
+    def _displaced(self, o: MappedObject) -> bool:
+        """Whether ``o`` may no longer be where it was last tracked: it has *vanished* from there (its place
+        seen empty: :meth:`_seen_empty`), or it is *mobile* —
+        tracked more than ``duplicate_distance`` scales from where it was first seen. An object never seen to
+        move that far is where it was while out of view (object permanence), even if its last frames failed
+        (it typically fails while the border cuts it on the way out): no detection elsewhere takes its id.
+        A lost object is not displaced by being lost: its model overlaps its own detection by only 0.1-0.3, so
+        a chair standing still is lost now and then. (Counting lost, untracked, not-static or merely in-view
+        objects as displaced let the 600-frame ``long`` run swap its static chairs' ids.)"""
+        return o.vanished or o.travelled > self.cfg.duplicate_distance * o.scale
 
-    def _relocalisation_candidates(self, frame, T_wc, mask, cls, T_wo, s, taken, in_view) -> list[MappedObject]:
+    def _seen_empty(self, rendered: torch.Tensor, dets: torch.Tensor, others: torch.Tensor) -> bool:
+        """Whether the place of an unmatched object is seen empty: its model, rendered there (``rendered``,
+        occlusions by the other objects resolved), covers at least ``min_pixels`` pixels with depth, under
+        10% of them covered by a detection of a mapped class (``dets``, their union) and under half by any
+        other detection (``others``: a person or a table in front of it)."""
+        n = int(rendered.sum())
+        if n < self.cfg.min_pixels:
+            return False
+        return float((rendered & dets).sum()) < 0.1 * n and float((rendered & others).sum()) < 0.5 * n
+
+    def _relocalisation_candidates(self, frame, T_wc, mask, cls, T_wo, s, taken) -> list[MappedObject]:
         """The objects of the map that an unmatched detection may show again (module docstring, step 6), best
-        first, at most ``reloc_max_candidates``: objects of ``cls`` not tracked in this frame and *displaced*
-        (:meth:`_displaced`) that either lie within ``duplicate_distance`` scales of the estimate (nearest
-        first: a detection that failed association, an object lost where it stands), or whose scale agrees with
-        ``s`` within ``reloc_scale_ratio`` and whose model placed alone at ``T_wo`` overlaps ``mask`` by at least
-        ``reloc_iou`` (by shape: objects wherever they were, e.g. carried away while unseen)."""
+        first, at most ``reloc_max_candidates``: objects of ``cls`` not tracked in this frame that either lie
+        within ``duplicate_distance`` of their own scale from the estimate (nearest first: a detection that
+        failed association, an object lost where it stands), or are *displaced* (:meth:`_displaced`), their
+        scale agrees with ``s`` within ``reloc_scale_ratio`` and their model placed alone at ``T_wo`` overlaps
+        ``mask`` by at least ``reloc_iou`` (by shape: objects wherever they were, e.g. carried away while
+        unseen)."""
         cfg = self.cfg
         H, W = frame.depth.shape
         near, scored = [], []
         for o in self.objects.values():
             if o.id in taken or o.cls != cls or self._render_mesh(o) is None:
                 continue
-            if not self._displaced(o, in_view):
-                continue
             dist = float((o.centre_world() - T_wo[:3, 3]).norm())
-            if dist < cfg.duplicate_distance * max(o.scale, s):
+            if dist < cfg.duplicate_distance * o.scale:
                 near.append((dist, o))  # (a partial view's scale is unreliable: not compared here)
                 continue
+            if not self._displaced(o):
+                continue  # object permanence: it is where it was, not here
             if max(o.scale, s) / max(min(o.scale, s), 1e-9) > cfg.reloc_scale_ratio:
                 continue
             r = self._render_masks([o], T_wc, frame.K, H, W, poses=[T_wo])[0]  # alone: nothing occludes it
@@ -712,14 +776,23 @@ class ObjectMapper:
 
             # unmatched detections: relocalise an object of the map (by shape), or start a new one
             taken = set(matched) | set(relocalised)
-            in_view = {o.id for o in visible}
+            # the places of the visible objects that no detection took: seen empty there, they have vanished
+            dets_any = det_masks.any(0) if len(keep) else torch.zeros(H, W, dtype=torch.bool, device=self.device)
+            others = torch.zeros(H, W, dtype=torch.bool, device=self.device)
+            for i, c in enumerate(all_classes):
+                if c not in self.mapped:
+                    others |= det.masks[i]
+            hit = {mi for _, mi in assoc.matches}
+            for mi, o in enumerate(visible):
+                if mi not in hit and self._seen_empty(model_masks[mi] & depth_ok, dets_any, others):
+                    o.vanished = True
             for di in assoc.unmatched_dets:
                 est = self._start_object(frame, T_wc, det_masks[di], det_classes[di])
                 if est is None:
                     continue
                 T_wo, s, z0 = est
                 cands = self._relocalisation_candidates(
-                    frame, T_wc, det_masks[di], det_classes[di], T_wo, s, taken, in_view
+                    frame, T_wc, det_masks[di], det_classes[di], T_wo, s, taken
                 )
                 for obj in cands:
                     kept = (obj.T_world_object, obj.velocity, obj.history.copy(), obj.static)

@@ -115,18 +115,20 @@ def test_relocalisation_by_shape_keeps_the_id_far_from_where_it_was(compose_infe
     far = good.clone()
     far[:3, 3] += torch.tensor([1.6, 0.0, 1.2], dtype=torch.float64)  # 2 m away, 2-3 object sizes
     obj.T_world_object, obj.status = far, "lost"
+    obj.vanished = True  # (carried away while unseen; the mapper has since seen its old place empty)
     r = mapper.step(seq[3])
     assert obj.id in r.relocalised and not r.created, r
     assert sorted(mapper.objects) == ids
     assert float((obj.T_world_object[:3, 3] - good[:3, 3]).norm()) < 0.06
 
 
-@pytest.mark.parametrize("static", [True, False])
-def test_a_static_object_out_of_view_keeps_its_place(compose_infer, sequence, static):
-    """Object permanence: a static object out of view is where it was, so the detections that match nothing
-    of the map (its own, and another chair's) start new objects instead of taking its id (on the 600-frame run, chairs swapped ids
-    this way); an object that was moving when last seen may be anywhere, and the same detection relocalises
-    it (which shows that its shape fits the detection: the rule, not the fit, decides)."""
+@pytest.mark.parametrize("mobile", [False, True])
+def test_a_stationary_object_out_of_view_keeps_its_place(compose_infer, sequence, mobile):
+    """Object permanence: an object never seen to move (and whose place was not seen empty) is, while out of view,
+    where it was, so the detections that match nothing of the map (its own, and another chair's) start new
+    objects instead of taking its id (on the 600-frame run, chairs swapped ids this way); an object seen to
+    move (``travelled`` beyond ``duplicate_distance``) may be anywhere, and the same detections relocalise it
+    (which shows that its shape fits them: the rule, not the fit, decides)."""
     mapper, seq = _mapper(compose_infer, sequence, ["mapper.static_frames=2"])
     for i in range(3):
         mapper.step(seq[i])
@@ -134,11 +136,12 @@ def test_a_static_object_out_of_view_keeps_its_place(compose_infer, sequence, st
     x, y = sorted(mapper.objects.values(), key=lambda o: -o.n_fused)[:2]
     away = x.T_world_object.clone()
     away[:3, 3] += torch.tensor([6.0, 0.0, 0.0], dtype=torch.float64)  # out of view
-    x.T_world_object, x.status, x.static = away, "tracked", static
+    x.T_world_object, x.status, x.static = away, "tracked", True
+    x.travelled = 3.0 if mobile else 0.0
     x.velocity = torch.eye(4, dtype=torch.float64)
     del mapper.objects[y.id]  # its detection now matches nothing of the map (nor does x's own detection)
     r = mapper.step(seq[3])
-    if static:
+    if not mobile:
         assert x.id not in r.relocalised and len(r.created) == 2, r
         assert torch.equal(x.T_world_object, away)
     else:
@@ -297,3 +300,67 @@ def test_static_test_thresholds():
     assert run(drift) == [False] * 6  # 3 cm over 4 frames
     turn = [torch.tensor([0, 0, 0, 0, 1.5 * k * deg, 0], dtype=torch.float64) for k in range(6)]
     assert run(turn) == [False] * 6  # 4.5 degrees over 4 frames
+
+
+def test_static_motion_test_averages_noise_and_takes_motion():
+    """A static object's solves within the static thresholds are noise: its pose becomes their mean (closer to
+    the truth than one solve: 5 mm jitter averaged over 10 solves); a solve 10 cm away is motion, taken as it
+    is; a non-static object takes every solve as it is."""
+    from objmap.geometry.lie import se3_exp
+    from objmap.pipeline.mapper import MappedObject, MapperConfig, ObjectMapper
+
+    mapper = ObjectMapper.__new__(ObjectMapper)
+    mapper.cfg = MapperConfig(static_average=10, static_translation=0.03, static_rotation_deg=5.0)
+    g = torch.Generator().manual_seed(1)
+    truth = se3_exp(torch.tensor([0.5, 0.0, 2.0, 0.0, 0.3, 0.0], dtype=torch.float64))
+    obj = MappedObject(1, "chair", 1.0, truth.clone(), torch.zeros(1), torch.zeros(1), None, static=True)
+
+    def noisy(sigma_t=0.005, sigma_r=math.radians(1.0)):
+        n = torch.randn(6, generator=g, dtype=torch.float64)
+        return truth @ se3_exp(torch.cat([n[:3] * sigma_t, n[3:] * sigma_r]))
+
+    single, averaged = [], []
+    for _ in range(30):
+        T = noisy()
+        out = mapper._static_motion_test(obj, T)
+        obj.T_world_object = out
+        single.append(float((T[:3, 3] - truth[:3, 3]).norm()))
+        averaged.append(float((out[:3, 3] - truth[:3, 3]).norm()))
+    assert len(obj.solves) == 10
+    assert sum(averaged[10:]) < 0.6 * sum(single[10:])
+    R = obj.T_world_object[:3, :3]
+    assert torch.allclose(R.T @ R, torch.eye(3, dtype=torch.float64), atol=1e-9) and float(torch.det(R)) > 0
+    moved = truth.clone()
+    moved[:3, 3] += torch.tensor([0.1, 0.0, 0.0], dtype=torch.float64)
+    assert torch.equal(mapper._static_motion_test(obj, moved), moved) and not obj.solves
+    obj.static = False
+    T = noisy()
+    assert torch.equal(mapper._static_motion_test(obj, T), T)
+
+
+def test_seen_empty():
+    """A place is seen empty when the model rendered there covers at least ``min_pixels`` pixels, under 10% of
+    them under a mapped detection and under half under any other (a person in front of it)."""
+    from objmap.pipeline.mapper import MapperConfig, ObjectMapper
+
+    mapper = ObjectMapper.__new__(ObjectMapper)
+    mapper.cfg = MapperConfig(min_pixels=100)
+    H, W = 60, 80
+    rendered = torch.zeros(H, W, dtype=torch.bool)
+    rendered[10:30, 10:30] = True  # 400 pixels
+    none = torch.zeros(H, W, dtype=torch.bool)
+    assert mapper._seen_empty(rendered, none, none)
+    det = none.clone()
+    det[10:30, 10:16] = True  # 30% under a chair detection: the chair may be there, not evidence of absence
+    assert not mapper._seen_empty(rendered, det, none)
+    det = none.clone()
+    det[10:30, 10:12] = True  # 10%
+    assert not mapper._seen_empty(rendered, det, none)
+    det[10:30, 10:11] = False  # 5%
+    assert mapper._seen_empty(rendered, det, none)
+    person = none.clone()
+    person[10:30, 10:22] = True  # 60% hidden by a person: not seen
+    assert not mapper._seen_empty(rendered, none, person)
+    small = none.clone()
+    small[0:5, 0:5] = True  # 25 pixels < min_pixels: too little seen to say
+    assert not mapper._seen_empty(small, none, none)

@@ -216,3 +216,36 @@ def test_extra_train_roots_join_the_training_set(root, tmp_path):
         _dm(root, extra_train_roots=[other])
     with pytest.raises(DataError, match="objmap.data.prepare task=completion"):
         _dm(root, extra_train_roots=[tmp_path / "missing"])
+
+
+def test_val_root_reads_validation_from_another_cache(root, tmp_path):
+    # validation from a second root (e.g. the procedural chairs beside a cache of real models)
+    other = tmp_path / "val_elsewhere"
+    prepare(CompletionConfig(split="val", **{**TINY, "limit": 1, "seed": 3}), other)
+    dm = _dm(root, val_root=other)
+    assert Path(dm.val_set.directory).parent.parent == other
+    here = _dm(root)
+    assert not torch.equal(dm.val_set[0]["tsdf"], here.val_set[0]["tsdf"])  # other observations
+    assert len(dm.train_set) == len(here.train_set)  # training unchanged
+
+
+def test_init_weights_starts_the_network_from_a_file(tmp_path):
+    import sys
+
+    from objmap.networks.io import WeightsError, save_weights
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    import train
+
+    torch.manual_seed(0)
+    src = CompletionNet(**F1)
+    path = save_weights(tmp_path / "f1.pt", src, "completion")
+    model = CompletionModule(CompletionNet(**F1), n_shapes=2)
+    assert not all(torch.equal(a, b) for a, b in zip(model.net.state_dict().values(), src.state_dict().values()))
+    train.init_net(model, str(path))
+    assert all(torch.equal(a, b) for a, b in zip(model.net.state_dict().values(), src.state_dict().values()))
+    other = CompletionModule(CompletionNet(**{**F1, "hidden": 16}), n_shapes=2)
+    with pytest.raises(WeightsError, match=r"init_weights=.*differs from model.net in hidden \(32 vs 16\)"):
+        train.init_net(other, str(path))
+    with pytest.raises(WeightsError, match="holds the 'completion' network, expected 'conet'"):
+        train.init_net(ConvONetModule(ConvONet(**CONET)), str(path))
