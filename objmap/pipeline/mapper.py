@@ -20,17 +20,25 @@ For each frame :meth:`ObjectMapper.step`:
    its detection — and is fused there, so its pose changes only where a solve says so;
 6. for an unmatched detection of a mapped class estimates a pose (:math:`F_n` + weighted Umeyama,
    :math:`z_0 = 0`, coarse estimation with the scale free) and either **relocalises** an object of the map
-   that is not tracked in this frame or starts a **new object**. A recently tracked object whose detection
-   failed association is found near the estimate (``duplicate_distance``); a lost one **by shape, not by where
-   it was**: its own model (its completed mesh at its own scale) placed at the new estimate must overlap the
-   detection by ``reloc_iou``, its scale agree within ``reloc_scale_ratio``, and the model, fitted there (coarse
-   + dense), must explain the detection (``lost_iou``), so a chair carried across the room while unseen keeps
-   its id. A detection that some object's shape fits but whose fit fails starts nothing (it would be a
-   duplicate) and decides nothing that frame;
+   that is not tracked in this frame or starts a **new object**. An object whose detection failed association
+   is found near the estimate (``duplicate_distance`` of its scale); farther objects **by shape, not by where
+   they were**, but only *displaced* ones (**object permanence**): an object never tracked farther than
+   ``duplicate_distance`` from where it was first seen is, while out of view, where it was — unless its place
+   has since been seen empty (its model rendered there lies on no detection). A displaced object's own model
+   (its completed mesh at its own scale) placed at the new estimate must overlap the detection by ``reloc_iou``,
+   its scale agree within ``reloc_scale_ratio``, and the model, fitted there (coarse + dense), must explain the
+   detection (``lost_iou``), so a chair carried across the room keeps its id. A detection that some object fits
+   by position or shape but whose fit fails starts nothing (it would be a duplicate) and decides nothing that
+   frame; nor does a detection cut by the image border (``border_pixels``): a partial view's scale and pose
+   are unreliable, the object is started once seen whole;
 7. never decides on missing evidence: an object whose frame gives too few points, whose solve failed or went
    non-finite, whose re-rendered model is empty or no longer overlaps its detection (IoU under ``lost_iou``)
    is **not tracked** in that frame (not fused, no pose recorded, its codes unchanged) and is **lost** after
-   ``lost_after`` such frames in a row; a lost object is relocalised (step 6) when it is detected again.
+   ``lost_after`` such frames in a row; a lost object is still associated where it was (step 4), and
+   relocalised (step 6) when it is detected elsewhere;
+8. keeps a static object's pose still: a static object cut by the image border is not re-solved (its pose is
+   kept, verified and fused), and a solve within the static thresholds of its pose is noise, not motion — the
+   pose becomes the mean of its last ``static_average`` such solves (the motion test).
 
 Objects are never deleted. Every object-level decision that drops evidence is logged (``objmap.mapper``).
 
@@ -816,6 +824,15 @@ class ObjectMapper:
                 if cands:
                     # the detection shows an object of the map (its shape fits) that could not be fitted here: no
                     # new object from it (it would be a duplicate), and no decision on it this frame
+                    continue
+                if self._at_border(det_masks[di]):
+                    # a partial view: its scale and pose are unreliable (on the long run such a start estimated
+                    # a 1 m chair at 2.9 m, a duplicate); the object is started once it is seen whole
+                    log.info(
+                        "frame %d: a %s detection cut by the image border matches no object; not started",
+                        self.frame_count,
+                        det_classes[di],
+                    )
                     continue
                 obj = MappedObject(
                     self._next_id,

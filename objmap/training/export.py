@@ -57,6 +57,8 @@ def _caches(run_cfg: dict, net: str) -> list[dict]:
     splits = {get(k) for k in ("train_split", "val_split", "split")} - {None}
     extra = [r.get("root") if isinstance(r, (dict, DictConfig)) else r for r in (get("extra_train_roots") or [])]
     roots = [(get("root"), splits)] + [(r, {get("train_split") or "train"}) for r in extra]
+    if get("val_root") and get("val_split"):
+        roots.append((get("val_root"), {get("val_split")}))
     out = []
     for root, wanted in roots:
         if not root:
@@ -65,13 +67,17 @@ def _caches(run_cfg: dict, net: str) -> list[dict]:
             m = json.loads(manifest.read_text())
             if m.get("split") not in wanted:
                 continue
-            seeds = [f["shape_seed"] for f in m.get("files", [])]
+            files = m.get("files", [])
+            seeds = [f["shape_seed"] for f in files if f["shape_seed"] >= 0]
+            real = [f for f in files if f["shape_seed"] < 0]
             out.append(
                 {
                     "task": m["task"],
                     "split": m["split"],
                     "root": str(root),
-                    "shapes": len(seeds),
+                    "shapes": len(files),
+                    "real": len(real),
+                    "real_folders": sorted({str(f.get("shape_folder", "")) for f in real}),
                     "samples": m["counts"]["samples"],
                     "seeds": f"{min(seeds)}-{max(seeds)}" if seeds else "",
                     "config_hash": m["config_hash"],
@@ -128,14 +134,36 @@ def _flatten(d: dict, prefix: str = "") -> list[tuple[str, object]]:
     return rows
 
 
+def _licences(folders: list[str]) -> list[str]:
+    """What the terms of the real-model folders a network saw say about the weights (from the data's README)."""
+    out = []
+    low = " ".join(folders).lower()
+    if "modelnet" in low:
+        out.append(
+            "ModelNet10 (Princeton ModelNet, Wu et al. 2015): free for academic research use only; weights "
+            "trained on it inherit these terms (research use only)."
+        )
+    if "ikea" in low:
+        out.append("IKEA chair models (IKEA-Manuals-at-Work, NeurIPS 2024 datasets track): CC-BY 4.0, cite the dataset.")
+    others = [f for f in folders if "modelnet" not in f.lower() and "ikea" not in f.lower()]
+    if others:
+        out.append("other folders (" + ", ".join(others) + "): check their own licences.")
+    return out
+
+
 def model_card(net: str, spec: dict, meta: dict, out: Path) -> str:
     """The markdown model card of one weights file."""
     n_params = sum(v.numel() for v in build_net(spec["class"], spec["config"]).state_dict().values())
     lines = [
         f"# Model card: `{net}` ({spec['class']})",
         "",
-        f"Weights: `{out.name}` ({n_params:,} parameters, float32). Trained in this repository on the procedural "
-        "chair world (no ShapeNet, no pretrained weights). Every number below was measured, not copied.",
+        f"Weights: `{out.name}` ({n_params:,} parameters, float32). Trained in this repository on "
+        + (
+            "real chair models and the procedural chair world (see Data and Data licences below"
+            if any(c.get("real") for c in meta.get("caches", []))
+            else "the procedural chair world (no ShapeNet"
+        )
+        + "; no pretrained weights). Every number below was measured, not copied.",
         "",
         "## Network config",
         "```json",
@@ -148,10 +176,19 @@ def model_card(net: str, spec: dict, meta: dict, out: Path) -> str:
         f"- torch {meta['torch_version']}, lightning {meta['lightning_version']}",
     ]
     for c in meta.get("caches", []):
+        what = f"{c['shapes']} shapes (seeds {c['seeds']})"
+        if c.get("real"):
+            n_proc = c["shapes"] - c["real"]
+            what = f"{c['real']} real models from {', '.join(c['real_folders'])}" + (
+                f" and {n_proc} procedural chairs (seeds {c['seeds']})" if n_proc else ""
+            )
         lines.append(
-            f"- data: `{c['task']}/{c['split']}` cache ({Path(c['root']).name}), {c['shapes']} shapes "
-            f"(seeds {c['seeds']}), {c['samples']} samples, config hash `{c['config_hash']}`"
+            f"- data: `{c['task']}/{c['split']}` cache ({Path(c['root']).name}), {what}, {c['samples']} samples, "
+            f"config hash `{c['config_hash']}`"
         )
+    licences = _licences([f for c in meta.get("caches", []) for f in c.get("real_folders", [])])
+    if licences:
+        lines += ["", "## Data licences", ""] + [f"- {x}" for x in licences]
     lines += ["", "## Validation metrics at this checkpoint", "", "| metric | value |", "|---|---|"]
     lines += [f"| {k} | {_fmt(v)} |" for k, v in sorted(meta.get("val_metrics", {}).items())]
     if meta.get("test_metrics"):

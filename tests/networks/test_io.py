@@ -116,3 +116,33 @@ def test_export_writes_weights_and_a_model_card(tmp_path):
     card = (tmp_path / "deepsdf.md").read_text()
     assert "python train.py experiment=x" in card and "1.5 min" in card
     assert "| val/chamfer_l1 | 0.0123 |" in card and "0.0068" in card
+
+
+def test_model_card_names_the_real_models_and_their_licence(tmp_path):
+    """A run whose caches hold real models (shape_seed -1) gets a card that counts them, names their folder
+    and says under which terms (ModelNet: research use only); the validation cache of ``val_root`` is listed."""
+    import json
+
+    from objmap.training.export import export_checkpoint
+
+    net = _net()
+    ckpt = _lightning_checkpoint(tmp_path, net)
+    mix, proc = tmp_path / "mix", tmp_path / "proc"
+    files = [
+        {"shape_seed": -1, "shape_folder": "/data/chairs/modelnet10/train", "file": "a.npz"},
+        {"shape_seed": 4, "file": "b.npz"},
+        {"shape_seed": -1, "shape_folder": "/data/chairs/modelnet10/train", "file": "c.npz"},
+    ]
+    for root, split, fs in ((mix, "train", files), (proc, "val", [{"shape_seed": 7, "file": "v.npz"}])):
+        d = root / "deepsdf" / split
+        d.mkdir(parents=True)
+        manifest = {"task": "deepsdf", "split": split, "config": {}, "config_hash": "h", "files": fs}
+        (d / "manifest.json").write_text(json.dumps({**manifest, "counts": {"samples": 10}}))
+    (ckpt.parent.parent / "config.yaml").write_text(
+        f"data:\n  root: {mix}\n  split: train\n  val_split: val\n  val_root: {proc}\nseed: 0\n"
+    )
+    export_checkpoint(ckpt, "deepsdf", tmp_path / "deepsdf.pt")
+    card = (tmp_path / "deepsdf.md").read_text()
+    assert "2 real models from /data/chairs/modelnet10/train and 1 procedural chairs (seeds 4-4)" in card
+    assert "research use only" in card and "real chair models and the procedural chair world" in card
+    assert "`deepsdf/val` cache (proc), 1 shapes (seeds 7-7)" in card
