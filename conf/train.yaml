@@ -7,8 +7,8 @@ defaults:
   - logger: tensorboard
   - callbacks: default
   - task: render_fit
-  - experiment: null
   - _self_
+  - experiment: null     # last: an experiment's settings win over this file's (e.g. init_weights)
 
 seed: 0
 cache_root: ${oc.env:OBJMAP_CACHE,.cache/objmap}   # training-set caches (python -m objmap.data.prepare out=...)

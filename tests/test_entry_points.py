@@ -195,3 +195,12 @@ class TestCommandLine:
         assert "GLOBAL_RANK: 0, MEMBER: 1/2" in out and "GLOBAL_RANK: 1, MEMBER: 2/2" in out
         # 4 batches shared by 2 ranks: each rank takes 2 optimiser steps (one process alone would take 4).
         assert (tmp_path / "checkpoints" / "epoch=0-step=2.ckpt").is_file()
+
+
+def test_an_experiment_wins_over_train_yaml():
+    """An experiment's top-level settings override train.yaml's defaults (``experiment`` comes after
+    ``_self_``): the real-chair fine-tunes start from the shipped weights; the command line wins over both."""
+    assert compose_train(["task=render_fit"]).init_weights is None
+    assert compose_train(["experiment=completion_real"]).init_weights == "shipped"
+    assert compose_train(["experiment=conet_real"]).init_weights == "shipped"
+    assert compose_train(["experiment=completion_real", "init_weights=null"]).init_weights is None
