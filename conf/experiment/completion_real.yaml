@@ -31,7 +31,7 @@ model:
   lr_net: 5.0e-4         # a fine-tune: a quarter of the shipped run's
   lr_codes: 1.0e-3
 trainer:
-  max_epochs: 12         # 100 steps an epoch at batch 16 (1600 observations)
+  max_epochs: 6          # 100 steps an epoch at batch 16 (1600 observations); ~15 min on one core alone
   check_val_every_n_epoch: 3
   precision: auto
-  max_time: "00:00:50:00"
+  max_time: "00:00:30:00"

@@ -21,7 +21,7 @@ data:
 model:
   lr_net: 5.0e-4
 trainer:
-  max_epochs: 12
+  max_epochs: 6
   check_val_every_n_epoch: 3
   precision: auto
-  max_time: "00:00:50:00"
+  max_time: "00:00:30:00"
