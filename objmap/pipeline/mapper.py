@@ -799,11 +799,9 @@ class ObjectMapper:
                 if est is None:
                     continue
                 T_wo, s, z0 = est
-                cands = self._relocalisation_candidates(
-                    frame, T_wc, det_masks[di], det_classes[di], T_wo, s, taken
-                )
+                cands = self._relocalisation_candidates(frame, T_wc, det_masks[di], det_classes[di], T_wo, s, taken)
                 for obj in cands:
-                    kept = (obj.T_world_object, obj.velocity, obj.history.copy(), obj.static)
+                    kept = (obj.T_world_object, obj.velocity)  # a failed fit changes nothing else of the object
                     obj.T_world_object, obj.velocity = T_wo, self._eye()
                     ok, why = self._track_object(obj, T_wc, frame, det_masks[di], coarse=True)
                     if ok:
@@ -819,7 +817,7 @@ class ObjectMapper:
                         taken.add(obj.id)
                         self._record(obj, frame)
                         break
-                    obj.T_world_object, obj.velocity, obj.history, obj.static = kept
+                    obj.T_world_object, obj.velocity = kept
                     log.info("frame %d: relocalising object %d failed (%s)", self.frame_count, obj.id, why)
                 if cands:
                     # the detection shows an object of the map (its shape fits) that could not be fitted here: no
