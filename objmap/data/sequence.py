@@ -68,6 +68,7 @@ import trimesh
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
+from objmap.data.furniture import Furniture, make_box, make_table
 from objmap.data.human import HumanWalker
 from objmap.data.render import DepthNoise, SceneObject, default_intrinsics, random_lights, render
 from objmap.data.room import Room
@@ -80,6 +81,7 @@ __all__ = [
     "tracking_preset",
     "reconstruction_preset",
     "demo_preset",
+    "cluttered_preset",
     "PRESETS",
     "ChairSpec",
     "SimulatedSequence",
@@ -90,6 +92,9 @@ __all__ = [
 DEPTH_FACTOR = 5000.0
 CAMERA_MOTIONS = ("static", "orbit", "handheld", "sphere", "pan")
 WORLDS = ("first_camera", "room")
+LAYOUTS = ("row", "table")
+# static chair slots around the table of layout=table: (side, position along it); far = beyond the table
+_TABLE_SLOTS = (("far", -0.25), ("far", 0.25), ("near", -0.25), ("near", 0.25), ("left", 0.0), ("right", 0.0))
 _LOOK_HEIGHT = 0.45  # metres: the camera looks at this height above the scene centre (a chair's middle)
 
 
@@ -131,6 +136,12 @@ class SequenceConfig:
         noise: Kinect-like depth noise (:class:`~objmap.data.render.DepthNoise` defaults).
         n_lights: random point lights. shadows: cast shadow rays.
         world: ``first_camera`` (poses relative to frame 0's camera) or ``room``.
+        layout: ``row`` (static chairs in a row, the layout above) or ``table`` (static chairs around a table,
+            see "Table layout" in the module docstring).
+        n_clutter: textured boxes (``table`` layout): half on the table top, half on the floor along the walls.
+        chair_models: a folder of real chair meshes (:class:`~objmap.data.mesh_folders.MeshFolder`, e.g.
+            ``../shared/data/chairs/modelnet10/test``) that ``real_ratio`` of the chairs are drawn from.
+        real_ratio: the fraction of the chairs that are real models (rounded to a whole number of chairs).
     """
 
     preset: str = "custom"
@@ -173,6 +184,10 @@ class SequenceConfig:
     n_lights: int = 4
     shadows: bool = False
     world: str = "first_camera"
+    layout: str = "row"
+    n_clutter: int = 0
+    chair_models: Optional[str] = None
+    real_ratio: float = 0.0
 
     def validate(self) -> None:
         """Raise ``ValueError`` naming the first knob with an invalid value."""
@@ -191,6 +206,24 @@ class SequenceConfig:
             bad("camera_motion", f"one of {list(CAMERA_MOTIONS)}")
         if self.world not in WORLDS:
             bad("world", f"one of {list(WORLDS)}")
+        if self.layout not in LAYOUTS:
+            bad("layout", f"one of {list(LAYOUTS)}")
+        if self.layout == "table":
+            if self.n_moving > 1:
+                bad("n_moving", "at most 1 moving chair with layout=table (one lane in front of the table)")
+            free = len(_TABLE_SLOTS) - 2 * self.n_moving  # a moving chair takes the near side
+            if self.n_chairs - self.n_moving > free:
+                bad("n_chairs", f"at most {free} static chairs around the table with n_moving={self.n_moving} (layout=table)")
+            if self.camera_motion == "sphere":
+                bad("camera_motion", "not sphere with layout=table (the sphere is around one chair)")
+        elif self.n_clutter:
+            bad("n_clutter", "0 with layout=row (clutter is placed around the table of layout=table)")
+        if int(self.n_clutter) < 0:
+            bad("n_clutter", "an integer >= 0")
+        if not 0.0 <= self.real_ratio <= 1.0:
+            bad("real_ratio", "a fraction in [0, 1]")
+        if self.real_ratio > 0 and (self.chair_models is None or not Path(str(self.chair_models)).is_dir()):
+            bad("chair_models", "a folder of chair meshes for real_ratio > 0 (e.g. ../shared/data/chairs/modelnet10/test), or real_ratio=0")
         if self.chair_seeds is not None and len(self.chair_seeds) != self.n_chairs:
             bad("chair_seeds", f"{self.n_chairs} seeds (n_chairs)")
         if self.chair_seeds is None and self.n_chairs > len(chair_split(self.chair_split)):
@@ -265,11 +298,32 @@ def long_preset() -> SequenceConfig:
     )  # fmt: skip
 
 
+def default_chair_models() -> str:
+    """The real chairs of the ``cluttered`` preset: ModelNet10's test chairs in the shared data
+    (``$OBJMAP_DATA``, default ``../shared/data``)."""
+    return os.path.join(os.environ.get("OBJMAP_DATA", os.path.join("..", "shared", "data")), "chairs", "modelnet10", "test")
+
+
+def cluttered_preset() -> SequenceConfig:
+    """Scenes like real rooms: four static chairs around a table (the table and its clutter hide the far
+    ones' legs and seats), one moving chair in front of them, close to the camera (0.6-1.5 m), swept out of the
+    view by the image border, a person behind the table, eight textured boxes (on the table, along the walls),
+    three of the five chairs real models (``chair_models``: ModelNet10's test chairs; pass ``real_ratio=0``
+    without them), a hand-held orbiting camera 2.8 m from the table, 60 frames, depth noise on."""
+    return SequenceConfig(
+        preset="cluttered", frames=60, n_chairs=5, n_moving=1, trans_per_frame=0.012, rot_per_frame=1.5,
+        motion_extent=0.4, scale_range=[0.9, 1.15], layout="table", n_clutter=8, camera_motion="orbit",
+        orbit_deg_per_frame=0.5, camera_distance=2.3, camera_height_range=[1.2, 1.5], human=True,
+        occlusions=True, noise=True, chair_models=default_chair_models(), real_ratio=0.6,
+    )  # fmt: skip
+
+
 PRESETS = {
     "tracking": tracking_preset,
     "reconstruction": reconstruction_preset,
     "demo": demo_preset,
     "long": long_preset,
+    "cluttered": cluttered_preset,
 }
 
 
@@ -279,12 +333,23 @@ class ChairSpec:
     """One chair of a simulated sequence: its id, seed, scale, canonical mesh and per-frame room poses."""
 
     instance_id: int
-    seed: int
+    seed: int | None  # None for a real model
     scale: float
     mesh: trimesh.Trimesh
     face_part: np.ndarray
     T_room_object: np.ndarray  # (N, 4, 4)
     moving: bool
+    source: str = "procedural_chair"  # or the real model's file, "<folder>/<key>"
+
+
+@dataclass
+class FurnitureSpec:
+    """A static piece of furniture of a simulated sequence: its id, :class:`~objmap.data.furniture.Furniture`
+    and room pose."""
+
+    instance_id: int
+    item: Furniture
+    T_room_object: np.ndarray  # (4, 4)
 
 
 @dataclass
@@ -300,6 +365,7 @@ class SimulatedSequence:
     human_id: int | None
     lights: list
     room: Room
+    furniture: list = field(default_factory=list)
 
     @property
     def T_world_room(self) -> np.ndarray:
@@ -381,6 +447,83 @@ def _fibonacci_cap(n: int, el_lo: float, el_hi: float, phase: float) -> tuple[np
     return az, el
 
 
+def _table(rng: np.random.Generator) -> Furniture:
+    """The table of layout=table: 1.3-1.6 m long, 0.75-0.9 m wide, 0.74 m high."""
+    return make_table(length=float(rng.uniform(1.3, 1.6)), width=float(rng.uniform(0.75, 0.9)))
+
+
+def _real_chairs(cfg: SequenceConfig, rng: np.random.Generator) -> dict:
+    """``{chair index: (MeshShape, source)}`` of the chairs that are real models (``real_ratio`` of them)."""
+    n_real = int(round(cfg.real_ratio * cfg.n_chairs))
+    if n_real == 0:
+        return {}
+    from objmap.data.mesh_folders import MeshFolder
+
+    folder = MeshFolder(cfg.chair_models)
+    if len(folder) < n_real:
+        raise ValueError(f"chair_models={cfg.chair_models!r}: {len(folder)} model(s), {n_real} real chairs wanted")
+    which = rng.choice(cfg.n_chairs, n_real, replace=False)
+    picks = rng.choice(len(folder), n_real, replace=False)
+    return {int(k): (folder[int(i)], f"{cfg.chair_models}/{folder.models[int(i)].key}") for k, i in zip(which, picks)}
+
+
+def _horizontal_radius(verts: np.ndarray) -> float:
+    return float(np.sqrt(verts[:, 0] ** 2 + verts[:, 2] ** 2).max())
+
+
+def _pulled_out(offsets: np.ndarray, slot, table: Furniture, verts: np.ndarray):
+    """The moving chair of layout=table, pulled out from its near slot and pushed back: the floor motion's
+    larger (lateral) component becomes the motion away from the table, the smaller one sideways, and the
+    chair's centre stays at least its horizontal radius + 0.05 m in front of the table's near edge, whatever its
+    yaw (it touches that clearance at its closest). Returns the offsets (lateral, depth) and the base position."""
+    swapped = offsets[:, ::-1].copy()
+    clear = 0.5 * table.extents[2] + 0.05 + _horizontal_radius(verts)
+    swapped[:, 1] -= swapped[:, 1].max()  # <= 0: never nearer the table than at its closest
+    return swapped, (slot[1] * table.extents[0], -clear)
+
+
+def _table_place(slot, table: Furniture, verts: np.ndarray, az0: float, lateral: np.ndarray, depth: np.ndarray, rng):
+    """A static chair's ``(lateral, depth)`` position and yaw at a table slot: facing the table (yaw +-10
+    degrees), its nearest point 0.03-0.12 m from the table's edge, so it never reaches under the top."""
+    side, along = slot
+    L, W = table.extents[0], table.extents[2]
+    outward = {"far": (0.0, 1.0), "near": (0.0, -1.0), "left": (-1.0, 0.0), "right": (1.0, 0.0)}[side]
+    edge = 0.5 * (W if side in ("far", "near") else L)
+    facing_yaw = {"far": az0, "near": az0 + math.pi, "left": az0 - math.pi / 2, "right": az0 + math.pi / 2}[side]
+    yaw = facing_yaw + math.radians(rng.uniform(-10.0, 10.0))
+    f = -(outward[0] * lateral + outward[1] * depth)  # toward the table, world
+    reach = float((verts @ _rot_y(np.array(yaw)).T @ f).max())
+    d = edge + rng.uniform(0.03, 0.12) + reach
+    lat = outward[0] * d + (along * L if side in ("far", "near") else 0.0)
+    return (lat, outward[1] * d), yaw
+
+
+def _clutter(rng: np.random.Generator, table: Furniture, n: int) -> list:
+    """``n`` textured boxes with their ``(lateral, depth, height, yaw)``: half (rounded up) on the table top,
+    the rest on the floor 2.0-2.5 m from the centre, away from the camera's side and the person's path; a box
+    that finds no free place in 50 tries is left out."""
+    L, H, W = table.extents
+    person = 0.5 * W + 1.1
+    out, placed = [], []  # placed: (lateral, depth, radius, on_top)
+    for j in range(n):
+        top = j < (n + 1) // 2
+        size = rng.uniform([0.08, 0.05, 0.08], [0.3, 0.3, 0.3]) if top else rng.uniform([0.25, 0.2, 0.25], [0.6, 0.7, 0.6])
+        r = 0.5 * math.hypot(size[0], size[2])
+        for _ in range(50):
+            if top:
+                lat, dep = rng.uniform(-0.5 * L + r, 0.5 * L - r), rng.uniform(-0.5 * W + r, 0.5 * W - r)
+            else:
+                rad, phi = rng.uniform(2.0, 2.5), math.radians(rng.uniform(-100.0, 100.0))
+                lat, dep = rad * math.sin(phi), rad * math.cos(phi)
+                if abs(dep - person) < 0.35 + r and abs(lat) < 1.75 + r:
+                    continue
+            if all(math.hypot(lat - a, dep - b) > r + c for a, b, c, t in placed if t == top):
+                placed.append((lat, dep, r, top))
+                out.append((make_box(size), (lat, dep, H if top else 0.0, rng.uniform(0.0, math.pi))))
+                break
+    return out
+
+
 def simulate(cfg: SequenceConfig) -> SimulatedSequence:
     """All poses of a sequence (room frame), its chairs, person and lights; deterministic in ``cfg.seed``."""
     cfg.validate()
@@ -403,7 +546,17 @@ def simulate(cfg: SequenceConfig) -> SimulatedSequence:
     else:
         seeds = [int(s) for s in rng.choice(chair_split(cfg.chair_split), cfg.n_chairs, replace=False)]
     n_static = cfg.n_chairs - cfg.n_moving
-    if cfg.occlusions:
+    # the table layout and the real models draw from their own generator, so the row layout's draws (and the
+    # sequences of its presets) are what they were before these existed
+    extra = np.random.default_rng([int(cfg.seed), 20241])
+    table = _table(extra) if cfg.layout == "table" else None
+    real = _real_chairs(cfg, extra)
+    if table is not None:
+        # a moving chair is pulled out from a near slot and pushed back; the other near slot stays free
+        moving_slot = _TABLE_SLOTS[2 + int(extra.integers(2))]
+        free = [t for t in _TABLE_SLOTS if t[0] != "near"] if cfg.n_moving else list(_TABLE_SLOTS)
+        slots = [moving_slot] * cfg.n_moving + [free[i] for i in extra.permutation(len(free))[:n_static]]
+    elif cfg.occlusions:
         # static chairs in a row through the centre; moving ones in lanes in front of it (or at the centre alone)
         row = (np.arange(n_static) - (n_static - 1) / 2) * cfg.chair_spacing
         lanes = [-0.55, -1.3] if n_static else [0.0, -0.9]
@@ -414,15 +567,27 @@ def simulate(cfg: SequenceConfig) -> SimulatedSequence:
         slots = [(float(x), 0.0) for x in row]
     chairs: list[ChairSpec] = []
     for k, seed in enumerate(seeds):
-        chair = make_chair(seed, voxel=cfg.chair_voxel)
-        verts = np.asarray(chair.mesh.vertices, np.float32).astype(np.float64)  # as PLY stores them
-        mesh = trimesh.Trimesh(verts, np.asarray(chair.mesh.faces, np.int64), process=False)
+        if k in real:
+            shape, source = real[k]
+            verts = np.asarray(shape.mesh.vertices, np.float32).astype(np.float64)
+            mesh = trimesh.Trimesh(verts, np.asarray(shape.mesh.faces, np.int64), process=False)
+            face_part = np.zeros(len(mesh.faces), np.int64)
+        else:
+            chair = make_chair(seed, voxel=cfg.chair_voxel)
+            verts = np.asarray(chair.mesh.vertices, np.float32).astype(np.float64)  # as PLY stores them
+            mesh = trimesh.Trimesh(verts, np.asarray(chair.mesh.faces, np.int64), process=False)
+            face_part, source = np.asarray(chair.face_part, np.int64), "procedural_chair"
         s = float(rng.uniform(*cfg.scale_range))
         moving = k < cfg.n_moving
         yaw0 = az0 + math.radians(rng.uniform(-60.0, 60.0))  # roughly facing the camera
-        lat, dep = slots[k]
+        if table is not None and not moving:
+            (lat, dep), yaw0 = _table_place(slots[k], table, s * verts, az0, lateral_axis, depth_axis, extra)
+        elif table is None:
+            lat, dep = slots[k]
         if moving:
             offsets, yaw = chair_trajectories(rng, n, cfg.trans_per_frame, cfg.rot_per_frame, cfg.motion_extent)
+            if table is not None:
+                offsets, (lat, dep) = _pulled_out(offsets, slots[k], table, s * verts)
             tilt = np.stack(
                 [math.radians(cfg.tilt_deg) * _sinusoids(rng, t_frames, 2 * math.pi / 60) for _ in "xz"], -1
             )
@@ -438,7 +603,22 @@ def simulate(cfg: SequenceConfig) -> SimulatedSequence:
         # lowest world y of the rotated mesh (frame by frame: an (N, V) product would not fit in memory)
         lowest = np.array([(s * verts @ R[i, 1, :]).min() for i in range(n)])
         T[:, :3, 3] = centre + (-lowest)[:, None] * np.array([0.0, 1.0, 0.0])
-        chairs.append(ChairSpec(k + 1, seed, s, mesh, np.asarray(chair.face_part, np.int64), T, moving))
+        chairs.append(
+            ChairSpec(k + 1, None if k in real else seed, s, mesh, face_part, T, moving, source)
+        )
+
+    # furniture: the table, the clutter (ids after the chairs and the person)
+    furniture: list[FurnitureSpec] = []
+    if table is not None:
+        next_id = cfg.n_chairs + (2 if cfg.human else 1)
+        frame = np.eye(4)
+        frame[:3, 0], frame[:3, 1], frame[:3, 2] = lateral_axis, (0.0, 1.0, 0.0), depth_axis
+        furniture.append(FurnitureSpec(next_id, table, frame))
+        for j, (box, (bl, bd, by, byaw)) in enumerate(_clutter(extra, table, cfg.n_clutter)):
+            T_box = frame.copy()
+            T_box[:3, :3] = frame[:3, :3] @ _rot_y(byaw)
+            T_box[:3, 3] = bl * lateral_axis + bd * depth_axis + np.array([0.0, by, 0.0])
+            furniture.append(FurnitureSpec(next_id + 1 + j, box, T_box))
 
     # camera poses
     if cfg.camera_motion == "sphere":
@@ -451,6 +631,8 @@ def simulate(cfg: SequenceConfig) -> SimulatedSequence:
         rate = math.radians(cfg.orbit_deg_per_frame) if cfg.camera_motion == "orbit" else 0.0
         az = az0 + rate * (t_frames - 0.5 * (n - 1))
         centre = np.array([0.0, _LOOK_HEIGHT, 0.0])
+        if table is not None:  # look at the table's near edge: the chair pulled out from it is in view
+            centre = centre - 0.5 * table.extents[2] * depth_axis
         swing = np.sin(2 * math.pi * t_frames / cfg.pan_period) if cfg.camera_motion == "pan" else np.zeros(n)
         T_cam = np.stack(
             [
@@ -468,6 +650,8 @@ def simulate(cfg: SequenceConfig) -> SimulatedSequence:
     human, human_id = None, None
     if cfg.human:
         lane = -1.1 if cfg.occlusions else 1.2
+        if table is not None:  # behind the far chairs: hidden by them and the table, and hiding the wall
+            lane = 0.5 * table.extents[2] + 1.1
         half = 1.4
         start = lane * depth_axis - half * lateral_axis
         end = lane * depth_axis + half * lateral_axis
@@ -477,7 +661,9 @@ def simulate(cfg: SequenceConfig) -> SimulatedSequence:
         human_id = cfg.n_chairs + 1
 
     lights = random_lights(rng, cfg.n_lights, room) if cfg.n_lights > 0 else []
-    return SimulatedSequence(cfg, cfg.intrinsics(), timestamps, T_cam, chairs, human, human_id, lights, room)
+    return SimulatedSequence(
+        cfg, cfg.intrinsics(), timestamps, T_cam, chairs, human, human_id, lights, room, furniture
+    )
 
 
 def mesh_centre(mesh: trimesh.Trimesh) -> np.ndarray:
@@ -544,11 +730,20 @@ def _write(sim: SimulatedSequence, root: Path, log) -> None:
     classes = {c.instance_id: "chair" for c in sim.chairs}
     if sim.human is not None:
         classes[sim.human_id] = "human"
+    classes.update({f.instance_id: f.item.cls for f in sim.furniture})
+    furniture = [
+        SceneObject(f.item.mesh, f.T_room_object, 1.0, f.instance_id, f.item.cls, f.item.face_part,
+                    texture_seed=int(cfg.seed) * 1000 + f.instance_id, texture_frequency=4.0)
+        for f in sim.furniture
+    ]  # fmt: skip
     for i, name in enumerate(names):
         objects = [
-            SceneObject(c.mesh, c.T_room_object[i], c.scale, c.instance_id, "chair", c.face_part, texture_seed=c.seed)
+            SceneObject(
+                c.mesh, c.T_room_object[i], c.scale, c.instance_id, "chair", c.face_part,
+                texture_seed=c.seed if c.seed is not None else int(cfg.seed) * 1000 + c.instance_id,
+            )
             for c in sim.chairs
-        ]
+        ] + furniture  # fmt: skip
         if sim.human is not None:
             objects.append(sim.human.scene_object(float(sim.timestamps[i]), sim.human_id, texture_seed=cfg.seed))
         r = render(
@@ -572,8 +767,15 @@ def _write(sim: SimulatedSequence, root: Path, log) -> None:
         d = root / "objects" / str(c.instance_id)
         d.mkdir()
         write_tum_trajectory(d / "groundtruth.txt", sim.timestamps, W @ c.T_room_object)
-        meta = {"class": "chair", "scale": c.scale, "source": "procedural_chair", "seed": c.seed}
+        meta = {"class": "chair", "scale": c.scale, "source": c.source, "seed": c.seed}
         (d / "meta.json").write_text(json.dumps(meta) + "\n")
         (d / "mesh.ply").write_bytes(c.mesh.export(file_type="ply"))
+    for f in sim.furniture:  # static: the same pose every frame
+        d = root / "objects" / str(f.instance_id)
+        d.mkdir()
+        write_tum_trajectory(d / "groundtruth.txt", sim.timestamps, W @ np.tile(f.T_room_object, (len(names), 1, 1)))
+        meta = {"class": f.item.cls, "scale": 1.0, "source": "furniture", "seed": None}
+        (d / "meta.json").write_text(json.dumps(meta) + "\n")
+        (d / "mesh.ply").write_bytes(f.item.mesh.export(file_type="ply"))
     manifest = {"config": asdict(cfg), "human_id": sim.human_id, "frames": len(names)}
     (root / "sequence.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")

@@ -20,6 +20,8 @@ from objmap.data.make_sequence import UsageError, parse_args
 from objmap.data.sequence import (
     PRESETS,
     chair_trajectories,
+    cluttered_preset,
+    default_chair_models,
     demo_preset,
     long_preset,
     reconstruction_preset,
@@ -298,12 +300,14 @@ class TestCLI:
         argv = [f"out={tmp_path / 'x'}", arg]
         r = subprocess.run([sys.executable, "-m", "objmap.data.make_sequence", *argv], capture_output=True, text=True)
         assert r.returncode != 0 and ("framez" in r.stderr if "framez" in arg else "tracker" in r.stderr)
-        assert "valid keys: out, preset" in r.stderr or "expected one of ['demo'" in r.stderr
+        assert "valid keys: out, preset" in r.stderr or "expected one of ['cluttered'" in r.stderr
         assert list(tmp_path.iterdir()) == []
 
     def test_every_preset_parses(self):
         for name in PRESETS:
-            cfg, out, overwrite = parse_args(["out=/nonexistent/x", f"preset={name}", "seed=4"])
+            # the cluttered preset's real chairs are in the shared data; without it, procedural ones only
+            real = [] if name != "cluttered" or Path(default_chair_models()).is_dir() else ["real_ratio=0"]
+            cfg, out, overwrite = parse_args(["out=/nonexistent/x", f"preset={name}", "seed=4", *real])
             assert cfg.preset == name and cfg.seed == 4 and out == "/nonexistent/x" and not overwrite
 
     def test_existing_folder_is_kept(self, tmp_path):
@@ -313,3 +317,164 @@ class TestCLI:
         with pytest.raises(ValueError, match="already exists"):
             write_sequence(_small(tracking_preset(), frames=1), out)
         assert (out / "keep").read_text() == "x"
+
+
+# ------------------------------------------------------------------------------------------ table layout
+def _footprint(vertices: np.ndarray) -> np.ndarray:
+    """The convex hull of a point set's floor projection (room frame: x, z), counter-clockwise."""
+    from scipy.spatial import ConvexHull
+
+    xz = vertices[:, [0, 2]]
+    return xz[ConvexHull(xz).vertices]
+
+
+def _convex_overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether two convex polygons overlap (separating axis theorem: no edge normal separates them)."""
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=0) - poly
+        for n in np.stack([-edges[:, 1], edges[:, 0]], -1):
+            pa, pb = a @ n, b @ n
+            if pa.max() <= pb.min() or pb.max() <= pa.min():
+                return False
+    return True
+
+
+def _placed(mesh: trimesh.Trimesh, T: np.ndarray, s: float) -> np.ndarray:
+    return (s * np.asarray(mesh.vertices)) @ T[:3, :3].T + T[:3, 3]
+
+
+class TestTableLayout:
+    def test_separating_axis_reference(self):
+        square = np.array([[0, 0], [1, 0], [1, 1], [0, 1]], float)
+        assert _convex_overlap(square, square + 0.5) and not _convex_overlap(square, square + [1.01, 0])
+        diamond = np.array([[1, 0], [2, 1], [1, 2], [0, 1]], float) + [1.3, -0.5]
+        assert not _convex_overlap(square, diamond)  # their boxes overlap, the shapes do not
+
+    @pytest.mark.parametrize("seed", range(6))
+    def test_nothing_interpenetrates(self, seed):
+        """Chairs, the table and the floor boxes have disjoint floor footprints in every frame (the moving
+        chair too); the boxes on the table lie on its top, within it, disjoint from each other; every chair
+        stands on the floor; the person's path is clear of everything on the floor."""
+        sim = simulate(replace(cluttered_preset(), seed=seed, real_ratio=0.0, chair_voxel=VOXEL))
+        table, *boxes = sim.furniture
+        L, H, W = table.item.extents
+        on_floor = [_footprint(_placed(table.item.mesh, table.T_room_object, 1.0))]
+        on_top = []
+        for b in boxes:
+            v = _placed(b.item.mesh, b.T_room_object, 1.0)
+            (on_top if v[:, 1].min() > 0.5 else on_floor).append(_footprint(v))
+            if v[:, 1].min() > 0.5:
+                assert abs(v[:, 1].min() - H) < 1e-9
+                local = (v - table.T_room_object[:3, 3]) @ table.T_room_object[:3, :3]  # table frame
+                assert np.abs(local[:, 0]).max() <= L / 2 + 1e-9 and np.abs(local[:, 2]).max() <= W / 2 + 1e-9
+        assert len(on_top) == 4 and len(on_floor) >= 2
+        for i in range(len(on_top)):
+            for j in range(i):
+                assert not _convex_overlap(on_top[i], on_top[j])
+        for f in range(0, sim.config.frames, 3):
+            prints = list(on_floor)
+            for c in sim.chairs:
+                v = _placed(c.mesh, c.T_room_object[f], c.scale)
+                assert abs(v[:, 1].min()) < 1e-9
+                prints.append(_footprint(v))
+            for i in range(len(prints)):
+                for j in range(i):
+                    assert not _convex_overlap(prints[i], prints[j]), (seed, f, i, j)
+            person = sim.human.scene_object(float(sim.timestamps[f]), sim.human_id)
+            body = _footprint(_placed(person.mesh, np.asarray(person.T_world_object), 1.0))
+            assert not any(_convex_overlap(body, p) for p in prints), (seed, f)
+
+    def test_chairs_face_the_table_and_one_is_pulled_out(self):
+        sim = simulate(replace(cluttered_preset(), seed=1, real_ratio=0.0, chair_voxel=VOXEL))
+        table = sim.furniture[0]
+        R_t, L, W = table.T_room_object[:3, :3], table.item.extents[0], table.item.extents[2]
+        for c in sim.chairs:
+            T = c.T_room_object
+            local = R_t.T @ (T[0, :3, 3] - table.T_room_object[:3, 3])  # in the table's frame: x along it
+            axis = 0 if abs(local[0]) / L > abs(local[2]) / W else 2
+            toward = -np.sign(local[axis]) * R_t[:, axis]  # the normal of the table edge it sits at, inwards
+            front = T[0, :3, 2]  # canonical +z, the chair's front
+            if c.moving:
+                assert np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1).mean() == pytest.approx(0.012)
+                assert axis == 2 and local[2] < 0  # at the near side, toward the camera
+            else:
+                assert front @ toward > np.cos(np.radians(10.5)) and np.ptp(T[:, :3, 3], axis=0).max() == 0.0
+        assert sum(c.moving for c in sim.chairs) == 1
+
+    def test_row_layout_is_unchanged_by_the_new_knobs(self):
+        """The table layout draws from its own generator: the row presets' chairs are where they were."""
+        a = simulate(_small(demo_preset(), seed=5))
+        b = simulate(_small(demo_preset(), seed=5, n_clutter=0, real_ratio=0.0, chair_models="/nowhere"))
+        for ca, cb in zip(a.chairs, b.chairs):
+            np.testing.assert_array_equal(ca.T_room_object, cb.T_room_object)
+        assert a.furniture == [] and [c.source for c in a.chairs] == ["procedural_chair"] * 3
+
+    def test_written_classes_and_furniture_ground_truth(self, cluttered):
+        seq = TUMSequence(cluttered)
+        classes = seq.instance_classes
+        assert [classes[i] for i in range(1, 7)] == ["chair"] * 5 + ["human"]
+        assert classes[7] == "table" and {classes[i] for i in range(8, max(classes) + 1)} == {"box"}
+        assert sorted(seq.objects) == [i for i in classes if classes[i] != "human"]
+        assert seq.objects[7].cls == "table" and seq.objects[7].source == "furniture"
+
+    def test_furniture_depth_lies_on_its_mesh(self, cluttered):
+        """The table's and the boxes' pixels (and the chairs', whatever hides them) lie on their meshes."""
+        seq = TUMSequence(cluttered)
+        rays = _rays(seq)
+        seen = 0
+        for obj in seq.objects.values():
+            mesh = trimesh.load(obj.mesh_path, process=False)
+            f = seq[0]
+            d, m = f.depth.numpy().astype(np.float64), f.masks.numpy()
+            sel = (m == obj.id) & (d > 0)
+            if sel.sum() < 20:
+                continue
+            seen += 1
+            T = seq.gt_poses[0].numpy()
+            p_world = (rays[sel] * d[sel][:, None]) @ T[:3, :3].T + T[:3, 3]
+            S_inv = np.linalg.inv(_sim3(obj, 0))
+            p_can = p_world @ S_inv[:3, :3].T + S_inv[:3, 3]
+            _, dist, _ = trimesh.proximity.ProximityQuery(mesh).on_surface(p_can[:300])
+            assert np.max(dist * obj.scale) < 1e-3, (obj.id, obj.cls)
+        assert seen >= 5
+
+    def test_real_chairs(self, tmp_path, shared_data):
+        """Real models in the scene: their meshes are the folder's models, canonical (unit diagonal, centred,
+        closed), their extents those of the source file turned z-up to y-up (up to a quarter turn about y)."""
+        folder = shared_data / "chairs" / "modelnet10" / "test"
+        if not folder.is_dir():
+            pytest.skip(f"{folder}: not here (real chair models)")
+        cfg = _small(cluttered_preset(), seed=2, frames=2, chair_models=str(folder), real_ratio=1.0, n_chairs=2)
+        seq = TUMSequence(write_sequence(cfg, tmp_path / "real"))
+        for obj in seq.objects.values():
+            if obj.cls != "chair":
+                continue
+            assert obj.source.startswith(str(folder)) and obj.seed is None
+            mesh = trimesh.load(obj.mesh_path, process=False)
+            lo, hi = mesh.bounds
+            # a repaired (closed) model is the iso-surface of its distance field: within a voxel of the raw one
+            assert np.linalg.norm(hi - lo) == pytest.approx(1.0, abs=0.02) and np.abs(lo + hi).max() < 0.02
+            assert mesh.is_watertight
+            raw = trimesh.load(obj.source, force="mesh")
+            e = raw.extents / np.linalg.norm(raw.extents)  # z up in the file
+            got = hi - lo
+            assert got[1] == pytest.approx(e[2], abs=0.02)
+            assert sorted([got[0], got[2]]) == pytest.approx(sorted([e[0], e[1]]), abs=0.02)
+
+    @pytest.mark.parametrize(
+        "kw, message",
+        [(dict(n_moving=2), "n_moving"), (dict(n_chairs=6), "n_chairs"), (dict(layout="ring"), "layout"),
+         (dict(real_ratio=0.5, chair_models="/nowhere"), "chair_models"), (dict(real_ratio=1.5), "real_ratio"),
+         (dict(layout="row", n_clutter=3), "n_clutter")],
+    )  # fmt: skip
+    def test_bad_knobs(self, kw, message):
+        cfg = replace(cluttered_preset(), real_ratio=0.0)
+        with pytest.raises(ValueError, match=message):
+            replace(cfg, **kw).validate()
+
+
+@pytest.fixture(scope="module")
+def cluttered(tmp_path_factory) -> Path:
+    """The cluttered preset with procedural chairs only (the real models are tested where the data is)."""
+    cfg = _small(cluttered_preset(), seed=4, frames=2, real_ratio=0.0)
+    return write_sequence(cfg, tmp_path_factory.mktemp("seq") / "cluttered")
