@@ -3,12 +3,14 @@ r"""The mapper on whole sequences, judged chair by chair: ``python -m objmap.eva
 Usage::
 
     python -m objmap.eval.mapper [preset=cluttered] [seeds=0-9] [roots=DIR[,DIR...]] [out=DIR] [threads=1]
-                                 [stop=N] [mapper.KEY=VALUE ...]
+                                 [stop=N] [resume=true] [mapper.KEY=VALUE ...]
 
 Maps each sequence with ``python infer.py`` (one process per sequence, so one failure loses only its own row):
 the synthetic ``preset`` for every seed of ``seeds`` (``0-9``, ``0,3,5``; built once into
 ``$OBJMAP_CACHE/sequences/<preset>_seed<k>`` by ``infer.py``), or the TUM-layout folders of ``roots`` (with
-``objects/`` ground truth). ``stop=N`` maps the first N frames; ``mapper.KEY=VALUE`` and
+``objects/`` ground truth). ``resume=true`` keeps the runs already finished in ``out`` (their ``metrics.json``)
+and maps only the others, so an interrupted evaluation goes on where it stopped. ``stop=N`` maps the first N
+frames; ``mapper.KEY=VALUE`` and
 ``segmentation=...`` are passed to ``infer.py``. Reads each run's ``metrics.json`` and ``timing.json`` and
 reports, per sequence and per ground-truth chair:
 
@@ -46,7 +48,7 @@ PROG = "objmap.eval.mapper"
 ROOT = Path(__file__).resolve().parents[2]
 _USAGE = (
     "usage: python -m objmap.eval.mapper [preset=cluttered] [seeds=0-9] [roots=DIR[,DIR...]] [out=DIR] "
-    "[threads=1] [stop=N] [mapper.KEY=VALUE ...] [segmentation=...]"
+    "[threads=1] [stop=N] [resume=true] [mapper.KEY=VALUE ...] [segmentation=...]"
 )
 TARGETS = {
     "mapped_once": "every chair mapped once (no duplicates, no extra objects)",
@@ -158,6 +160,15 @@ def _infer(run_dir: Path, source: list[str], threads: str, passthrough: list[str
         raise RuntimeError(f"infer.py failed: {tail}")
 
 
+def _null_nan(x: Any) -> Any:
+    """The result with every NaN as ``None`` (``null``: strict JSON has no NaN)."""
+    if isinstance(x, dict):
+        return {k: _null_nan(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_null_nan(v) for v in x]
+    return None if isinstance(x, float) and math.isnan(x) else x
+
+
 def markdown(rows: list[dict]) -> str:
     """The per-chair table of every sequence, then the targets met."""
     head = (
@@ -198,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
             passthrough.append(a)
         else:
             args[k] = v
-    allowed = {"preset", "seeds", "roots", "out", "threads", "stop"}
+    allowed = {"preset", "seeds", "roots", "out", "threads", "stop", "resume"}
     bad = sorted(set(args) - allowed)
     if bad:
         return fail(PROG, f"unknown key(s) {', '.join(bad)}; valid keys: {', '.join(sorted(allowed))}, mapper.*; {_USAGE}")
@@ -227,6 +238,7 @@ def main(argv: list[str] | None = None) -> int:
             (f"{preset}_seed{s}", [f"data.demo.preset={preset}", f"data.demo.seed={s}", f"data.demo.cache={cache}"])
             for s in seeds
         ]
+    resume = args.get("resume", "false").lower() in ("true", "1", "yes")
     stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
     out = Path(args.get("out", ROOT / "outputs" / "eval" / f"mapper_{stamp}")).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -236,7 +248,8 @@ def main(argv: list[str] | None = None) -> int:
         run_dir = out / name
         row: dict[str, Any] = {"sequence": name}
         try:
-            _infer(run_dir, source, args.get("threads", "auto"), passthrough)
+            if not (resume and (run_dir / "metrics.json").is_file()):
+                _infer(run_dir, source, args.get("threads", "auto"), passthrough)
             row.update(evaluate_run(run_dir))
         except (RuntimeError, ValueError, OSError) as e:
             row.update({"error": str(e), "targets": dict.fromkeys(TARGETS, False)})
@@ -252,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         "seconds": time.perf_counter() - t0,
         "passthrough": passthrough,
     }
-    (out / "results.json").write_text(json.dumps(result, indent=1, allow_nan=True) + "\n")
+    (out / "results.json").write_text(json.dumps(_null_nan(result), indent=1, allow_nan=False) + "\n")
     table = markdown(rows)
     (out / "results.md").write_text(table)
     print(table)

@@ -13,6 +13,8 @@ For each frame :meth:`ObjectMapper.step`:
 3. finds the **visible objects** (their canonical cube, under the predicted pose, tested against the view by the
    ray–AABB test of its projected box) and **renders their masks** from their current meshes;
 4. **associates** detections with them by mask IoU (Hungarian, same class, threshold ``iou_threshold``);
+   a detection left over that lies mostly inside a left-over object's projection (``partial_containment``)
+   is that object seen in part (hidden or cut) and goes to it;
 5. for each matched object runs **coarse estimation** (pose and :math:`z_0` with :math:`F_0`) and **dense
    refinement** (pose and :math:`z_1` with :math:`F_1`), see :mod:`objmap.tracking.objects`, then
    **integrates** the frame into the object's canonical TSDF with the refined Sim(3). A static object is
@@ -36,7 +38,8 @@ For each frame :meth:`ObjectMapper.step`:
    is **not tracked** in that frame (not fused, no pose recorded, its codes unchanged) and is **lost** after
    ``lost_after`` such frames in a row; a lost object is still associated where it was (step 4), and
    relocalised (step 6) when it is detected elsewhere;
-8. keeps a static object's pose still: a static object cut by the image border is not re-solved (its pose is
+8. keeps a static object's pose still: a static object cut by the image border, or mostly hidden (its
+   detection covers under ``min_visible`` of what it usually covers of its model's projection), is not re-solved (its pose is
    kept, verified and fused), and a solve within the static thresholds of its pose is noise, not motion — the
    pose becomes the mean of its last ``static_average`` such solves (the motion test).
 
@@ -129,6 +132,14 @@ class MapperConfig:
         border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
             so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
             towards the visible part (0: no such rule).
+        min_visible: a static object whose detection covers less than this fraction of what its detections
+            usually cover of its model's projection (with depth; the other mapped objects' occlusion resolved)
+            is mostly hidden — by a person passing, clutter — and is not re-solved on the few points it shows:
+            its pose is kept, verified and fused (0: no such rule). Relative to its own recent views, so a chair
+            always seen in part (behind a table) is still solved.
+        partial_containment: a detection that no object matched by IoU but that lies, by at least this
+            fraction of its pixels, inside the projection of one unmatched visible object of its class is that
+            object seen in part (mostly hidden, or cut) and is associated with it; it starts nothing (1: off).
         static_in_camera: track the camera against the static objects' pixels too (else: against the
             background only, every detection of a mapped class excluded).
         volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
@@ -161,6 +172,8 @@ class MapperConfig:
     static_in_camera: bool = True
     border_pixels: int = 2
     static_average: int = 10
+    min_visible: float = 0.5
+    partial_containment: float = 0.8
     volume_resolution: int = 32
     volume_size: float = 1.1
     truncation_voxels: float = 1.5
@@ -192,7 +205,7 @@ class MapperConfig:
         v = self.static_frames
         if isinstance(v, bool) or not isinstance(v, int) or v < 2:
             raise ValueError(f"mapper.static_frames: expected an integer >= 2 (poses compared), got {v!r}")
-        for name in ("iou_threshold", "lost_iou", "reloc_iou"):
+        for name in ("iou_threshold", "lost_iou", "reloc_iou", "min_visible", "partial_containment"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
                 raise ValueError(f"mapper.{name}: expected a mask IoU in [0, 1], got {v!r}")
@@ -222,6 +235,8 @@ class MappedObject:
         history: world poses of its last tracked frames (the static test).
         static: its pose held still over the last ``static_frames`` tracked frames.
         solves: its last solved poses while static (the motion test's mean).
+        seen: the fraction of its model's projection its detection covered in its last frames not mostly hidden
+            (the reference of :meth:`ObjectMapper._mostly_hidden`).
         anchor, travelled: where it was first seen (world) and the farthest it has been tracked from there.
         vanished: its place was seen empty (:meth:`ObjectMapper._seen_empty`; until tracked again).
         last_solve: the mapper's frame count at its last pose solve.
@@ -249,6 +264,7 @@ class MappedObject:
     missed: int = 0
     history: deque = field(default_factory=deque)
     solves: deque = field(default_factory=deque)
+    seen: deque = field(default_factory=lambda: deque(maxlen=10))
     anchor: torch.Tensor | None = None
     travelled: float = 0.0
     vanished: bool = False
@@ -593,6 +609,60 @@ class ObjectMapper:
             return False
         return bool(mask[:b].any() or mask[-b:].any() or mask[:, :b].any() or mask[:, -b:].any())
 
+    def _mostly_hidden(self, obj: MappedObject, det_mask: torch.Tensor, model_mask: torch.Tensor) -> bool:
+        """Whether a detection shows less than ``min_visible`` of what the object's detections usually show:
+        the fraction of its model's projection (``model_mask``, the pixels with depth) that the detection covers,
+        against the largest such fraction of its last frames that were not mostly hidden (``obj.seen``). The
+        rest is hidden by something in front that is not mapped (a person passing, clutter). Relative, so an
+        object always seen in part (behind a table) is still solved, and its pose improves with each view; the
+        fraction is recorded when not hidden."""
+        n = int(model_mask.sum())
+        if n == 0 or self.cfg.min_visible <= 0:
+            return False
+        frac = float((det_mask & model_mask).sum()) / n
+        hidden = bool(obj.seen) and frac < self.cfg.min_visible * max(obj.seen)
+        if not hidden:
+            obj.seen.append(frac)
+        return hidden
+
+    def _associate_partial(self, assoc, det_masks, det_classes, model_masks, visible):
+        """Add to ``assoc`` the detections that IoU left unmatched but that lie by ``partial_containment`` of
+        their pixels inside one unmatched visible object's projection (same class): the object seen in part.
+        Each such object takes the detection most inside it."""
+        c = self.cfg.partial_containment
+        if c >= 1.0 or not assoc.unmatched_dets or not len(visible):
+            return assoc
+        free = [mi for mi in range(len(visible)) if mi not in {m for _, m in assoc.matches}]
+        pairs = []
+        for di in assoc.unmatched_dets:
+            n = float(det_masks[di].sum())
+            for mi in free:
+                if visible[mi].cls != det_classes[di] or n == 0:
+                    continue
+                inside = float((det_masks[di] & model_masks[mi]).sum()) / n
+                if inside >= c:
+                    pairs.append((inside, di, mi))
+        new, used_d, used_m = [], set(), set()
+        for inside, di, mi in sorted(pairs, reverse=True):
+            if di not in used_d and mi not in used_m:
+                new.append((di, mi))
+                used_d.add(di)
+                used_m.add(mi)
+                log.info(
+                    "frame %d: a %s detection %.0f%% inside object %d's model is that object seen in part",
+                    self.frame_count,
+                    det_classes[di],
+                    100 * inside,
+                    visible[mi].id,
+                )
+        if not new:
+            return assoc
+        return assoc._replace(
+            matches=sorted(list(assoc.matches) + new),
+            unmatched_dets=[d for d in assoc.unmatched_dets if d not in used_d],
+            unmatched_models=[m for m in assoc.unmatched_models if m not in used_m],
+        )
+
     def _displaced(self, o: MappedObject) -> bool:
         """Whether ``o`` may no longer be where it was last tracked: it has *vanished* from there (its place
         seen empty: :meth:`_seen_empty`), or it is *mobile* —
@@ -750,6 +820,7 @@ class ObjectMapper:
                     else torch.zeros(len(keep), len(visible))
                 )
                 assoc = associate_iou(iou, det_classes, [o.cls for o in visible], cfg.iou_threshold)
+                assoc = self._associate_partial(assoc, det_masks, det_classes, model_masks, visible)
 
             matched, created, relocalised, lost, untracked = [], [], [], [], []
             every = self.frame_count % max(cfg.coarse_every, 1) == 0
@@ -758,6 +829,8 @@ class ObjectMapper:
                 was_lost = obj.status == "lost"
                 if obj.static and self._at_border(det_masks[di]):
                     solve = False  # a static object seen cut by the border keeps its pose (verified)
+                elif self._mostly_hidden(obj, det_masks[di], model_masks[mi] & depth_ok) and obj.static:
+                    solve = False  # ... and so does one mostly hidden (by a table, clutter, a person)
                 else:
                     due = self.frame_count - obj.last_solve >= cfg.static_solve_every
                     solve = not obj.static or obj.missed > 0 or due

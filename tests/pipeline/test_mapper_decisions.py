@@ -364,3 +364,65 @@ def test_seen_empty():
     small = none.clone()
     small[0:5, 0:5] = True  # 25 pixels < min_pixels: too little seen to say
     assert not mapper._seen_empty(small, none, none)
+
+
+def test_mostly_hidden():
+    """A detection covering less than ``min_visible`` of the fraction of its model's projection that the
+    object's recent detections covered is mostly hidden; an object always seen in part is not."""
+    from objmap.pipeline.mapper import MapperConfig, MappedObject, ObjectMapper
+
+    mapper = ObjectMapper.__new__(ObjectMapper)
+    mapper.cfg = MapperConfig(min_visible=0.5)
+    obj = MappedObject.__new__(MappedObject)
+    obj.seen = __import__("collections").deque(maxlen=10)
+    model = torch.zeros(40, 60, dtype=torch.bool)
+    model[10:30, 10:30] = True  # 400 pixels
+
+    def det(cols):
+        d = torch.zeros_like(model)
+        d[10:30, 10 : 10 + cols] = True
+        return d
+
+    assert not mapper._mostly_hidden(obj, det(9), model)  # 45%: its first view, the reference
+    assert not mapper._mostly_hidden(obj, det(8), model)  # 40%: always half behind a table, still solved
+    assert list(obj.seen) == [0.45, 0.4]
+    assert mapper._mostly_hidden(obj, det(4), model)  # 20% < half of 45%: a person passes in front
+    assert list(obj.seen) == [0.45, 0.4]  # a hidden view is no reference
+    assert not mapper._mostly_hidden(obj, det(20), model) and mapper._mostly_hidden(obj, det(9), model)
+    assert not mapper._mostly_hidden(obj, det(4), torch.zeros_like(model))  # no projection: nothing to compare
+    mapper.cfg = MapperConfig(min_visible=0.0)
+    assert not mapper._mostly_hidden(obj, det(0), model)
+
+
+def test_partial_detection_goes_to_the_object_it_lies_in():
+    """A detection IoU left unmatched that lies by ``partial_containment`` inside one unmatched object's
+    projection of its class is associated with it; the most contained wins; other classes, matched objects
+    and detections that stick out stay apart."""
+    from types import SimpleNamespace
+
+    from objmap.pipeline.mapper import MapperConfig, ObjectMapper
+    from objmap.tracking.association import Association
+
+    mapper = ObjectMapper.__new__(ObjectMapper)
+    mapper.cfg = MapperConfig(partial_containment=0.8)
+    mapper.frame_count = 0
+    H, W = 40, 80
+    models = torch.zeros(3, H, W, dtype=torch.bool)
+    models[0, 5:35, 5:25] = True  # object A (unmatched)
+    models[1, 5:35, 30:50] = True  # object B (matched to detection 0)
+    models[2, 5:35, 55:75] = True  # object C, a table: another class
+    dets = torch.zeros(4, H, W, dtype=torch.bool)
+    dets[0, 5:35, 30:50] = True  # B's own detection
+    dets[1, 25:35, 6:14] = True  # the legs of A below a table: all inside A
+    dets[2, 25:35, 40:49] = True  # inside B, which is taken
+    dets[3, 5:15, 56:70] = True  # inside C, of another class
+    visible = [SimpleNamespace(id=1, cls="chair"), SimpleNamespace(id=2, cls="chair"), SimpleNamespace(id=3, cls="table")]
+    assoc = Association([(0, 1)], [1, 2, 3], [0, 2])
+    out = mapper._associate_partial(assoc, dets, ["chair"] * 4, models, visible)
+    assert out.matches == [(0, 1), (1, 0)] and out.unmatched_dets == [2, 3] and out.unmatched_models == [2]
+    stick_out = dets.clone()
+    stick_out[1, 25:35, 0:14] = True  # 30% outside A: a detection of something else
+    out = mapper._associate_partial(assoc, stick_out, ["chair"] * 4, models, visible)
+    assert out.matches == [(0, 1)]
+    mapper.cfg = MapperConfig(partial_containment=1.0)
+    assert mapper._associate_partial(assoc, dets, ["chair"] * 4, models, visible) == assoc
