@@ -48,8 +48,25 @@ lattice, over the spherical cap ``sphere_elevation_deg`` around the first chair,
 ``orbit`` gets the same jitter on top (set ``jitter_m=0 jitter_deg=0`` for a smooth orbit); ``pan`` (the static
 pose turned to look at a point swinging sideways by ``pan_m`` with period ``pan_period`` frames, jitter on top).
 
+Table layout (``layout="table"``, the ``cluttered`` preset): a table (1.3-1.6 x 0.75-0.9 m, 0.74 m high, four
+legs; :mod:`objmap.data.furniture`) at the scene centre, its length across the camera's view. Static chairs
+take slots around it — two on the far side (the table hides their seats and legs), two on the near side, one
+at each end — facing it (yaw +-10 degrees), their nearest point 3-12 cm from its edge. A moving chair (at most
+one) is *pulled out* from a near slot and pushed back: the floor motion's larger component moves it away from
+the table (never nearer than its horizontal radius + 5 cm), the smaller one sideways, and the other near slot
+stays free. ``n_clutter`` textured boxes: half on the table top, half on the floor 2-2.5 m from the centre,
+clear of each other, of the camera's side and of the person's path, which runs behind the far chairs. The camera
+looks at the table's near edge. Chairs are procedural, or ``real_ratio`` of them real models from
+``chair_models`` (:class:`~objmap.data.mesh_folders.MeshFolder`: canonical, repaired; ``source`` in
+``meta.json`` names the file, ``seed`` is null). Table and boxes are instances of classes ``table`` and ``box``
+(``instances.json``, ``objects/<id>/`` with ``source: "furniture"``, scale 1, a constant pose); their ids follow
+the chairs' and the person's. The table layout and the real models draw from their own random generator, so
+the row layout's sequences are unchanged by these knobs. Nothing interpenetrates (tested by separating axes on
+the floor footprints, every frame).
+
 Presets (:data:`PRESETS`): ``tracking`` (Sec. IV-B), ``reconstruction`` (Sec. IV-A), ``demo``, ``long`` (600
-frames, the camera panning chairs out of the view and back).
+frames, the camera panning chairs out of the view and back), ``cluttered`` (scenes like real rooms: five chairs
+around a table, one pulled out, clutter, a person, three real models).
 """
 
 from __future__ import annotations
