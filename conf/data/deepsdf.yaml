@@ -14,5 +14,7 @@ num_workers: 0
 cache_shapes: 300         # shapes of the training cache, the first of the split (null: the cache as it is, never built)
 val_cache_shapes: 20      # shapes of the validation cache
 cache_settings: {}        # prepare settings of both caches beyond the defaults (DeepSdfConfig), e.g. +data.cache_settings.n_points=5000; workers=2: two processes
+val_root: null            # the validation cache's root and settings (null: root and cache_settings)
+val_cache_settings: null
 build_missing: true       # false: a missing or short cache is a DataError naming the prepare command
 overwrite_cache: false    # true: regenerate a cache made with other settings (false: refused, naming the settings)

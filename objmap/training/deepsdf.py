@@ -100,6 +100,9 @@ class DeepSDFDataModule(CachedDataModule):
         val_cache_shapes: shapes of the validation cache (``None``: as it is).
         cache_settings: prepare settings of both caches beyond the defaults
             (:class:`~objmap.data.prepare.DeepSdfConfig`, e.g. ``{"n_points": 5000}``).
+        val_root, val_cache_settings: root and prepare settings of the validation cache (``None``: ``root`` and
+            ``cache_settings``), e.g. the procedural validation chairs for a cache of real models, whose folder
+            is a split by itself.
         build_missing, overwrite_cache: see :class:`~objmap.training.caches.CachedDataModule`.
     """
 
@@ -119,6 +122,8 @@ class DeepSDFDataModule(CachedDataModule):
         cache_settings: Mapping[str, Any] | None = None,
         build_missing: bool = True,
         overwrite_cache: bool = False,
+        val_root: str | os.PathLike | None = None,
+        val_cache_settings: Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__(build_missing, overwrite_cache)
         if shapes_per_batch < 1 or epoch_repeats < 1 or n_val_shapes < 1:
@@ -129,10 +134,12 @@ class DeepSDFDataModule(CachedDataModule):
         self.root, self.split, self.val_split = root, split, val_split
         self.n_points, self.shapes_per_batch, self.epoch_repeats = n_points_per_item, shapes_per_batch, epoch_repeats
         self.n_val_shapes, self.val_points, self.num_workers = n_val_shapes, val_points, num_workers
+        self.val_root = root if val_root is None else val_root
         self.train_cache = CacheSpec("deepsdf", root, split, cache_shapes, cache_settings, "cache_shapes")
         self.val_cache = None
         if val_split is not None:
-            self.val_cache = CacheSpec("deepsdf", root, val_split, val_cache_shapes, cache_settings, "val_cache_shapes")
+            settings = cache_settings if val_cache_settings is None else val_cache_settings
+            self.val_cache = CacheSpec("deepsdf", self.val_root, val_split, val_cache_shapes, settings, "val_cache_shapes")
         self.train_set: ResidentSdfSamples | None = None
         self.val_set: Dataset | None = None
 
@@ -153,7 +160,7 @@ class DeepSDFDataModule(CachedDataModule):
             )
         if self.val_set is None and self.val_cache is not None:
             val = SdfSamplesDataset(
-                self.root, self.val_split, self.val_points, balanced=True, **self.val_cache.dataset_args()
+                self.val_root, self.val_split, self.val_points, balanced=True, **self.val_cache.dataset_args()
             )
             self.val_set = _WithSeed(val, self.n_val_shapes)
 

@@ -81,6 +81,28 @@ def test_build_missing_false_names_the_prepare_command(tmp_path):
         dm.setup("fit")
 
 
+def test_val_root_builds_and_reads_validation_from_another_root(tmp_path):
+    # validation shapes from a second root with their own settings (the procedural chairs beside a cache of
+    # real models): built there, read from there; training reads its own root
+    train_root, val_root = tmp_path / "mix", tmp_path / "procedural"
+    dm = sdf_module(
+        train_root,
+        val_split="val",
+        val_cache_shapes=1,
+        n_val_shapes=1,
+        val_points=512,
+        val_root=val_root,
+        val_cache_settings={**SDF_TINY, "seed": 5},
+    )
+    dm.prepare_data()
+    assert not (train_root / "deepsdf" / "val").exists()
+    val = manifest(val_root, "deepsdf", "val")
+    assert val["config_hash"] == config_hash(make_config("deepsdf", **SDF_TINY, seed=5))
+    assert manifest(train_root, "deepsdf", "train")["counts"]["shapes"] == 2
+    dm.setup("fit")
+    assert len(dm.val_set) == 1 and dm.n_shapes == 2
+
+
 @pytest.mark.parametrize("state", ["complete", "interrupted"])
 def test_partial_cache_is_completed_not_rebuilt(tmp_path, state):
     prepare(make_config("deepsdf", limit=1, **SDF_TINY), tmp_path)
