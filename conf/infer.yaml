@@ -37,6 +37,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   static_in_camera: true  # track the camera against the static objects too (false: background only)
   border_pixels: 2        # a detection this close to the image border is cut by it: a static object so seen keeps its pose
   static_average: 10      # a static object's pose: the mean of its last N solves within the static thresholds (motion test)
+  motion_confirm: 2       # solves in a row beyond the static thresholds (agreeing) that move a static object (1: one solve does)
   min_visible: 0.5        # a static object whose detection covers less than this of what it usually covers of its model is mostly hidden: pose kept
   partial_containment: 0.8  # a left-over detection this much inside a left-over object's projection is that object, seen in part
   volume_resolution: 32   # each object's canonical TSDF: must match the completion network's training volume

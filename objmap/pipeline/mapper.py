@@ -41,7 +41,8 @@ For each frame :meth:`ObjectMapper.step`:
 8. keeps a static object's pose still: a static object cut by the image border, or mostly hidden (its
    detection covers under ``min_visible`` of what it usually covers of its model's projection), is not re-solved (its pose is
    kept, verified and fused), and a solve within the static thresholds of its pose is noise, not motion — the
-   pose becomes the mean of its last ``static_average`` such solves (the motion test).
+   pose becomes the mean of its last ``static_average`` such solves (the motion test); a solve beyond them moves
+   it only when the next solve (``motion_confirm``) agrees, so one bad solve does not.
 
 Objects are never deleted. Every object-level decision that drops evidence is logged (``objmap.mapper``).
 
@@ -129,6 +130,10 @@ class MapperConfig:
             keeps its pose, verified against its detection, and is fused there; 1: solved every frame.
         static_average: a static object's pose is the mean of its last this many solves that stayed within the
             static thresholds of it (the motion test: such a solve is noise, not motion); 1: each solve as is.
+        motion_confirm: solves in a row beyond the static thresholds of a static object's pose, each within the
+            thresholds of the one before, that it takes to move it (the motion test); the first ones are held
+            as suspect (its pose kept, fused there) and it is solved again at the next frame, so one bad solve
+            (a far chair's noisy view, a partial one) does not move it. 1: a single solve moves it.
         border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
             so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
             towards the visible part (0: no such rule).
@@ -172,6 +177,7 @@ class MapperConfig:
     static_in_camera: bool = True
     border_pixels: int = 2
     static_average: int = 10
+    motion_confirm: int = 2
     min_visible: float = 0.5
     partial_containment: float = 0.8
     volume_resolution: int = 32
@@ -191,6 +197,7 @@ class MapperConfig:
             "lost_after",
             "static_solve_every",
             "static_average",
+            "motion_confirm",
             "reloc_max_candidates",
             "mesh_every",
             "coarse_every",
@@ -235,6 +242,8 @@ class MappedObject:
         history: world poses of its last tracked frames (the static test).
         static: its pose held still over the last ``static_frames`` tracked frames.
         solves: its last solved poses while static (the motion test's mean).
+        suspect: the solves in a row beyond the static thresholds of its pose while static, not yet taken as
+            motion (``motion_confirm``).
         seen: the fraction of its model's projection its detection covered in its last frames not mostly hidden
             (the reference of :meth:`ObjectMapper._mostly_hidden`).
         anchor, travelled: where it was first seen (world) and the farthest it has been tracked from there.
@@ -264,6 +273,7 @@ class MappedObject:
     missed: int = 0
     history: deque = field(default_factory=deque)
     solves: deque = field(default_factory=deque)
+    suspect: list = field(default_factory=list)
     seen: deque = field(default_factory=lambda: deque(maxlen=10))
     anchor: torch.Tensor | None = None
     travelled: float = 0.0
@@ -462,20 +472,35 @@ class ObjectMapper:
                 break
         obj.static = still
 
-    def _static_motion_test(self, obj: MappedObject, T_wo: torch.Tensor) -> torch.Tensor:
-        """The pose a solve of ``obj`` gives it. A static object's solve within ``static_translation`` /
-        ``static_rotation_deg`` of its held pose is not evidence of motion: the pose becomes the mean of its
-        last ``static_average`` such solves (translations averaged, rotations by the chordal mean), so a
-        static object's pose does not jump with each solve's noise; a solve beyond the thresholds is taken as
-        it is (the object moved: its static test then fails and the averaging restarts)."""
+    def _static_motion_test(self, obj: MappedObject, T_wo: torch.Tensor) -> tuple[torch.Tensor, bool]:
+        """The pose a solve of ``obj`` gives it, and whether the solve was held as suspect. A static object's
+        solve within ``static_translation`` / ``static_rotation_deg`` of its held pose is not evidence of
+        motion: the pose becomes the mean of its last ``static_average`` such solves (translations averaged,
+        rotations by the chordal mean), so a static object's pose does not jump with each solve's noise. A
+        solve beyond the thresholds is motion once ``motion_confirm`` such solves in a row agree (each within
+        the thresholds of the one before): then it is taken as it is (its static test then fails and the
+        averaging restarts); before that it is suspect and the held pose stays."""
         c = self.cfg
-        if c.static_average <= 1 or not obj.static:
+        if not obj.static:
             obj.solves.clear()
-            return T_wo
+            obj.suspect.clear()
+            return T_wo, False
         dt, dr = self._pose_change(obj.T_world_object, T_wo)
         if dt > c.static_translation or dr > c.static_rotation_deg:
+            if obj.suspect:
+                dt, dr = self._pose_change(obj.suspect[-1], T_wo)
+                if dt > c.static_translation or dr > c.static_rotation_deg:
+                    obj.suspect.clear()  # not the motion the last suspect solve showed: a new run starts
+            obj.suspect.append(T_wo.clone())
+            if len(obj.suspect) < c.motion_confirm:
+                return obj.T_world_object, True
+            obj.suspect.clear()
             obj.solves.clear()
-            return T_wo
+            return T_wo, False
+        obj.suspect.clear()
+        if c.static_average <= 1:
+            obj.solves.clear()
+            return T_wo, False
         kept = []  # only the earlier solves that agree with this one (e.g. not those of before a relocalisation)
         for T in obj.solves:
             dt, dr = self._pose_change(T, T_wo)
@@ -491,7 +516,7 @@ class ObjectMapper:
             R = U @ torch.diag(R.new_tensor([1.0, 1.0, -1.0])) @ Vh
         out = T_wo.clone()
         out[:3, :3], out[:3, 3] = R, Ts[:, :3, 3].mean(0)
-        return out
+        return out, False
 
     def _miss(self, obj: MappedObject, reason: str) -> str:
         """No usable estimate for ``obj`` this frame: not tracked, lost after ``lost_after`` in a row."""
@@ -549,7 +574,11 @@ class ObjectMapper:
             return False, f"the refined model overlaps its detection by {iou:.2f} < lost_iou {cfg.lost_iou}"
         pred = obj.T_world_object  # the prediction: the last tracked pose times the velocity
         if solve:
-            T_wo = self._static_motion_test(obj, T_wo)
+            T_wo, suspect = self._static_motion_test(obj, T_wo)
+            if suspect:  # fused where it is held, not where the suspect solve put it
+                log.info("frame %d: object %d: a solve beyond the static thresholds, held as suspect (%d of %d)",
+                         self.frame_count, obj.id, len(obj.suspect), cfg.motion_confirm)  # fmt: skip
+                P_d, z0, z1 = self._P(obj, T_wc, T_wo), obj.z0, obj.z1
         obj.T_world_object, obj.z0, obj.z1 = T_wo, z0, z1
         obj.travelled = max(obj.travelled, float((T_wo[:3, 3] - obj.anchor).norm()))
         obj.missed, obj.vanished = 0, False
@@ -833,7 +862,7 @@ class ObjectMapper:
                     solve = False  # ... and so does one mostly hidden (by a table, clutter, a person)
                 else:
                     due = self.frame_count - obj.last_solve >= cfg.static_solve_every
-                    solve = not obj.static or obj.missed > 0 or due
+                    solve = not obj.static or obj.missed > 0 or due or bool(obj.suspect)
                 ok, why = self._track_object(obj, T_wc, frame, det_masks[di], every or obj.missed > 0, solve)
                 if ok and was_lost:
                     log.info("frame %d: object %d found again where it was lost", self.frame_count, obj.id)

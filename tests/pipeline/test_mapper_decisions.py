@@ -304,8 +304,10 @@ def test_static_test_thresholds():
 
 def test_static_motion_test_averages_noise_and_takes_motion():
     """A static object's solves within the static thresholds are noise: its pose becomes their mean (closer to
-    the truth than one solve: 5 mm jitter averaged over 10 solves); a solve 10 cm away is motion, taken as it
-    is; a non-static object takes every solve as it is."""
+    the truth than one solve: 5 mm jitter averaged over 10 solves); one solve 10 cm away is suspect (the pose
+    held), and motion when the next solve agrees (``motion_confirm=2``): then taken as it is; a suspect solve
+    followed by one back in place moves nothing; with ``motion_confirm=1`` one solve moves it; a non-static
+    object takes every solve as it is."""
     from objmap.geometry.lie import se3_exp
     from objmap.pipeline.mapper import MappedObject, MapperConfig, ObjectMapper
 
@@ -322,7 +324,8 @@ def test_static_motion_test_averages_noise_and_takes_motion():
     single, averaged = [], []
     for _ in range(30):
         T = noisy()
-        out = mapper._static_motion_test(obj, T)
+        out, suspect = mapper._static_motion_test(obj, T)
+        assert not suspect
         obj.T_world_object = out
         single.append(float((T[:3, 3] - truth[:3, 3]).norm()))
         averaged.append(float((out[:3, 3] - truth[:3, 3]).norm()))
@@ -332,10 +335,23 @@ def test_static_motion_test_averages_noise_and_takes_motion():
     assert torch.allclose(R.T @ R, torch.eye(3, dtype=torch.float64), atol=1e-9) and float(torch.det(R)) > 0
     moved = truth.clone()
     moved[:3, 3] += torch.tensor([0.1, 0.0, 0.0], dtype=torch.float64)
-    assert torch.equal(mapper._static_motion_test(obj, moved), moved) and not obj.solves
+    held = obj.T_world_object.clone()
+    out, suspect = mapper._static_motion_test(obj, moved)
+    assert suspect and torch.equal(out, held) and len(obj.solves) == 10  # one solve: suspect, the pose held
+    back, suspect = mapper._static_motion_test(obj, noisy())
+    assert not suspect and not obj.suspect and float((back[:3, 3] - held[:3, 3]).norm()) < 0.01
+    obj.T_world_object = back
+    assert mapper._static_motion_test(obj, moved)[1]
+    again = moved.clone()
+    again[:3, 3] += torch.tensor([0.0, 0.005, 0.0], dtype=torch.float64)  # the next solve agrees: motion
+    out, suspect = mapper._static_motion_test(obj, again)
+    assert not suspect and torch.equal(out, again) and not obj.solves and not obj.suspect
+    obj.T_world_object = truth.clone()
+    mapper.cfg = MapperConfig(static_average=10, static_translation=0.03, static_rotation_deg=5.0, motion_confirm=1)
+    assert torch.equal(mapper._static_motion_test(obj, moved)[0], moved)
     obj.static = False
     T = noisy()
-    assert torch.equal(mapper._static_motion_test(obj, T), T)
+    assert mapper._static_motion_test(obj, T) == (T, False)
 
 
 def test_seen_empty():
