@@ -36,6 +36,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   static_solve_every: 5   # pose solves of a static object every N frames; in between its pose is kept (verified) and fused
   static_in_camera: true  # track the camera against the static objects too (false: background only)
   border_pixels: 2        # a detection this close to the image border is cut by it: a static object so seen keeps its pose
+  border_start_frames: 10 # a cut detection no object explains starts one only after this many frames in a row at the same place (0: never)
   static_average: 10      # a static object's pose: the mean of its last N solves within the static thresholds (motion test)
   motion_confirm: 2       # solves in a row beyond the static thresholds (agreeing) that move a static object (1: one solve does)
   min_visible: 0.5        # a static object whose detection covers less than this of what it usually covers of its model is mostly hidden: pose kept

@@ -32,7 +32,9 @@ For each frame :meth:`ObjectMapper.step`:
    detection (``lost_iou``), so a chair carried across the room keeps its id. A detection that some object fits
    by position or shape but whose fit fails starts nothing (it would be a duplicate) and decides nothing that
    frame; nor does a detection cut by the image border (``border_pixels``): a partial view's scale and pose
-   are unreliable, the object is started once seen whole;
+   are unreliable, the object is started once seen whole — or, for an object never seen whole (a chair beside
+   the camera), once cut detections of its class have been estimated at the same place (within
+   ``duplicate_distance`` of its scale) in ``border_start_frames`` frames in a row;
 7. never decides on missing evidence: an object whose frame gives too few points, whose solve failed or went
    non-finite, whose re-rendered model is empty or no longer overlaps its detection (IoU under ``lost_iou``)
    is **not tracked** in that frame (not fused, no pose recorded, its codes unchanged) and is **lost** after
@@ -137,6 +139,9 @@ class MapperConfig:
         border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
             so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
             towards the visible part (0: no such rule).
+        border_start_frames: a detection cut by the border that no object explains starts an object only after
+            cut detections of its class, estimated at the same place, have stayed unexplained this many frames
+            in a row (persistent evidence of an object that is never seen whole); 0: never.
         min_visible: a static object whose detection covers less than this fraction of what its detections
             usually cover of its model's projection (with depth; the other mapped objects' occlusion resolved)
             is mostly hidden — by a person passing, clutter — and is not re-solved on the few points it shows:
@@ -176,6 +181,7 @@ class MapperConfig:
     static_solve_every: int = 5
     static_in_camera: bool = True
     border_pixels: int = 2
+    border_start_frames: int = 10
     static_average: int = 10
     motion_confirm: int = 2
     min_visible: float = 0.5
@@ -206,9 +212,10 @@ class MapperConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"mapper.{name}: expected an integer >= 1, got {v!r}")
-        v = self.border_pixels
-        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise ValueError(f"mapper.border_pixels: expected an integer >= 0, got {v!r}")
+        for name in ("border_pixels", "border_start_frames"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"mapper.{name}: expected an integer >= 0, got {v!r}")
         v = self.static_frames
         if isinstance(v, bool) or not isinstance(v, int) or v < 2:
             raise ValueError(f"mapper.static_frames: expected an integer >= 2 (poses compared), got {v!r}")
@@ -359,6 +366,7 @@ class ObjectMapper:
         self.timer = Timer(sync=sync)
         self.frame_count = 0
         self._next_id = 1
+        self._border_pending: list[dict] = []  # unexplained cut detections, by place (border_start_frames)
         self.last_detections: Detections | None = None
         self.last_frame: Frame | None = None
         self.last_exclude: torch.Tensor | None = None
@@ -637,6 +645,33 @@ class ObjectMapper:
         if b <= 0:
             return False
         return bool(mask[:b].any() or mask[-b:].any() or mask[:, :b].any() or mask[:, -b:].any())
+
+    def _border_persists(self, cls: str, T_wo: torch.Tensor, s: float) -> bool:
+        """Count an unexplained detection of ``cls`` cut by the border, estimated at ``T_wo`` (scale ``s``): it
+        continues the run of the last frame's such detection of its class within ``duplicate_distance`` scales
+        (else a new run starts; runs not continued are dropped). Whether its run has reached
+        ``border_start_frames`` frames (then the run ends: the object is started)."""
+        n = self.cfg.border_start_frames
+        if n <= 0:
+            return False
+        c, now = T_wo[:3, 3], self.frame_count
+        runs = [r for r in self._border_pending if r["frame"] >= now - 1]
+        run = None
+        for r in runs:
+            near = float((r["centre"] - c).norm()) < self.cfg.duplicate_distance * max(s, r["scale"])
+            if r["frame"] == now - 1 and r["cls"] == cls and near:
+                run = r
+                break
+        if run is None:
+            run = {"cls": cls, "count": 0}
+            runs.append(run)
+        run.update(count=run["count"] + 1, frame=now, centre=c.clone(), scale=s)
+        if run["count"] >= n:
+            runs.remove(run)
+            self._border_pending = runs
+            return True
+        self._border_pending = runs
+        return False
 
     def _mostly_hidden(self, obj: MappedObject, det_mask: torch.Tensor, model_mask: torch.Tensor) -> bool:
         """Whether a detection shows less than ``min_visible`` of what the object's detections usually show:
@@ -927,13 +962,21 @@ class ObjectMapper:
                     continue
                 if self._at_border(det_masks[di]):
                     # a partial view: its scale and pose are unreliable (on the long run such a start estimated
-                    # a 1 m chair at 2.9 m, a duplicate); the object is started once it is seen whole
+                    # a 1 m chair at 2.9 m, a duplicate); the object is started once it is seen whole, or once
+                    # the cut view has persisted, unexplained, for border_start_frames frames
+                    if not self._border_persists(det_classes[di], T_wo, s):
+                        log.info(
+                            "frame %d: a %s detection cut by the image border matches no object; not started",
+                            self.frame_count,
+                            det_classes[di],
+                        )
+                        continue
                     log.info(
-                        "frame %d: a %s detection cut by the image border matches no object; not started",
+                        "frame %d: a %s detection cut by the image border, unexplained for %d frames: started",
                         self.frame_count,
                         det_classes[di],
+                        cfg.border_start_frames,
                     )
-                    continue
                 obj = MappedObject(
                     self._next_id,
                     det_classes[di],

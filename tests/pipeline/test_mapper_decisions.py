@@ -442,3 +442,37 @@ def test_partial_detection_goes_to_the_object_it_lies_in():
     assert out.matches == [(0, 1)]
     mapper.cfg = MapperConfig(partial_containment=1.0)
     assert mapper._associate_partial(assoc, dets, ["chair"] * 4, models, visible) == assoc
+
+
+def test_border_cut_detection_starts_an_object_only_when_it_persists():
+    """An unexplained detection cut by the image border starts an object only once cut detections of its class
+    have been estimated at the same place (within ``duplicate_distance`` scales) in ``border_start_frames``
+    frames in a row: a gap, another place or another class starts the count again; 0 never starts one."""
+    from objmap.pipeline.mapper import MapperConfig, ObjectMapper
+
+    mapper = ObjectMapper.__new__(ObjectMapper)
+    mapper.cfg = MapperConfig(border_start_frames=4, duplicate_distance=0.5)
+    mapper._border_pending = []
+
+    def pose(x):
+        T = torch.eye(4, dtype=torch.float64)
+        T[0, 3] = x
+        return T
+
+    def frames(xs, cls="chair", start=0):
+        out = []
+        for k, x in enumerate(xs):
+            mapper.frame_count = start + k
+            out.append(mapper._border_persists(cls, pose(x), 1.0) if x is not None else False)
+        return out
+
+    assert frames([0.0, 0.02, 0.04, 0.06]) == [False, False, False, True]  # moving slowly: one run
+    assert frames([0.0, 0.0, None, 0.0, 0.0, 0.0, 0.0], start=10) == [False] * 6 + [True]  # a gap restarts it
+    assert frames([0.0, 2.0, 0.0, 2.0, 0.0, 2.0], start=30) == [False] * 6  # jumping between places: no run
+    mapper.frame_count = 40
+    assert not mapper._border_persists("table", pose(0.0), 1.0)
+    assert frames([0.0, 0.0, 0.0, 0.0], start=41) == [False, False, False, True]  # the table's run is not the chair's
+    mapper.cfg = MapperConfig(border_start_frames=0)
+    assert frames([0.0] * 12, start=50) == [False] * 12
+    with pytest.raises(ValueError, match="mapper.border_start_frames"):
+        MapperConfig(border_start_frames=-1)
