@@ -78,8 +78,13 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
+def _num(x: Any) -> float:
+    """A metric as a float; missing (``None``: JSON's null, e.g. the completeness of an empty mesh) is NaN."""
+    return float(x) if x is not None else float("nan")
+
+
 def _cm(x: Any) -> float:
-    return 100.0 * float(x) if x is not None and math.isfinite(float(x)) else float("nan")
+    return 100.0 * _num(x) if math.isfinite(_num(x)) else float("nan")
 
 
 def chair_rows(metrics: dict) -> dict[str, dict]:
@@ -97,10 +102,10 @@ def chair_rows(metrics: dict) -> dict[str, dict]:
             "ATE_cm": _cm(e.get("ATE")),
             "jitter_cm": _cm(e.get("RPE_t")),
             "frames_tracked": e.get("n"),
-            "completeness_completed": float(comp.get("completeness", float("nan"))),
-            "completeness_tsdf": float(tsdf.get("completeness", float("nan"))),
-            "iou_completed": float(comp.get("iou", float("nan"))),
-            "iou_tsdf": float(tsdf.get("iou", float("nan"))),
+            "completeness_completed": _num(comp.get("completeness")),
+            "completeness_tsdf": _num(tsdf.get("completeness")),
+            "iou_completed": _num(comp.get("iou")),
+            "iou_tsdf": _num(tsdf.get("iou")),
         }
     return rows
 

@@ -52,8 +52,14 @@ def test_chair_rows_read_a_metrics_file():
     metrics = {"objects": {"4": {"mapped_id": 2, "duplicates": 1, "moving": False, "ATE": 0.0123, "RPE_t": 0.004,
                                  "n": 17, "shape": {"completed": {"completeness": 0.02, "iou": 0.3},
                                                     "tsdf": {"completeness": 0.05, "iou": 0.2}}},
-                           "5": {"mapped_id": None, "duplicates": 0, "moving": True}}}  # fmt: skip
+                           "5": {"mapped_id": None, "duplicates": 0, "moving": True},
+                           "6": {"mapped_id": 3, "duplicates": 0, "moving": False, "ATE": 0.0, "RPE_t": None, "n": 1,
+                                 "shape": {"completed": {"completeness": 0.08, "iou": 0.04},
+                                           "tsdf": {"completeness": None, "iou": 0.0, "empty": True}}}}}  # fmt: skip
     rows = chair_rows(metrics)
+    # an empty TSDF mesh (completeness null) and a chair tracked in one frame (no jitter): NaN, not an error
+    assert math.isnan(rows["6"]["completeness_tsdf"]) and math.isnan(rows["6"]["jitter_cm"])
+    assert rows["6"]["completeness_completed"] == 0.08 and rows["6"]["iou_tsdf"] == 0.0
     assert rows["4"]["ATE_cm"] == pytest.approx(1.23) and rows["4"]["jitter_cm"] == pytest.approx(0.4)
     assert rows["4"]["mapped"] and rows["4"]["duplicates"] == 1 and rows["4"]["completeness_tsdf"] == 0.05
     assert not rows["5"]["mapped"] and math.isnan(rows["5"]["ATE_cm"]) and math.isnan(rows["5"]["iou_completed"])
