@@ -36,7 +36,7 @@ model:
     eta_min: 1.0e-5
   scheduler_interval: epoch
 trainer:
-  max_epochs: 8          # 188 steps an epoch (10 passes over 300 shapes at 16 a batch)
-  check_val_every_n_epoch: 4
+  max_epochs: 4          # 188 steps an epoch (10 passes over 300 shapes at 16 a batch)
+  check_val_every_n_epoch: 2
   precision: auto
-  max_time: "00:00:60:00"
+  max_time: "00:01:20:00"

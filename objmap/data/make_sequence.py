@@ -2,7 +2,8 @@
 
 Usage::
 
-    python -m objmap.data.make_sequence out=DIR preset=tracking|reconstruction|demo|long|cluttered [seed=S] [key=value ...]
+    python -m objmap.data.make_sequence out=DIR preset=tracking|reconstruction|demo|long|cluttered [seed=S]
+        [key=value ...]
 
 Every field of :class:`objmap.data.sequence.SequenceConfig` can be set as ``key=value`` (OmegaConf dotlist
 syntax: ``frames=8``, ``noise=false``, ``scale_range=[1.0,1.2]``, ``azimuth_deg=null``); the values are

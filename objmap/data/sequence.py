@@ -230,7 +230,10 @@ class SequenceConfig:
                 bad("n_moving", "at most 1 moving chair with layout=table (one lane in front of the table)")
             free = len(_TABLE_SLOTS) - 2 * self.n_moving  # a moving chair takes the near side
             if self.n_chairs - self.n_moving > free:
-                bad("n_chairs", f"at most {free} static chairs around the table with n_moving={self.n_moving} (layout=table)")
+                bad(
+                    "n_chairs",
+                    f"at most {free} static chairs around the table with n_moving={self.n_moving} (layout=table)",
+                )
             if self.camera_motion == "sphere":
                 bad("camera_motion", "not sphere with layout=table (the sphere is around one chair)")
         elif self.n_clutter:
@@ -240,7 +243,11 @@ class SequenceConfig:
         if not 0.0 <= self.real_ratio <= 1.0:
             bad("real_ratio", "a fraction in [0, 1]")
         if self.real_ratio > 0 and (self.chair_models is None or not Path(str(self.chair_models)).is_dir()):
-            bad("chair_models", "a folder of chair meshes for real_ratio > 0 (e.g. ../shared/data/chairs/modelnet10/test), or real_ratio=0")
+            bad(
+                "chair_models",
+                "a folder of chair meshes for real_ratio > 0 (e.g. ../shared/data/chairs/modelnet10/test), "
+                "or real_ratio=0",
+            )
         if self.chair_seeds is not None and len(self.chair_seeds) != self.n_chairs:
             bad("chair_seeds", f"{self.n_chairs} seeds (n_chairs)")
         if self.chair_seeds is None and self.n_chairs > len(chair_split(self.chair_split)):
@@ -318,7 +325,9 @@ def long_preset() -> SequenceConfig:
 def default_chair_models() -> str:
     """The real chairs of the ``cluttered`` preset: ModelNet10's test chairs in the shared data
     (``$OBJMAP_DATA``, default ``../shared/data``)."""
-    return os.path.join(os.environ.get("OBJMAP_DATA", os.path.join("..", "shared", "data")), "chairs", "modelnet10", "test")
+    return os.path.join(
+        os.environ.get("OBJMAP_DATA", os.path.join("..", "shared", "data")), "chairs", "modelnet10", "test"
+    )
 
 
 def cluttered_preset() -> SequenceConfig:
@@ -524,7 +533,9 @@ def _clutter(rng: np.random.Generator, table: Furniture, n: int) -> list:
     out, placed = [], []  # placed: (lateral, depth, radius, on_top)
     for j in range(n):
         top = j < (n + 1) // 2
-        size = rng.uniform([0.08, 0.05, 0.08], [0.3, 0.3, 0.3]) if top else rng.uniform([0.25, 0.2, 0.25], [0.6, 0.7, 0.6])
+        size = (
+            rng.uniform([0.08, 0.05, 0.08], [0.3, 0.3, 0.3]) if top else rng.uniform([0.25, 0.2, 0.25], [0.6, 0.7, 0.6])
+        )
         r = 0.5 * math.hypot(size[0], size[2])
         for _ in range(50):
             if top:
@@ -620,9 +631,7 @@ def simulate(cfg: SequenceConfig) -> SimulatedSequence:
         # lowest world y of the rotated mesh (frame by frame: an (N, V) product would not fit in memory)
         lowest = np.array([(s * verts @ R[i, 1, :]).min() for i in range(n)])
         T[:, :3, 3] = centre + (-lowest)[:, None] * np.array([0.0, 1.0, 0.0])
-        chairs.append(
-            ChairSpec(k + 1, None if k in real else seed, s, mesh, face_part, T, moving, source)
-        )
+        chairs.append(ChairSpec(k + 1, None if k in real else seed, s, mesh, face_part, T, moving, source))
 
     # furniture: the table, the clutter (ids after the chairs and the person)
     furniture: list[FurnitureSpec] = []
@@ -678,9 +687,7 @@ def simulate(cfg: SequenceConfig) -> SimulatedSequence:
         human_id = cfg.n_chairs + 1
 
     lights = random_lights(rng, cfg.n_lights, room) if cfg.n_lights > 0 else []
-    return SimulatedSequence(
-        cfg, cfg.intrinsics(), timestamps, T_cam, chairs, human, human_id, lights, room, furniture
-    )
+    return SimulatedSequence(cfg, cfg.intrinsics(), timestamps, T_cam, chairs, human, human_id, lights, room, furniture)
 
 
 def mesh_centre(mesh: trimesh.Trimesh) -> np.ndarray:

@@ -111,9 +111,10 @@ def chair_rows(metrics: dict) -> dict[str, dict]:
 
 
 def sequence_targets(chairs: dict[str, dict], n_mapped: int | None) -> dict[str, bool]:
-    """The issue's targets for one sequence from its :func:`chair_rows` (a NaN never meets a target)."""
-    static = [c for c in chairs.values() if c["moving"] is False]
-    moving = [c for c in chairs.values() if c["moving"]]
+    """The issue's targets for one sequence from its :func:`chair_rows` (a NaN never meets a target; a chair
+    whose motion is unknown — ``moving`` null — counts as static and as moving, so it fails both when unmapped)."""
+    static = [c for c in chairs.values() if c["moving"] is not True]
+    moving = [c for c in chairs.values() if c["moving"] is not False]
     le = lambda x, bound: math.isfinite(x) and x <= bound  # noqa: E731
     return {
         "mapped_once": bool(chairs)
@@ -124,7 +125,8 @@ def sequence_targets(chairs: dict[str, dict], n_mapped: int | None) -> dict[str,
         "moving_ate": all(le(c["ATE_cm"], MOVING_ATE_CM) for c in moving),
         "completion_beats_tsdf": bool(chairs)
         and all(
-            c["mapped"] and c["completeness_completed"] < c["completeness_tsdf"]
+            c["mapped"]
+            and c["completeness_completed"] < c["completeness_tsdf"]
             or (math.isfinite(c["completeness_completed"]) and not math.isfinite(c["completeness_tsdf"]))
             for c in chairs.values()
         ),
@@ -217,7 +219,9 @@ def main(argv: list[str] | None = None) -> int:
     allowed = {"preset", "seeds", "roots", "out", "threads", "stop", "resume"}
     bad = sorted(set(args) - allowed)
     if bad:
-        return fail(PROG, f"unknown key(s) {', '.join(bad)}; valid keys: {', '.join(sorted(allowed))}, mapper.*; {_USAGE}")
+        return fail(
+            PROG, f"unknown key(s) {', '.join(bad)}; valid keys: {', '.join(sorted(allowed))}, mapper.*; {_USAGE}"
+        )
     from objmap.data.sequence import PRESETS
 
     preset = args.get("preset", "cluttered")
@@ -259,8 +263,8 @@ def main(argv: list[str] | None = None) -> int:
         except (RuntimeError, ValueError, OSError) as e:
             row.update({"error": str(e), "targets": dict.fromkeys(TARGETS, False)})
         rows.append(row)
-        print(f"{name}: " + ("failed: " + row["error"] if "error" in row else
-              ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in row["targets"].items())), file=sys.stderr)  # fmt: skip
+        said = ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in (row.get("targets") or {}).items())
+        print(f"{name}: " + ("failed: " + row["error"] if "error" in row else said), file=sys.stderr)
     met = {k: sum(bool(r["targets"][k]) for r in rows) for k in TARGETS}
     result = {
         "preset": None if "roots" in args else preset,

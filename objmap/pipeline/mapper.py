@@ -41,10 +41,10 @@ For each frame :meth:`ObjectMapper.step`:
    ``lost_after`` such frames in a row; a lost object is still associated where it was (step 4), and
    relocalised (step 6) when it is detected elsewhere;
 8. keeps a static object's pose still: a static object cut by the image border, or mostly hidden (its
-   detection covers under ``min_visible`` of what it usually covers of its model's projection), is not re-solved (its pose is
-   kept, verified and fused), and a solve within the static thresholds of its pose is noise, not motion — the
-   pose becomes the mean of its last ``static_average`` such solves (the motion test); a solve beyond them moves
-   it only when the next solve (``motion_confirm``) agrees, so one bad solve does not.
+   detection covers under ``min_visible`` of what it usually covers of its model's projection), is not re-solved
+   (its pose is kept, verified and fused), and a solve within the static thresholds of its pose is noise, not
+   motion — the pose becomes the mean of its last ``static_average`` such solves (the motion test); a solve
+   beyond them moves it only when the next solve (``motion_confirm``) agrees, so one bad solve does not.
 
 Objects are never deleted. Every object-level decision that drops evidence is logged (``objmap.mapper``).
 
@@ -286,11 +286,12 @@ class MappedObject:
     travelled: float = 0.0
     vanished: bool = False
 
+    static: bool = False
+    last_solve: int = -(10**9)
+
     def __post_init__(self) -> None:
         if self.anchor is None:
             self.anchor = self.T_world_object[:3, 3].clone()
-    static: bool = False
-    last_solve: int = -(10**9)
 
     def centre_world(self) -> torch.Tensor:
         return self.T_world_object[:3, 3]

@@ -251,7 +251,11 @@ def evaluate_map(mapper: ObjectMapper, seq: TUMSequence, frames: np.ndarray) -> 
                 entry["shape"] = _shape_metrics(mapper, rec.id, gt_mesh, info.scale, G[first], E[first])
             except Exception as e:  # a degenerate mesh must not lose the other metrics
                 entry["shape"] = {"error": f"{type(e).__name__}: {e}"}
-            entry["moving"] = bool(np.linalg.norm(G[-1, :3, 3] - G[0, :3, 3]) > 0.05) if not np.isnan(G).any() else None
+        # moving: its ground truth leaves its first place by more than 5 cm at some frame (a chair pulled out and
+        # pushed back too), known whether or not it was mapped
+        entry["moving"] = (
+            bool(np.linalg.norm(G[:, :3, 3] - G[0, :3, 3], axis=-1).max() > 0.05) if not np.isnan(G).any() else None
+        )
         per[str(oid)] = entry
     metrics["objects"] = per
     metrics["n_mapped"] = len(ours)

@@ -268,7 +268,8 @@ class CompletionDataModule(CachedDataModule):
             self.train_parts = parts
             self.train_set = parts[0] if len(parts) == 1 else ConcatDataset(parts)
         if self.val_set is None and self.val_cache is not None:
-            self.val_set = CompletionQueries(self.val_root, self.val_split, self.val_limit, **self.val_cache.dataset_args())
+            args = self.val_cache.dataset_args()
+            self.val_set = CompletionQueries(self.val_root, self.val_split, self.val_limit, **args)
 
     def train_dataloader(self) -> DataLoader:
         return DataLoader(

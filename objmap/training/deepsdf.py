@@ -139,7 +139,9 @@ class DeepSDFDataModule(CachedDataModule):
         self.val_cache = None
         if val_split is not None:
             settings = cache_settings if val_cache_settings is None else val_cache_settings
-            self.val_cache = CacheSpec("deepsdf", self.val_root, val_split, val_cache_shapes, settings, "val_cache_shapes")
+            self.val_cache = CacheSpec(
+                "deepsdf", self.val_root, val_split, val_cache_shapes, settings, "val_cache_shapes"
+            )
         self.train_set: ResidentSdfSamples | None = None
         self.val_set: Dataset | None = None
 
@@ -166,8 +168,14 @@ class DeepSDFDataModule(CachedDataModule):
 
     def train_dataloader(self) -> DataLoader:
         sampler = RandomSampler(self.train_set, num_samples=len(self.train_set) * self.epoch_repeats)
-        return DataLoader(self.train_set, batch_size=self.shapes_per_batch, sampler=sampler, drop_last=False,
-                          num_workers=self.num_workers, persistent_workers=self.num_workers > 0)
+        return DataLoader(
+            self.train_set,
+            batch_size=self.shapes_per_batch,
+            sampler=sampler,
+            drop_last=False,
+            num_workers=self.num_workers,
+            persistent_workers=self.num_workers > 0,
+        )
 
     def val_dataloader(self) -> DataLoader:
         if self.val_set is None:
@@ -286,8 +294,17 @@ class DeepSDFModule(LatentTable, NetModule):
         hp = self.hparams
         with torch.inference_mode(False):
             points, sdf = batch["points"].clone(), batch["sdf"].clone()
-            z = fit_latent(self.net, points, sdf, hp.val_fit_iters, hp.val_fit_lr, hp.code_reg, hp.delta,
-                           hp.val_fit_points, seed=batch_idx)
+            z = fit_latent(
+                self.net,
+                points,
+                sdf,
+                hp.val_fit_iters,
+                hp.val_fit_lr,
+                hp.code_reg,
+                hp.delta,
+                hp.val_fit_points,
+                seed=batch_idx,
+            )
         with torch.no_grad():
             fit = clamped_l1(self.net(points, z).float(), sdf.float(), hp.delta).mean()
         seeds = [int(s) for s in batch["shape_seed"]]
@@ -296,14 +313,18 @@ class DeepSDFModule(LatentTable, NetModule):
             mesh = sdf_mesh(self.net, z[j].float(), hp.val_mesh_resolution)
             meshes.append(mesh)
             # a real model (shape_seed -1, a cache of `shapes`) has no procedural ground truth here: NaN
-            cds.append(chamfer_l1(mesh, self._gt_mesh(seed), n=hp.val_chamfer_points)["chamfer_l1"]
-                       if len(mesh.faces) and seed >= 0 else math.nan)
+            cds.append(
+                chamfer_l1(mesh, self._gt_mesh(seed), n=hp.val_chamfer_points)["chamfer_l1"]
+                if len(mesh.faces) and seed >= 0
+                else math.nan
+            )
         finite = [c for c in cds if math.isfinite(c)]
         bs = len(seeds)
         self.log("val/sdf_l1", fit, batch_size=bs)
         self.log("val/chamfer_l1", float(np.mean(finite)) if finite else 1.0, prog_bar=True, batch_size=bs)
-        self.log("val/chamfer_l1_median", float(np.median([c if math.isfinite(c) else 1.0 for c in cds])),
-                 batch_size=bs)
+        self.log(
+            "val/chamfer_l1_median", float(np.median([c if math.isfinite(c) else 1.0 for c in cds])), batch_size=bs
+        )
         if batch_idx == 0 and not self.trainer.sanity_checking:
             self._log_pictures(z, seeds, meshes)
 

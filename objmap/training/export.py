@@ -144,7 +144,9 @@ def _licences(folders: list[str]) -> list[str]:
             "trained on it inherit these terms (research use only)."
         )
     if "ikea" in low:
-        out.append("IKEA chair models (IKEA-Manuals-at-Work, NeurIPS 2024 datasets track): CC-BY 4.0, cite the dataset.")
+        out.append(
+            "IKEA chair models (IKEA-Manuals-at-Work, NeurIPS 2024 datasets track): CC-BY 4.0, cite the dataset."
+        )
     others = [f for f in folders if "modelnet" not in f.lower() and "ikea" not in f.lower()]
     if others:
         out.append("other folders (" + ", ".join(others) + "): check their own licences.")

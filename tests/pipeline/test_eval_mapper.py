@@ -46,6 +46,9 @@ def test_targets():
     assert not sequence_targets(tie, 3)["completion_beats_tsdf"]
     static_only = {"2": _chair(False, 1.0, 0.5)}
     assert sequence_targets(static_only, 1)["moving_ate"]  # no moving chair: nothing fails it
+    unknown = dict(chairs, **{"1": _chair(None, math.nan, math.nan, mapped=False)})  # motion unknown, unmapped
+    t = sequence_targets(unknown, 2)
+    assert not t["static_ate"] and not t["static_jitter"] and not t["moving_ate"]
 
 
 def test_chair_rows_read_a_metrics_file():

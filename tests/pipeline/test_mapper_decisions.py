@@ -317,7 +317,7 @@ def test_static_motion_test_averages_noise_and_takes_motion():
     truth = se3_exp(torch.tensor([0.5, 0.0, 2.0, 0.0, 0.3, 0.0], dtype=torch.float64))
     obj = MappedObject(1, "chair", 1.0, truth.clone(), torch.zeros(1), torch.zeros(1), None, static=True)
 
-    def noisy(sigma_t=0.005, sigma_r=math.radians(1.0)):
+    def noisy(sigma_t=0.005, sigma_r=math.pi / 180):
         n = torch.randn(6, generator=g, dtype=torch.float64)
         return truth @ se3_exp(torch.cat([n[:3] * sigma_t, n[3:] * sigma_r]))
 
@@ -385,7 +385,7 @@ def test_seen_empty():
 def test_mostly_hidden():
     """A detection covering less than ``min_visible`` of the fraction of its model's projection that the
     object's recent detections covered is mostly hidden; an object always seen in part is not."""
-    from objmap.pipeline.mapper import MapperConfig, MappedObject, ObjectMapper
+    from objmap.pipeline.mapper import MappedObject, MapperConfig, ObjectMapper
 
     mapper = ObjectMapper.__new__(ObjectMapper)
     mapper.cfg = MapperConfig(min_visible=0.5)
@@ -432,7 +432,11 @@ def test_partial_detection_goes_to_the_object_it_lies_in():
     dets[1, 25:35, 6:14] = True  # the legs of A below a table: all inside A
     dets[2, 25:35, 40:49] = True  # inside B, which is taken
     dets[3, 5:15, 56:70] = True  # inside C, of another class
-    visible = [SimpleNamespace(id=1, cls="chair"), SimpleNamespace(id=2, cls="chair"), SimpleNamespace(id=3, cls="table")]
+    visible = [
+        SimpleNamespace(id=1, cls="chair"),
+        SimpleNamespace(id=2, cls="chair"),
+        SimpleNamespace(id=3, cls="table"),
+    ]
     assoc = Association([(0, 1)], [1, 2, 3], [0, 2])
     out = mapper._associate_partial(assoc, dets, ["chair"] * 4, models, visible)
     assert out.matches == [(0, 1), (1, 0)] and out.unmatched_dets == [2, 3] and out.unmatched_models == [2]
