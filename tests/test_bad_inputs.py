@@ -512,7 +512,7 @@ def _subprocess_cases(tmp: Path) -> dict[str, tuple[list[str], dict, str, str]]:
             [py, "-m", "objmap.data.make_sequence", f"out={tmp / 'made'}", "preset=kitchen"],
             {},
             "objmap.data.make_sequence",
-            r"preset='kitchen': unknown preset; expected one of \['demo'",
+            r"preset='kitchen': unknown preset; expected one of \['cluttered', 'demo'",
         ),
         "export-missing-ckpt": (
             [py, "-m", "objmap.training.export", f"ckpt={tmp / 'none.ckpt'}", "net=nocs"],
