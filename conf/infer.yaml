@@ -4,6 +4,7 @@
 # Outputs go to the Hydra run directory (hydra.run.dir=DIR moves it).
 defaults:
   - segmentation: gt
+  - estimator@mapper.estimator: default   # conf/estimator/default.yaml: the object estimator's stages (shared with train.py task=pipeline)
   - _self_
 
 data:
@@ -50,27 +51,6 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   coarse_every: 1
   device: auto          # auto: CUDA when present | cpu | cuda | cuda:N
   weights: {nocs: null, deepsdf: null, completion: null}   # null: the shipped weights
-  estimator:            # objmap.tracking.objects.ObjectEstimatorConfig
-    sigma: 0.01
-    lambda_s: 100.0
-    lambda_r0: 2.5
-    lambda_z0: 5.0
-    lambda_o: 100.0
-    lambda_r1: 1.0
-    lambda_z1: 1.0
-    n_points: 256       # mask points for the SDF / occupancy residuals
-    n_free: 128         # free-space samples in front of the measured depth (dense refinement)
-    free_margin: 0.03   # metres in front of the depth where free samples end
-    n_rays: 64          # sparse rays of the object's 2D box (rendering residuals)
-    n_samples: 16       # samples per ray
-    box_pad: 1.1
-    render_band: 0.1    # metres around the measured depth that a ray is sampled in
-    init_points: 1024   # points fed to F_n
-    min_points: 50      # fewer valid mask points: the object is not observed in this frame
-    coarse_iters: 5
-    dense_iters: 3
-    rel_tol: 1.0e-8     # stop a solve once a step lowers the cost by at most this fraction
-    f0_autocast: auto   # F0 under bf16 autocast in coarse estimation: auto = where the device runs bf16 natively (bf16 | none force it)
   camera: {}            # objmap.tracking.camera.CameraTrackerConfig overrides
 
 viz: null               # rerun: also record <run dir>/map.rrd (pip install 'objmap[viz]'; open with: rerun map.rrd)

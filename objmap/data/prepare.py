@@ -28,6 +28,11 @@ Tasks (each with a settings dataclass; the CLI merges ``key=value`` arguments on
   chair's parts: a band thicker than a leg or a seat, seen from both sides, pushes the fused zero crossing
   outwards (measured at 32^3 with 5 views: 90% of the crossings within 0.35 voxel of the true surface at
   1.5 voxels of truncation, 0.8 voxel at 2, 1.5 voxels at 3).
+- ``pipeline`` (:class:`PipelineConfig`, for the end-to-end training of the object branch,
+  :mod:`objmap.training.pipeline`): per shape ``samples_per_shape`` snippets of ``frames`` frames of the chair
+  moving on the floor while the camera orbits it, with depth noise: the depth, the chair's mask and the true
+  camera-to-canonical Sim(3) of every frame, and ``n_query`` canonical query points with their occupancy (as
+  ``completion``'s).
 
 Cache layout: ``OUT/<task>/<split>/shape_<seed>.npz`` (one per shape, written atomically, each holding its
 config hash) and ``OUT/<task>/<split>/manifest.json`` written **last** (config, config hash, objmap version,
@@ -101,7 +106,7 @@ import objmap
 from objmap.data.frame import DataError
 from objmap.data.render import DepthNoise, SceneObject, default_intrinsics, render
 from objmap.data.shapes.chairs import ProceduralChair, chair_split, make_chair
-from objmap.fusion.tsdf import TSDFVolume
+from objmap.fusion import TSDFVolume
 from objmap.geometry.camera import backproject_depth, look_at
 from objmap.geometry.lie import so3_exp
 
@@ -111,6 +116,7 @@ __all__ = [
     "NocsConfig",
     "DeepSdfConfig",
     "CompletionConfig",
+    "PipelineConfig",
     "config_hash",
     "task_dir",
     "make_config",
@@ -124,6 +130,7 @@ __all__ = [
     "generate_nocs_shape",
     "generate_deepsdf_shape",
     "generate_completion_shape",
+    "generate_pipeline_shape",
     "main",
 ]
 
@@ -132,7 +139,7 @@ FORMAT_VERSION = 2  # 2: completion caches hold the partial point cloud (cloud, 
 MANIFEST = "manifest.json"
 log = logging.getLogger(__name__)
 _NOT_HASHED = ("split", "limit", "workers")
-_TASK_IDS = {"nocs": 1, "deepsdf": 2, "completion": 3}
+_TASK_IDS = {"nocs": 1, "deepsdf": 2, "completion": 3, "pipeline": 4}
 
 
 # ------------------------------------------------------------------------------------------------ configs
@@ -228,7 +235,36 @@ class CompletionConfig(_Camera, _Common):
     views: Optional[str] = None
 
 
-TASKS: dict[str, type] = {"nocs": NocsConfig, "deepsdf": DeepSdfConfig, "completion": CompletionConfig}
+@dataclass
+class PipelineConfig(_Camera, _Common):
+    """Settings of the ``pipeline`` task (see the module docstring): snippets for the end-to-end training.
+
+    Each of ``samples_per_shape`` snippets is ``frames`` frames (the training uses the first ``n_frames``,
+    uniform in ``[min_frames, frames]``) of the chair moving on the floor (``trans_per_frame`` of its scale and
+    ``rot_per_frame_deg`` about the vertical, per frame, in a random direction) and of the camera orbiting it
+    (``orbit_deg_per_frame``, at a distance and elevation drawn once per snippet), rendered at ``width x height``
+    with Kinect-like depth noise (``depth_noise``).
+    """
+
+    depth_noise: bool = True
+    samples_per_shape: int = 2
+    frames: int = 6
+    min_frames: int = 1
+    trans_per_frame: float = 0.01
+    rot_per_frame_deg: float = 3.0
+    orbit_deg_per_frame: float = 3.0
+    n_query: int = 4096
+    query_uniform_fraction: float = 0.5
+    query_sigma: float = 0.02
+    volume_size: float = 1.1
+
+
+TASKS: dict[str, type] = {
+    "nocs": NocsConfig,
+    "deepsdf": DeepSdfConfig,
+    "completion": CompletionConfig,
+    "pipeline": PipelineConfig,
+}
 
 
 def _task_of(cfg: Any) -> str:
@@ -313,7 +349,7 @@ def make_config(task: str, **settings: Any) -> Any:
     field becomes ``0.0``, so the config hash is the CLI's); a list for ``views`` is joined with commas.
 
     Args:
-        task: ``nocs``, ``deepsdf`` or ``completion``.
+        task: ``nocs``, ``deepsdf``, ``completion`` or ``pipeline``.
         **settings: fields of :class:`NocsConfig` / :class:`DeepSdfConfig` / :class:`CompletionConfig`
             (``split``, ``limit``, ``seed``, ...).
 
@@ -704,12 +740,7 @@ def generate_completion_shape(cfg: CompletionConfig, shape_seed: int, shape_inde
         if len(acc):
             sel = rng.choice(len(acc), min(C, len(acc)), replace=False)
             cloud[j, : len(sel)], cloud_valid[j, : len(sel)] = acc[sel], True
-    n_uni = int(round(cfg.query_uniform_fraction * cfg.n_query))
-    surf, _ = chair.sample_surface(cfg.n_query - n_uni, seed=int(rng.integers(2**31)), dtype=torch.float64)
-    near = surf.numpy() + rng.normal(size=surf.shape) * cfg.query_sigma
-    half = cfg.volume_size / 2
-    points = np.concatenate([rng.uniform(-half, half, (n_uni, 3)), near]).astype(np.float32)
-    occ = chair.occupancy(torch.as_tensor(points, dtype=torch.float64)).numpy()
+    points, occ = _occupancy_queries(cfg, chair, rng, cfg.volume_size / 2)
     return dict(
         tsdf=tsdf,
         weight=weight,
@@ -728,8 +759,73 @@ def generate_completion_shape(cfg: CompletionConfig, shape_seed: int, shape_inde
     )
 
 
-_GENERATORS = {"nocs": generate_nocs_shape, "deepsdf": generate_deepsdf_shape, "completion": generate_completion_shape}
-_N_SAMPLES = {"nocs": lambda a: len(a["R"]), "deepsdf": lambda a: 1, "completion": lambda a: len(a["n_views"])}
+def _occupancy_queries(cfg, chair, rng, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """``n_query`` canonical query points (``query_uniform_fraction`` uniform in the cube of half side ``half``,
+    the rest surface samples perturbed by ``query_sigma``) and their ground-truth occupancy."""
+    n_uni = int(round(cfg.query_uniform_fraction * cfg.n_query))
+    surf, _ = chair.sample_surface(cfg.n_query - n_uni, seed=int(rng.integers(2**31)), dtype=torch.float64)
+    near = surf.numpy() + rng.normal(size=surf.shape) * cfg.query_sigma
+    points = np.concatenate([rng.uniform(-half, half, (n_uni, 3)), near]).astype(np.float32)
+    return points, chair.occupancy(torch.as_tensor(points, dtype=torch.float64)).numpy()
+
+
+def generate_pipeline_shape(cfg: PipelineConfig, shape_seed: int, shape_index: int) -> dict[str, np.ndarray]:
+    r"""The ``pipeline`` arrays of one shape (``samples_per_shape`` snippets of a moving chair and camera).
+
+    Returns:
+        ``depth`` :math:`(S, T, H, W)` float16 metres (noisy; 0 = none), ``mask`` :math:`(S, T, H, W)` bool
+        (the chair's pixels), ``cam_to_vol`` :math:`(S, T, 4, 4)` float64 (the true camera-to-canonical Sim(3)
+        of each frame), ``n_frames`` :math:`(S,)`, ``K``, ``scale``, ``points`` :math:`(Q, 3)` float32
+        canonical query points with ``occ`` :math:`(Q,)` bool, ``volume_size``, ``shape_seed``, ``shape_index``.
+    """
+    rng = _rng(cfg, _item_seed(shape_seed))
+    chair = _shape(cfg, shape_seed)
+    S, T = cfg.samples_per_shape, cfg.frames
+    depth = np.zeros((S, T, cfg.height, cfg.width), np.float16)
+    mask = np.zeros((S, T, cfg.height, cfg.width), bool)
+    cam_to_vol = np.zeros((S, T, 4, 4))
+    n_frames = rng.integers(cfg.min_frames, T + 1, S)
+    s = rng.uniform(cfg.scale_min, cfg.scale_max)
+    up = torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64)
+    K = None
+    for j in range(S):
+        el = math.radians(rng.uniform(cfg.elevation_min_deg, cfg.elevation_max_deg))
+        dist = rng.uniform(cfg.distance_min, cfg.distance_max) * s
+        az0, yaw0 = rng.uniform(0, 2 * math.pi, 2)
+        orbit, spin = np.radians(rng.uniform(-1, 1, 2) * [cfg.orbit_deg_per_frame, cfg.rot_per_frame_deg])
+        heading = rng.uniform(0, 2 * math.pi)
+        step = cfg.trans_per_frame * s * np.array([math.cos(heading), 0.0, math.sin(heading)])
+        target = rng.uniform(-1, 1, 3) * cfg.target_jitter * s
+        for k in range(T):
+            T_wo = np.eye(4)
+            T_wo[:3, :3] = _rot(np.array([0.0, yaw0 + k * spin, 0.0]))
+            T_wo[:3, 3] = (k - (T - 1) / 2) * step
+            az = az0 + k * orbit
+            eye = dist * np.array([math.cos(el) * math.sin(az), math.sin(el), math.cos(el) * math.cos(az)])
+            T_wc = look_at(torch.as_tensor(eye), torch.as_tensor(target), up).numpy()
+            res, K = _render_object(cfg, chair, T_wo, s, T_wc, rng)
+            depth[j, k], mask[j, k] = res.depth, res.instance == 1
+            T_ow = np.linalg.inv(T_wo)
+            cam_to_vol[j, k] = np.diag([1 / s] * 3 + [1.0]) @ T_ow @ T_wc  # canonical = T_wo^-1 world / s
+    points, occ = _occupancy_queries(cfg, chair, rng, cfg.volume_size / 2)
+    return dict(
+        depth=depth, mask=mask, cam_to_vol=cam_to_vol, n_frames=n_frames, K=K, scale=np.float64(s),
+        points=points, occ=occ, volume_size=np.float64(cfg.volume_size), **_ids(shape_seed, shape_index),
+    )  # fmt: skip
+
+
+_GENERATORS = {
+    "nocs": generate_nocs_shape,
+    "deepsdf": generate_deepsdf_shape,
+    "completion": generate_completion_shape,
+    "pipeline": generate_pipeline_shape,
+}
+_N_SAMPLES = {
+    "nocs": lambda a: len(a["R"]),
+    "deepsdf": lambda a: 1,
+    "completion": lambda a: len(a["n_views"]),
+    "pipeline": lambda a: len(a["n_frames"]),
+}
 
 
 # ------------------------------------------------------------------------------------------------ cache
@@ -853,7 +949,7 @@ def prepare(cfg: Any, out: str | os.PathLike, progress: bool = False) -> dict:
 #: Seconds to generate one shape with each task's default settings, measured with the CLI (``limit=2``, one
 #: process, ``OMP_NUM_THREADS=1``) on the 2-core AMD EPYC (KVM) machine of the README, lightly loaded; the
 #: first shape of a run costs more (imports, first mesh). Used only for the estimate :func:`ensure_cache` logs.
-SECONDS_PER_SHAPE = {"deepsdf": 0.8, "nocs": 2.5, "completion": 4.0}
+SECONDS_PER_SHAPE = {"deepsdf": 0.8, "nocs": 2.5, "completion": 4.0, "pipeline": 3.0}
 
 
 def _read_json(path: Path) -> dict | None:
@@ -915,7 +1011,7 @@ def ensure_cache(
       ``overwrite_cache``, which regenerates them. Nothing is ever deleted otherwise.
 
     Args:
-        task: ``nocs``, ``deepsdf`` or ``completion``.
+        task: ``nocs``, ``deepsdf``, ``completion`` or ``pipeline``.
         root: the cache root (the ``out=`` of the CLI).
         split: ``train``, ``val`` or ``test``.
         limit: the number of shapes needed, the first of the split (``None``: the whole split).

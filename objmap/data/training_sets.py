@@ -17,6 +17,10 @@ command that extends it when it has fewer). Shape files are opened lazily, a few
   ``points`` :math:`(n, 3)` random query points of the shape with ``occ`` :math:`(n,)` float32,
   ``shape_index`` (shared by every observation of a shape), ``n_views``, and the partial point cloud of the
   same views ``cloud`` :math:`(C, 3)` canonical with ``cloud_valid`` :math:`(C,)` (the baseline's input).
+- :class:`PipelineDataset`: one item per snippet: ``depth`` :math:`(T, H, W)` float32 metres, ``mask``
+  :math:`(T, H, W)` bool, ``cam_to_vol`` :math:`(T, 4, 4)` float64 (the true camera-to-canonical Sim(3) per
+  frame), ``n_frames`` (the frames to use, the first), ``K`` :math:`(3, 3)` float64, ``points`` :math:`(n, 3)`
+  random canonical query points with ``occ`` :math:`(n,)` float32, ``shape_index``, ``shape_seed``.
 
 Items are dicts of tensors; random subsets use torch's global generator (seeded per DataLoader worker).
 """
@@ -35,7 +39,7 @@ from torch.utils.data import Dataset
 from objmap.data.frame import DataError
 from objmap.data.prepare import prepare_command, read_manifest
 
-__all__ = ["NocsDataset", "SdfSamplesDataset", "CompletionDataset"]
+__all__ = ["NocsDataset", "SdfSamplesDataset", "CompletionDataset", "PipelineDataset"]
 
 _OPEN_FILES = 8
 
@@ -195,4 +199,48 @@ class CompletionDataset(_CacheDataset):
             "n_views": torch.tensor(int(a["n_views"][j])),
             "cloud": torch.from_numpy(a["cloud"][j]),
             "cloud_valid": torch.from_numpy(a["cloud_valid"][j]),
+        }
+
+
+class PipelineDataset(_CacheDataset):
+    """Snippets of a moving chair seen by a moving camera (``pipeline`` cache); see the module docstring.
+
+    Args:
+        root: the cache root.
+        split: ``train``, ``val`` or ``test``.
+        n_points: query points drawn per item (with replacement where the shape has fewer); ``None``: all, in
+            order (validation).
+        config: the :class:`~objmap.data.prepare.PipelineConfig` the caller expects (``None``: any).
+        shapes: use the first ``shapes`` shapes of the cache (``None``: all).
+    """
+
+    task = "pipeline"
+
+    def __init__(
+        self, root: str | os.PathLike, split: str, n_points: int | None, config: Any = None, shapes: int | None = None
+    ):
+        super().__init__(root, split, config, shapes)
+        if n_points is not None and n_points < 1:
+            raise ValueError(f"n_points: expected >= 1 or null, got {n_points}")
+        self.n_points = n_points
+        self.index = [(f["file"], i) for f in self.files for i in range(f["n_samples"])]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
+        name, j = self.index[i]
+        a = self._arrays(name)
+        q, n = len(a["points"]), self.n_points
+        idx = torch.arange(q) if n is None else torch.randperm(q)[:n] if q >= n else torch.randint(q, (n,))
+        return {
+            "depth": torch.from_numpy(a["depth"][j].astype(np.float32)),
+            "mask": torch.from_numpy(a["mask"][j]),
+            "cam_to_vol": torch.from_numpy(a["cam_to_vol"][j]),
+            "n_frames": torch.tensor(int(a["n_frames"][j])),
+            "K": torch.from_numpy(a["K"]),
+            "points": torch.from_numpy(a["points"])[idx],
+            "occ": torch.from_numpy(a["occ"])[idx].float(),
+            "shape_index": torch.tensor(int(a["shape_index"])),
+            "shape_seed": torch.tensor(int(a["shape_seed"])),
         }

@@ -1,19 +1,22 @@
-"""TSDF volumes: integrate depth (rigid or Sim(3) poses), sample trilinearly, extract meshes."""
+"""TSDF volumes: integrate depth (rigid or Sim(3) poses, differentiably), sample trilinearly, extract meshes."""
 
+from objmap.fusion.integration import TSDFFusion, tsdf_integrate_dense
 from objmap.fusion.tsdf import (
     TSDFState,
-    TSDFVolume,
     tsdf_extract_mesh,
     tsdf_integrate,
     tsdf_sample,
     voxel_centers,
 )
+from objmap.fusion.volume import TSDFVolume
 
 __all__ = [
+    "TSDFFusion",
     "TSDFState",
     "TSDFVolume",
     "tsdf_extract_mesh",
     "tsdf_integrate",
+    "tsdf_integrate_dense",
     "tsdf_sample",
     "voxel_centers",
 ]

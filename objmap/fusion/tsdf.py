@@ -1,6 +1,7 @@
 r"""A dense TSDF volume: projective KinectFusion integration, trilinear sampling, marching-cubes meshes.
 
-Conventions (used by every function here and by :class:`TSDFVolume`):
+Conventions (used by every function here, by :class:`objmap.fusion.TSDFFusion` and
+:class:`objmap.fusion.TSDFVolume`):
 
 * **Grid.** A cube of side ``size`` (metres of the volume frame) centred on the origin of the volume frame,
   split into ``R**3`` voxels of side ``voxel_size = size / R``. ``tsdf[i, j, k]`` holds the value at the voxel
@@ -47,7 +48,6 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 import torch
 import torch.nn.functional as F
-from torch import nn
 
 from objmap.geometry.checks import check_floating, check_shape
 
@@ -56,7 +56,6 @@ if TYPE_CHECKING:
 
 __all__ = [
     "TSDFState",
-    "TSDFVolume",
     "tsdf_extract_mesh",
     "tsdf_integrate",
     "tsdf_sample",
@@ -65,6 +64,13 @@ __all__ = [
 
 DEFAULT_MAX_WEIGHT = 64.0
 _NO_DEPTH = -1e30  # depth, in truncation units, of pixels without a measurement
+INTERPOLATIONS = ("nearest", "bilinear")
+
+
+def check_interpolation(interpolation: str) -> None:
+    """Raise ``ValueError`` unless ``interpolation`` is one of :data:`INTERPOLATIONS`."""
+    if interpolation not in INTERPOLATIONS:
+        raise ValueError(f"interpolation: expected one of {', '.join(INTERPOLATIONS)}, got {interpolation!r}")
 _BIG = 1e30  # clamp((x + 1) * _BIG, 0, 1) is the indicator of x > -1 (float32-safe)
 
 
@@ -120,6 +126,7 @@ def tsdf_integrate(
     along_ray: bool = False,
     prune: bool = True,
     num_threads: int | None = 1,
+    interpolation: str = "nearest",
 ) -> TSDFState:
     r"""Fuse one depth image into a TSDF volume, returning new tensors (the inputs are not modified).
 
@@ -151,6 +158,10 @@ def tsdf_integrate(
             then restored); ``None`` keeps torch's setting. The default 1 runs its few dozen small ops
             serially: as fast as two threads at 64^3, and on cores shared with other processes every
             parallel op can wait a whole scheduler time slice for its second thread (measured: 20x slower).
+        interpolation: how a voxel reads the depth image at its projection: ``"nearest"`` (the nearest pixel,
+            Open3D's and KinectFusion's choice) or ``"bilinear"`` (the four pixels around it, all of them
+            valid, else no measurement; continuous in the pose, the form :class:`objmap.fusion.TSDFFusion`
+            differentiates).
 
     Returns:
         :class:`TSDFState` ``(tsdf, weight, color)``; ``color`` is ``None`` when ``color_volume`` is.
@@ -178,6 +189,7 @@ def tsdf_integrate(
         prune,
         inplace=False,
         num_threads=num_threads,
+        interpolation=interpolation,
     )
 
 
@@ -310,9 +322,12 @@ def _integrate(
     prune: bool,
     inplace: bool,
     num_threads: int | None,
+    interpolation: str = "nearest",
 ) -> TSDFState:
     """The integration shared by :func:`tsdf_integrate` (``inplace=False``, on copies of the volume, with
-    autograd) and :class:`TSDFVolume` (``inplace=True``, into its buffers, with reusable scratch memory)."""
+    autograd) and :class:`objmap.fusion.TSDFFusion` (``inplace=True``, into the buffers of a
+    :class:`objmap.fusion.TSDFVolume`, with reusable scratch memory)."""
+    check_interpolation(interpolation)
     with _intra_op_threads(num_threads):
         R = tsdf.shape[0]
         H, W = depth.shape
@@ -392,6 +407,7 @@ def _integrate(
                 along_ray,
                 max_weight,
                 scratch,
+                interpolation,
             )
         return TSDFState(tsdf, weight, color_volume)
 
@@ -408,6 +424,7 @@ def _update_bricks(
     along_ray: bool,
     max_weight: float,
     scratch,
+    interpolation: str = "nearest",
 ) -> None:
     """Projective TSDF update of a set of bricks, in place in ``rows`` (the volume viewed as rows of ``L``).
 
@@ -428,7 +445,8 @@ def _update_bricks(
     z = q[2].view(-1)
     grid = torch.div(q[:2], q[2], out=scratch("grid", (2, n, b3), like))
     grid = grid.view(2, 1, m, 1).permute(1, 2, 3, 0)  # (1, m, 1, 2), a strided view
-    gs = dict(mode="nearest", padding_mode="border", align_corners=True)
+    # bilinear: a footprint with a pixel of no measurement (the sentinel) reads hugely negative, i.e. none
+    gs = dict(mode=interpolation, padding_mode="border", align_corners=True)
     looked = F.grid_sample(lookup, grid, **gs).view(-1, m)
     if along_ray:
         sdf = torch.mul(z, looked[1], out=scratch("sdf", (m,), like))
@@ -695,147 +713,3 @@ def tsdf_extract_mesh(
         colors = (rgb.clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
         colors = np.concatenate([colors, np.full((len(colors), 1), 255, np.uint8)], 1)
     return trimesh.Trimesh(vertices=verts, faces=faces, vertex_colors=colors, process=False)
-
-
-# ---------------------------------------------------------------------------------------------------------
-# Module
-# ---------------------------------------------------------------------------------------------------------
-
-
-class TSDFVolume(nn.Module):
-    r"""A dense TSDF volume in an object's (or the scene's) frame; conventions in :mod:`objmap.fusion.tsdf`.
-
-    Buffers: ``tsdf`` :math:`(R, R, R)` initialised to 1, ``weight`` :math:`(R, R, R)` initialised to 0 and,
-    with ``color=True``, ``color`` :math:`(R, R, R, 3)` in :math:`[0, 1]`. ``tsdf[i, j, k]`` is the voxel centred
-    at :math:`(x_i, y_j, z_k)`, :math:`x_i = -size/2 + (i + 1/2)\,size/R`.
-
-    ``forward(points)`` is :meth:`sample`; :meth:`integrate` updates the buffers in place (under
-    ``torch.no_grad``) with the maths of :func:`tsdf_integrate`.
-
-    Args:
-        resolution: voxels along each axis, ``R``.
-        size: side of the cube in volume units (metres of the volume frame), centred on its origin.
-        truncation: truncation distance in volume units (typically 2-5 voxels).
-        color: also fuse colour.
-        dtype: dtype of the buffers.
-        device: device of the buffers.
-        num_threads: CPU threads for :meth:`integrate`, see :func:`tsdf_integrate` (default 1; ``None`` keeps
-            torch's setting).
-
-    Example:
-        >>> vol = TSDFVolume(64, 1.0, 0.05)
-        >>> vol.integrate(depth, K, cam_to_vol)  # doctest: +SKIP
-        >>> mesh = vol.extract_mesh()  # doctest: +SKIP
-    """
-
-    tsdf: torch.Tensor
-    weight: torch.Tensor
-    color: torch.Tensor | None
-
-    def __init__(
-        self,
-        resolution: int,
-        size: float,
-        truncation: float,
-        color: bool = False,
-        dtype: torch.dtype = torch.float32,
-        device: torch.device | str | None = None,
-        num_threads: int | None = 1,
-    ) -> None:
-        super().__init__()
-        if int(resolution) != resolution or resolution < 2:
-            raise ValueError(f"resolution: expected an integer >= 2, got {resolution}")
-        if not (size > 0 and truncation > 0):
-            raise ValueError(f"size and truncation must be positive, got {size} and {truncation}")
-        if not dtype.is_floating_point:
-            raise TypeError(f"dtype: expected a floating-point dtype, got {dtype}")
-        self.resolution = int(resolution)
-        self.size = float(size)
-        self.truncation = float(truncation)
-        self.num_threads = num_threads
-        R = self.resolution
-        self.register_buffer("tsdf", torch.ones(R, R, R, dtype=dtype, device=device))
-        self.register_buffer("weight", torch.zeros(R, R, R, dtype=dtype, device=device))
-        color_buffer = torch.zeros(R, R, R, 3, dtype=dtype, device=device) if color else None
-        self.register_buffer("color", color_buffer)
-
-    @property
-    def voxel_size(self) -> float:
-        """Side of a voxel, ``size / resolution``."""
-        return self.size / self.resolution
-
-    def extra_repr(self) -> str:
-        return (
-            f"resolution={self.resolution}, size={self.size}, truncation={self.truncation}, "
-            f"color={self.color is not None}"
-        )
-
-    def reset(self) -> None:
-        """Forget every observation: tsdf 1, weight 0, colour 0."""
-        self.tsdf.fill_(1.0)
-        self.weight.zero_()
-        if self.color is not None:
-            self.color.zero_()
-
-    @torch.no_grad()
-    def integrate(
-        self,
-        depth: torch.Tensor,
-        K: torch.Tensor,
-        cam_to_vol: torch.Tensor,
-        mask: torch.Tensor | None = None,
-        color: torch.Tensor | None = None,
-        max_weight: float = DEFAULT_MAX_WEIGHT,
-        along_ray: bool = False,
-    ) -> None:
-        r"""Fuse one depth image in place (see :func:`tsdf_integrate` for the maths and the errors).
-
-        An all-invalid depth image or an empty ``mask`` integrates nothing.
-
-        Args:
-            depth: :math:`(H, W)` float depth in metres; 0, NaN, inf = no measurement; negative is an error.
-            K: :math:`(3, 3)` pinhole intrinsics.
-            cam_to_vol: :math:`(4, 4)` rigid or Sim(3) :math:`T_{vol,cam}`.
-            mask: :math:`(H, W)` bool, the pixels to use.
-            color: :math:`(H, W, 3)` float in :math:`[0, 1]` or uint8; only for a volume made with
-                ``color=True`` (without it, the colours are left as they are for this frame).
-            max_weight: cap of the weight.
-            along_ray: measure the SDF along the pixel ray (Open3D) instead of along z.
-        """
-        _check_frame(depth, K, cam_to_vol, mask, color, self.color is not None, self.truncation, self.size)
-        _integrate(
-            self.tsdf,
-            self.weight,
-            self.color,
-            depth,
-            K,
-            cam_to_vol,
-            self.truncation,
-            self.size,
-            mask,
-            color,
-            float(max_weight),
-            along_ray,
-            prune=True,
-            inplace=True,
-            num_threads=self.num_threads,
-        )
-
-    def sample(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        r"""Trilinear ``(tsdf, weight)`` at points :math:`(*, N, 3)` of the volume frame; see :func:`tsdf_sample`.
-
-        Returns:
-            ``(tsdf, weight)``, each :math:`(*, N)`; ``(1, 0)`` half a voxel or more outside the cube.
-        """
-        return tsdf_sample(self.tsdf, self.weight, points, self.size)
-
-    def forward(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Same as :meth:`sample`."""
-        return self.sample(points)
-
-    def extract_mesh(self) -> trimesh.Trimesh:
-        """The zero level set as a ``trimesh.Trimesh`` in the volume frame; see :func:`tsdf_extract_mesh`.
-
-        Vertex colours when the volume fuses colour. An empty ``Trimesh`` when nothing observed crosses zero.
-        """
-        return tsdf_extract_mesh(self.tsdf, self.weight, self.size, self.color)

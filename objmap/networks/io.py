@@ -103,12 +103,17 @@ def _read(path: Path) -> dict:
     return payload
 
 
-def _from_lightning(payload: dict, path: Path) -> dict:
-    """The weights-file view of a Lightning checkpoint written by an objmap training module."""
+def _from_lightning(payload: dict, path: Path, name: str | None = None) -> dict:
+    """The weights-file view of a Lightning checkpoint written by an objmap training module: its network, or
+    network ``name`` where the checkpoint records it as one of its other trained parts (``objmap.parts``, e.g.
+    the ``nocs`` of a ``task=pipeline`` checkpoint)."""
     spec = payload.get("objmap")
     if not isinstance(spec, dict):
         raise WeightsError(f"{path}: a Lightning checkpoint without objmap's network record (not from train.py?)")
     prefix = "net."
+    part = (spec.get("parts") or {}).get(name) if name is not None and name != spec.get("net") else None
+    if isinstance(part, dict):
+        spec, prefix = {"net": name, **part}, str(part["prefix"])
     state = {k[len(prefix) :]: v for k, v in payload["state_dict"].items() if k.startswith(prefix)}
     return {
         "format": FORMAT,
@@ -135,7 +140,7 @@ def load_weights(
     path = default_weights(name) if path is None else Path(path)
     payload = _read(path)
     if "state_dict" in payload and "pytorch-lightning_version" in payload:
-        payload = _from_lightning(payload, path)
+        payload = _from_lightning(payload, path, name)
     if payload.get("format") != FORMAT:
         raise WeightsError(f"{path}: not an objmap weights file (format {payload.get('format')!r})")
     if payload.get("version") != VERSION:

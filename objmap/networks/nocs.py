@@ -20,14 +20,14 @@ Pose errors shared by training and evaluation: :func:`rotation_angle` (geodesic,
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import torch
 from torch import nn
 
 from objmap.geometry.checks import ShapeError, check_floating, check_shape
 from objmap.geometry.lie import vee
-from objmap.geometry.umeyama import umeyama
+from objmap.geometry.umeyama import Umeyama
 from objmap.networks.pointnet import (
     PointMLP,
     PointNetEncoder,
@@ -37,12 +37,17 @@ from objmap.networks.pointnet import (
 )
 
 __all__ = [
+    "NocsInit",
+    "NocsInitOutput",
     "NocsNet",
     "normalise_cloud",
     "pose_from_correspondences",
     "rotation_angle",
     "pose_errors",
 ]
+
+
+_UMEYAMA = Umeyama(allow_degenerate=True, return_valid=True)
 
 
 def _check_input(points: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
@@ -170,37 +175,78 @@ class NocsNet(nn.Module):
         return v, w
 
     def estimate_pose(self, points: torch.Tensor, valid: torch.Tensor | None = None):
-        """The object pose from the network's correspondences (eq. init loss).
-
-        Args:
-            points: :math:`(B, N, 3)` camera-frame points; valid: :math:`(B, N)` bool (default: all).
+        """The object pose from the network's correspondences (eq. init loss): :class:`NocsInit` of this net.
 
         Returns:
-            ``(s, R, t, v, w)``: :math:`(B,)`, :math:`(B, 3, 3)`, :math:`(B, 3)` with
-            :math:`x_{cam} \\approx s R v + t`, and the network's ``v`` :math:`(B, N, 3)`, ``w``
-            :math:`(B, N)`. A degenerate problem (fewer than 3 points with weight) gives ``s = 1``,
-            ``R = I``.
+            ``(s, R, t, v, w)`` (see :class:`NocsInitOutput`).
         """
+        return tuple(NocsInit(self)(points, valid))[:5]
+
+
+class NocsInitOutput(NamedTuple):
+    r"""What :class:`NocsInit` returns.
+
+    Attributes:
+        s, R, t: :math:`(B,)`, :math:`(B, 3, 3)`, :math:`(B, 3)` with :math:`x_{cam} \approx s R v + t`, in
+            the dtype of the points (``s = 1``, ``R = I`` where the problem was degenerate).
+        v, w: the network's :math:`(B, N, 3)` canonical coordinates and :math:`(B, N)` confidences.
+        ok: :math:`(B,)` bool, false where the problem was degenerate (fewer than 3 points with weight).
+    """
+
+    s: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+    v: torch.Tensor
+    w: torch.Tensor
+    ok: torch.Tensor
+
+
+class NocsInit(nn.Module):
+    r"""The initialisation stage (paper eq. nocs_regression and the init loss): :math:`F_n` regresses canonical
+    coordinates and confidences of the object's points, the weighted Umeyama solve (:class:`Umeyama`, float64,
+    differentiable) turns them into the Sim(3) pose. The mapper initialises objects with it and the training of
+    :math:`F_n` backpropagates its pose loss through it.
+
+    Args:
+        net: :math:`F_n`, a :class:`NocsNet`.
+
+    Example:
+        >>> s, R, t, v, w, ok = NocsInit(NocsNet())(points, valid)  # points ~ s * v @ R.T + t
+    """
+
+    def __init__(self, net: NocsNet) -> None:
+        super().__init__()
+        self.net = net
+        self.umeyama = Umeyama(allow_degenerate=True, return_valid=True)
+
+    def forward(self, points: torch.Tensor, valid: torch.Tensor | None = None) -> NocsInitOutput:
+        """Pose of each cloud :math:`(B, N, 3)` (``valid`` :math:`(B, N)` bool, default all)."""
         valid = _check_input(points, valid)
-        v, w = self(points, valid)
-        s, R, t, _ = pose_from_correspondences(v, points, w)
-        return s, R, t, v, w
+        v, w = self.net(points, valid)
+        s, R, t, ok = self.solve(v, points, w)
+        return NocsInitOutput(s, R, t, v, w, ok)
+
+    def solve(self, v: torch.Tensor, points: torch.Tensor, w: torch.Tensor):
+        r"""``(s, R, t, ok)`` of the weighted Umeyama of :math:`v \mapsto x_{cam}`, in the points' dtype."""
+        return pose_from_correspondences(v, points, w, self.umeyama)
 
 
 def pose_from_correspondences(
-    v: torch.Tensor, points: torch.Tensor, w: torch.Tensor
+    v: torch.Tensor, points: torch.Tensor, w: torch.Tensor, umeyama: Umeyama | None = None
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
     r"""Weighted Umeyama of :math:`v \mapsto x_{cam}` in float64, differentiable: :math:`x \approx s R v + t`.
 
     Args:
         v: :math:`(B, N, 3)` canonical coordinates; points: :math:`(B, N, 3)` camera points;
         w: :math:`(B, N)` non-negative weights (0 at padded points).
+        umeyama: the :class:`~objmap.geometry.umeyama.Umeyama` stage to solve with (default: one that allows
+            degenerate problems and returns their mask, as :class:`NocsInit` holds).
 
     Returns:
         ``(s, R, t, ok)`` in the dtype of ``points``: :math:`(B,)`, :math:`(B, 3, 3)`, :math:`(B, 3)` and a
         bool :math:`(B,)` false where the problem was degenerate (then ``s = 1, R = I``).
     """
-    s, R, t, ok = umeyama(v.double(), points.double(), w.double(), allow_degenerate=True, return_valid=True)
+    s, R, t, ok = (_UMEYAMA if umeyama is None else umeyama)(v.double(), points.double(), w.double())
     dt = points.dtype
     return s.to(dt), R.to(dt), t.to(dt), ok
 

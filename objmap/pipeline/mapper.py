@@ -71,7 +71,7 @@ import torch
 import trimesh
 
 from objmap.data.frame import Frame
-from objmap.fusion.tsdf import TSDFVolume
+from objmap.fusion import TSDFVolume
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.lie import so3_log
 from objmap.networks.io import load_weights

@@ -152,6 +152,31 @@ class RenderLoss(nn.Module):
         """See :func:`render_loss`."""
         return render_loss(rendered_depth, measured_depth, valid_mask, self.reduction, self.kind, self.delta)
 
+    def residuals(
+        self,
+        rendered_depth: torch.Tensor,
+        measured_depth: torch.Tensor,
+        valid_mask: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        r"""The loss as residuals for Gauss–Newton: ``(r, mask)`` with :math:`\sum r^2` the ``"sum"`` loss.
+
+        ``"l2"``: :math:`r = D - \tilde D` (:func:`render_residuals`); ``"huber"``:
+        :math:`\operatorname{sign}(D - \tilde D)\sqrt{\rho_\delta(D - \tilde D)}` (smooth: :math:`r/\sqrt 2`
+        inside :math:`\delta`). ``"l1"`` has no such form with a finite Jacobian at 0 and is refused.
+        ``torch.func``-friendly (no boolean indexing); 0 where there is no measurement.
+
+        Raises:
+            ValueError: for ``kind="l1"``.
+        """
+        _check_inputs(rendered_depth, measured_depth, valid_mask)
+        r, mask = _render_residuals(rendered_depth, measured_depth, valid_mask)
+        if self.kind == "l1":
+            raise ValueError("RenderLoss(kind='l1') has no Gauss-Newton residuals; use 'l2' or 'huber'")
+        if self.kind == "huber":
+            a, d = r.abs(), self.delta
+            r = torch.where(a <= d, r * 0.5**0.5, torch.sign(r) * (d * (a - 0.5 * d)).clamp_min(0).sqrt())
+        return r, mask
+
     def extra_repr(self) -> str:
         return f"reduction={self.reduction!r}, kind={self.kind!r}, delta={self.delta}"
 

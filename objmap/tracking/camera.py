@@ -67,7 +67,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from objmap.fusion.tsdf import TSDFVolume
+from objmap.fusion import TSDFVolume
+from objmap.geometry.camera import BackProject, DepthToNormals
 from objmap.geometry.checks import check_intrinsics, check_shape, check_transform
 from objmap.geometry.lie import se3_exp, so3_log
 from objmap.optim.robust import Cauchy, Huber
@@ -292,40 +293,6 @@ def _box_smooth(depth: torch.Tensor, mask: torch.Tensor, radius: int) -> tuple[t
     return torch.where(ok, num / den.clamp_min(1e-6), torch.zeros_like(depth)), ok
 
 
-def _backproject(depth: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Camera points :math:`(H, W, 3)` of a depth map (no checks; 0 depth gives the origin)."""
-    H, W = depth.shape
-    v, u = torch.meshgrid(
-        torch.arange(H, dtype=depth.dtype, device=depth.device),
-        torch.arange(W, dtype=depth.dtype, device=depth.device),
-        indexing="ij",
-    )
-    x = (u - K[0, 2]) / K[0, 0] * depth
-    y = (v - K[1, 2]) / K[1, 1] * depth
-    return torch.stack([x, y, depth], -1)
-
-
-def _normals(points: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Normals :math:`(H, W, 3)` of a vertex map by central differences, oriented to the camera; valid where
-    the pixel and its 4 neighbours are (``mask``), zero elsewhere (the image border included)."""
-    H, W, _ = points.shape
-    n = torch.zeros_like(points)
-    ok = torch.zeros_like(mask)
-    if H < 3 or W < 3:
-        return n, ok
-    du = points[1:-1, 2:] - points[1:-1, :-2]  # (H - 2, W - 2, 3)
-    dv = points[2:, 1:-1] - points[:-2, 1:-1]
-    c = torch.linalg.cross(du, dv, dim=-1)
-    norm2 = (c * c).sum(-1)
-    inner = points[1:-1, 1:-1]
-    sign = torch.where((c * inner).sum(-1) > 0, -1.0, 1.0).to(points.dtype)
-    n[1:-1, 1:-1] = c * (sign * norm2.clamp_min(1e-24).rsqrt())[..., None]
-    ok[1:-1, 1:-1] = (
-        mask[1:-1, 1:-1] & mask[1:-1, 2:] & mask[1:-1, :-2] & mask[2:, 1:-1] & mask[:-2, 1:-1] & (norm2 > 0)
-    )
-    return n, ok
-
-
 def _gray(rgb: torch.Tensor) -> torch.Tensor:
     """Luma in [0, 1] of an :math:`(H, W, 3)` uint8 or [0, 1] float image (ITU-R BT.601 weights)."""
     x = rgb.float() / 255.0 if rgb.dtype == torch.uint8 else rgb.float()
@@ -425,6 +392,8 @@ class CameraTracker:
             device=self.device,
         )
         self._robust = Huber(c.robust_k) if c.robust == "huber" else Cauchy(c.robust_k)
+        #: the pipeline's back-projection and depth-normal stages (the object branch uses the same)
+        self.backproject, self.normals = BackProject(), DepthToNormals()
         self.reset()
 
     # ------------------------------------------------------------------------------------------ state
@@ -500,7 +469,7 @@ class CameraTracker:
         if c.volume_center is not None:
             centre = torch.tensor([float(x) for x in c.volume_center], dtype=torch.float64)
         elif int(ok.sum()) >= 10:
-            pts = _backproject(depth.double(), K)[ok]
+            pts = self.backproject(depth.double(), K)[0][ok]
             centre = 0.5 * (torch.quantile(pts, 0.02, dim=0) + torch.quantile(pts, 0.98, dim=0))
         else:
             centre = torch.tensor([0.0, 0.0, 0.5 * (c.min_depth + min(c.max_depth, c.volume_size))])
@@ -633,7 +602,7 @@ class CameraTracker:
             )
             kf = self._kf
             if kf is not None and kf.vertices is None and kf.pose is ref.pose:
-                kf.vertices = _backproject(model.depth, Km.to(self.dtype))
+                kf.vertices = self.backproject(model.depth, Km.to(self.dtype))[0]
                 kf.valid = model.valid
         info.timing_ms["raycast"] = 1e3 * (time.perf_counter() - t0)
 
@@ -689,7 +658,7 @@ class CameraTracker:
         H, W = depth.shape
         # model vertex, normal and validity per pixel, packed for one gather: (Hm * Wm + 1, 7); the extra last
         # row (all zero: invalid) is the target of points that project outside the view
-        m_pts = _backproject(model.depth, Km.to(dt))
+        m_pts = self.backproject(model.depth, Km.to(dt))[0]
         m_nrm = model.normals.to(dt)
         ones = torch.ones_like(m_pts[..., :1])
         packed = torch.where(
@@ -707,9 +676,9 @@ class CameraTracker:
             d_l, ok_l = pyr[level]
             K_l = (scale_intrinsics(K, 0.5**level) if level else K).to(dt)
             d_s, s_ok = _box_smooth(d_l, ok_l, c.min_normal_depth_pixels)
-            nrm, n_ok = _normals(_backproject(d_s, K_l), s_ok)
+            nrm, n_ok = self.normals(torch.where(s_ok, d_s, torch.zeros_like(d_s)), K_l)
             sel = (ok_l & n_ok).reshape(-1)
-            p = _backproject(d_l, K_l).reshape(-1, 3)[sel]
+            p = self.backproject(d_l, K_l)[0].reshape(-1, 3)[sel]
             n_d = nrm.reshape(-1, 3)[sel]
             z = p[:, 2]
             sig2 = (c.sigma_a + c.sigma_b * (z - c.sigma_z0) ** 2) ** 2 + c.sigma_model**2
@@ -754,7 +723,7 @@ class CameraTracker:
 
         # inliers and residuals of the final estimate at the finest level
         d0, ok0 = pyr[0]
-        p = _backproject(d0, K.to(dt)).reshape(-1, 3)[ok0.reshape(-1)]
+        p = self.backproject(d0, K.to(dt))[0].reshape(-1, 3)[ok0.reshape(-1)]
         q, m, nm, hit = _associate(p, T, packed, proj)
         diff = q - m
         r = (diff * nm).sum(-1)

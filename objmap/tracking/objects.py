@@ -35,12 +35,16 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
+from torch import nn
 
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.camera import backproject_depth
+from objmap.networks.nocs import NocsInit
 from objmap.optim.solver import ResidualBlock, SolverInfo, SolverParams, solve
-from objmap.rendering.occupancy import sdf_to_occupancy
-from objmap.rendering.raymarch import termination_weights
+from objmap.rendering.loss import RenderLoss
+from objmap.rendering.occupancy import SdfToOccupancy
+from objmap.rendering.raymarch import RayMarcher
+from objmap.rendering.rays import RayBundle
 from objmap.runtime import AUTOCAST_CHOICES, resolve_autocast
 
 __all__ = [
@@ -228,31 +232,37 @@ def _box_bounds(P: torch.Tensor, dirs: torch.Tensor, pad: float):
     return near.clamp_min(1e-3), far, hit
 
 
-# ------------------------------------------------------------------------------------------------ residuals
-def _render(occ_fn, P, z, ray, n_samples: int):
-    """Expected depth of one ray: ``ray = [dir (3), near, far, target]``, ``n_samples`` midpoints."""
-    d, near, far = ray[:3], ray[3], ray[4]
-    t = near + (far - near) * (torch.arange(n_samples, dtype=ray.dtype, device=ray.device) + 0.5) / n_samples
-    x = d[None] * t[:, None]
-    v = x @ P[:3, :3].T + P[:3, 3]
-    occ = occ_fn(v, z)
-    w = termination_weights(occ)
-    return (w * t).sum() + (1 - w.sum()) * far
+class ObjectEstimator(nn.Module):
+    r"""Initialise, coarsely estimate and densely refine an object's pose and codes.
 
+    It is composed of the pipeline's stage modules, and its residuals are functions of them (a setting changed
+    on a stage changes the solve):
 
-class ObjectEstimator:
-    """Initialise, coarsely estimate and densely refine an object's pose and codes.
+    - ``init``: :class:`~objmap.networks.nocs.NocsInit` (:math:`F_n` and the weighted Umeyama solve);
+    - ``to_occupancy``: :class:`~objmap.rendering.occupancy.SdfToOccupancy` (:math:`\sigma`, eq. sdf_to_occ),
+      the occupancy of :math:`F_0`'s SDF for the coarse rendering term;
+    - ``marcher``: :class:`~objmap.rendering.raymarch.RayMarcher` (the expected depth of a ray, eq.
+      render_loss), for both rendering terms;
+    - ``render_loss``: :class:`~objmap.rendering.loss.RenderLoss`, whose :meth:`~RenderLoss.residuals` are the
+      rendering residuals Gauss–Newton minimises.
+
+    The solver differentiates the residual functions with ``torch.func`` (see :func:`objmap.optim.solve`).
 
     Args:
-        nocs: :math:`F_n` (``objmap.networks.nocs.NocsNet``).
+        nocs: :math:`F_n` (``objmap.networks.nocs.NocsNet``), or ``None`` where nothing is initialised.
         deepsdf: :math:`F_0` (``objmap.networks.deepsdf.DeepSDF``).
         completion: :math:`F_1` (``objmap.networks.completion.CompletionNet``).
         cfg: :class:`ObjectEstimatorConfig`.
     """
 
     def __init__(self, nocs, deepsdf, completion, cfg: ObjectEstimatorConfig | None = None) -> None:
+        super().__init__()
         self.nocs, self.deepsdf, self.completion = nocs, deepsdf, completion
         self.cfg = cfg or ObjectEstimatorConfig()
+        self.init = NocsInit(nocs) if nocs is not None else None
+        self.to_occupancy = SdfToOccupancy(self.cfg.sigma)
+        self.marcher = RayMarcher(self.cfg.n_samples)
+        self.render_loss = RenderLoss(reduction="mean", kind="l2")
         self.z0_dim = int(deepsdf.config.get("latent_dim", 64))
         self.z1_dim = int(completion.config.get("latent_dim", 32))
         param = next(iter(deepsdf.parameters()), None) if hasattr(deepsdf, "parameters") else None
@@ -266,7 +276,7 @@ class ObjectEstimator:
         r"""Camera-to-canonical Sim(3) :math:`P` (4, 4) float64 from mask points (N, 3): F_n + Umeyama."""
         g = torch.Generator().manual_seed(seed)
         x = _subsample(points, self.cfg.init_points, g).to(torch.float32)
-        s, R, t, _, _ = self.nocs.estimate_pose(x[None])
+        s, R, t = self.init(x[None])[:3]
         T = torch.eye(4, dtype=torch.float64, device=R.device)
         T[:3, :3], T[:3, 3] = R[0].double(), t[0].double()
         return pose_to_sim3(T, s[0].double())
@@ -284,14 +294,36 @@ class ObjectEstimator:
             return None
         return torch.cat([obs.ray_dirs, near[:, None], far[:, None], target[:, None]], -1)[keep]
 
+    def render_residual(self, occ_fn, P: torch.Tensor, z: torch.Tensor, ray: torch.Tensor) -> torch.Tensor:
+        r"""The rendering residual :math:`D - \tilde D` (1,) of one ray ``[dir (3), near, far, target]``.
+
+        ``self.marcher`` renders the expected depth of ``occ_fn(v, z)`` (canonical points :math:`(M, 3)` to
+        occupancies :math:`(M,)`) along the camera ray, its samples mapped to the canonical frame by ``P``;
+        ``self.render_loss`` gives the residual. Written for one ray, ``torch.func``-friendly (the solver
+        vmaps it).
+        """
+        rays = RayBundle(torch.zeros_like(ray[None, :3]), ray[None, :3], ray[3:4], ray[4:5])
+
+        def occupancy(x):  # camera points (1, S, 3) -> (1, S)
+            v = x @ P[:3, :3].T + P[:3, 3]
+            return occ_fn(v.reshape(-1, 3), z).reshape(x.shape[:-1])
+
+        depth = self.marcher(occupancy, rays).depth
+        return self.render_loss.residuals(depth, ray[5:6])[0]
+
     # -------------------------------------------------------------------------------------- coarse
     def coarse(
         self, P: torch.Tensor, z0: torch.Tensor, obs: ObjectObservation, pose_dof: int = 6, iters: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, SolverInfo]:
         """Coarse estimation (eq. coarse_loss) from ``P`` (4, 4) and ``z0`` (D0,); returns ``(P, z0, info)``."""
+        params = SolverParams(max_iters=iters or self.cfg.coarse_iters, rel_tol=self.cfg.rel_tol)
+        return solve(self.coarse_blocks(P, obs), P, z0.double(), pose_dof=pose_dof, params=params)
+
+    def coarse_blocks(self, P: torch.Tensor, obs: ObjectObservation) -> list[ResidualBlock]:
+        """The residual blocks of eq. coarse_loss (``sdf``, ``render``, ``z0_prior``) for the solver; the rays
+        are chosen (near / far, free space) at ``P``."""
         cfg, net = self.cfg, self.deepsdf
         dtype = torch.float32
-        n_samples = cfg.n_samples
         bf16 = self.f0_autocast == "bf16"
 
         def sdf(v, z):
@@ -312,26 +344,28 @@ class ObjectEstimator:
             wr = (cfg.lambda_r0 / len(rays)) ** 0.5
 
             def occ(v, z):
-                return sdf_to_occupancy(sdf(v, z), cfg.sigma)
+                return self.to_occupancy(sdf(v, z))
 
             def r_render(P_, z_, ray):
-                return wr * (_render(occ, P_, z_, ray, n_samples) - ray[5])[None]
+                return wr * self.render_residual(occ, P_, z_, ray)
 
             blocks.append(ResidualBlock(r_render, rays, name="render"))
         wz = cfg.lambda_z0**0.5
         blocks.append(ResidualBlock(lambda P_, z_, _: wz * z_, None, name="z0_prior"))
-        params = SolverParams(max_iters=iters or cfg.coarse_iters, rel_tol=cfg.rel_tol)
-        P_new, z_new, info = solve(blocks, P, z0.double(), pose_dof=pose_dof, params=params)
-        return P_new, z_new, info
+        return blocks
 
     # -------------------------------------------------------------------------------------- dense
     def refine(
         self, P: torch.Tensor, z1: torch.Tensor, features, obs: ObjectObservation, iters: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, SolverInfo]:
         """Dense refinement (eq. fine loss) with :math:`F_1` features of the object's TSDF (fixed scale)."""
+        params = SolverParams(max_iters=iters or self.cfg.dense_iters, rel_tol=self.cfg.rel_tol)
+        return solve(self.refine_blocks(P, features, obs), P, z1.double(), pose_dof=6, params=params)
+
+    def refine_blocks(self, P: torch.Tensor, features, obs: ObjectObservation) -> list[ResidualBlock]:
+        """The residual blocks of eq. fine loss (``occupancy``, ``render``, ``z1_prior``) for the solver."""
         cfg, net = self.cfg, self.completion
         dtype = torch.float32
-        n_samples = cfg.n_samples
 
         def occ(v, z):
             logits = net.decode(features, v.to(dtype)[None], z.to(dtype)[None])[0]
@@ -352,11 +386,9 @@ class ObjectEstimator:
             wr = (cfg.lambda_r1 / len(rays)) ** 0.5
 
             def r_render(P_, z_, ray):
-                return wr * (_render(occ, P_, z_, ray, n_samples) - ray[5])[None]
+                return wr * self.render_residual(occ, P_, z_, ray)
 
             blocks.append(ResidualBlock(r_render, rays, name="render"))
         wz = cfg.lambda_z1**0.5
         blocks.append(ResidualBlock(lambda P_, z_, _: wz * z_, None, name="z1_prior"))
-        params = SolverParams(max_iters=iters or cfg.dense_iters, rel_tol=cfg.rel_tol)
-        P_new, z_new, info = solve(blocks, P, z1.double(), pose_dof=6, params=params)
-        return P_new, z_new, info
+        return blocks

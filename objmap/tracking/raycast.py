@@ -46,7 +46,7 @@ from typing import NamedTuple
 import torch
 import torch.nn.functional as F
 
-from objmap.fusion.tsdf import TSDFVolume
+from objmap.fusion import TSDFVolume
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.checks import check_finite, check_floating, check_intrinsics, check_shape, check_transform
 

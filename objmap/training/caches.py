@@ -40,7 +40,7 @@ class CacheSpec:
     """One cache a data module reads: ``root/<task>/<split>``, its first ``shapes`` shapes made with ``settings``.
 
     Attributes:
-        task: ``nocs``, ``deepsdf`` or ``completion``.
+        task: ``nocs``, ``deepsdf``, ``completion`` or ``pipeline``.
         root: the cache root (the ``out=`` of ``python -m objmap.data.prepare``).
         split: ``train``, ``val`` or ``test``.
         shapes: shapes needed (the prepare command's ``limit``); ``None``: the cache as it is (not built).

@@ -44,6 +44,12 @@ def _run_config(ckpt: Path) -> dict:
 _TASK_OF_NET = {"nocs": "nocs", "deepsdf": "deepsdf", "completion": "completion", "conet": "completion"}
 
 
+def _cache_task(run_cfg: dict, net: str) -> str:
+    """The cache task the run read: its data module's (``pipeline`` for ``task=pipeline``), else ``net``'s."""
+    target = str((run_cfg.get("data") or {}).get("_target_", ""))
+    return "pipeline" if target.endswith("PipelineDataModule") else _TASK_OF_NET[net]
+
+
 def _caches(run_cfg: dict, net: str) -> list[dict]:
     """Manifests (split, shapes, seeds, config hash) of the caches of ``net``'s task that the run read."""
     from omegaconf import DictConfig, OmegaConf
@@ -53,7 +59,7 @@ def _caches(run_cfg: dict, net: str) -> list[dict]:
     def get(key):
         return OmegaConf.select(oc, f"data.{key}", throw_on_resolution_failure=False)
 
-    task = _TASK_OF_NET[net]
+    task = _cache_task(run_cfg, net)
     splits = {get(k) for k in ("train_split", "val_split", "split")} - {None}
     extra = [r.get("root") if isinstance(r, (dict, DictConfig)) else r for r in (get("extra_train_roots") or [])]
     roots = [(get("root"), splits)] + [(r, {get("train_split") or "train"}) for r in extra]
@@ -100,6 +106,9 @@ def export_checkpoint(
     model = load_weights(ckpt, net)  # checks the checkpoint is of `net` and its tensors fit
     payload = torch.load(ckpt, map_location="cpu", weights_only=True)
     spec = payload["objmap"]
+    part = (spec.get("parts") or {}).get(net)
+    if net != spec.get("net") and isinstance(part, dict):  # another network the run trained (task=pipeline: nocs)
+        spec = {**spec, **part, "net": net}
     run_cfg = _run_config(ckpt)
     test_metrics = json.loads(Path(eval_json).read_text()) if eval_json else None
     meta = {

@@ -44,7 +44,7 @@ from torch import nn
 from torch.utils.data import ConcatDataset, DataLoader, Dataset
 
 from objmap.data.training_sets import NocsDataset
-from objmap.networks.nocs import pose_errors, pose_from_correspondences, rotation_angle
+from objmap.networks.nocs import NocsInit, pose_errors, pose_from_correspondences, rotation_angle
 from objmap.training.base import NetModule
 from objmap.training.caches import CachedDataModule, CacheSpec, extra_spec
 
@@ -191,6 +191,7 @@ def nocs_losses(
     batch: dict[str, torch.Tensor],
     corr_beta: float = 0.02,
     corr_outliers: bool = True,
+    pose: tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor] | None = None,
 ) -> dict[str, torch.Tensor]:
     r"""Correspondence and Sim(3) pose losses of one batch of network outputs.
 
@@ -200,6 +201,8 @@ def nocs_losses(
             :math:`x_{cam} = s R x_{can} + t`).
         corr_beta: transition of the smooth-L1 correspondence loss (canonical units).
         corr_outliers: also apply the correspondence loss to the points ``batch["is_outlier"]`` marks.
+        pose: ``(s, R, t, ok)`` already solved from ``v, w`` (by :class:`~objmap.networks.nocs.NocsInit`);
+            ``None`` solves it here.
 
     Returns:
         dict of scalars ``corr``, ``rot`` (radians), ``trans`` (fraction of :math:`s_{gt}`), ``scale``
@@ -213,7 +216,7 @@ def nocs_losses(
     target = batch["canonical"].to(v.dtype)
     per_point = nn.functional.smooth_l1_loss(v, target, beta=corr_beta, reduction="none").sum(-1)
     corr = ((per_point * m).sum(1) / m.sum(1).clamp_min(1.0)).mean()
-    s, R, t, ok = pose_from_correspondences(v, batch["points"], w)
+    s, R, t, ok = pose_from_correspondences(v, batch["points"], w) if pose is None else pose
     s_gt, R_gt, t_gt = batch["s"].to(s.dtype), batch["R"].to(R.dtype), batch["t"].to(t.dtype)
     okf = ok.to(v.dtype)
     n_ok = okf.sum().clamp_min(1.0)
@@ -296,8 +299,10 @@ class NocsModule(NetModule):
 
     def _step(self, batch: dict[str, torch.Tensor], pose_weight: float) -> dict[str, torch.Tensor]:
         hp = self.hparams
-        v, w = self.net(batch["points"], batch["valid"])
-        out = nocs_losses(v, w, batch, hp.corr_beta, hp.get("corr_outliers", True))
+        init = NocsInit(self.net)(batch["points"], batch["valid"])  # the mapper's initialisation stage
+        v, w = init.v, init.w
+        pose = (init.s, init.R, init.t, init.ok)
+        out = nocs_losses(v, w, batch, hp.corr_beta, hp.get("corr_outliers", True), pose=pose)
         pose = hp.lambda_rot * out["rot"] + hp.lambda_trans * out["trans"] + hp.lambda_scale * out["scale"]
         out["pose"] = pose
         out["loss"] = hp.lambda_corr * out["corr"] + pose_weight * pose

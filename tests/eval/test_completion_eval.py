@@ -21,7 +21,7 @@ from objmap.eval.completion import (
     tsdf_occupancy,
 )
 from objmap.eval.metrics import chamfer_l1
-from objmap.fusion.tsdf import TSDFVolume
+from objmap.fusion import TSDFVolume
 
 SEED = chair_split("test")[0]
 SIZE = 1.1

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from objmap.fusion.tsdf import TSDFVolume, tsdf_sample, voxel_centers
+from objmap.fusion import TSDFVolume, tsdf_sample, voxel_centers
 from objmap.geometry.checks import ShapeError
 from objmap.networks.completion import (
     CompletionNet,

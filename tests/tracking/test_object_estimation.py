@@ -120,3 +120,53 @@ def test_sim3_round_trip():
     T = se3_exp(torch.tensor([0.1, 0.2, 0.3, 0.4, -0.2, 0.1], dtype=torch.float64))
     T2, s = sim3_to_pose(pose_to_sim3(T, 0.7))
     assert torch.allclose(T2, T, atol=1e-12) and abs(float(s) - 0.7) < 1e-12
+
+
+def _residuals(block, P, z):
+    """A block's residuals at ``(P, z)``, evaluated as the solver does (vmap over its data)."""
+    return torch.func.vmap(lambda d: block.fn(P, z, d))(block.data)
+
+
+def test_residuals_are_those_of_the_stage_modules(scene):
+    """The solver's rendering residuals come from the estimator's stage modules: changing a setting of one
+    (SdfToOccupancy's sigma, RayMarcher's samples, RenderLoss's kind) changes them; at the true pose, a
+    ray through the box renders its analytic depth."""
+    depth, K, mask, P_true, s = scene
+    est = ObjectEstimator(None, BoxSDF(), BoxOccupancy(), ObjectEstimatorConfig(n_samples=64))
+    obs = observe(depth, K, mask, est.cfg, P_true)
+    z0 = torch.zeros(4, dtype=torch.float64)
+
+    def render(blocks):
+        (blk,) = [b for b in blocks if b.name == "render"]
+        return _residuals(blk, P_true, z0).flatten(), blk
+
+    base, blk = render(est.coarse_blocks(P_true, obs))
+    hits = torch.isfinite(obs.ray_depth)
+    wr = (est.cfg.lambda_r0 / len(blk.data)) ** 0.5
+    # measured rays: the rendered depth of the box matches the analytic depth to about the ramp's width
+    measured = ~torch.isinf(blk.data[:, 5]) & (blk.data[:, 5] < blk.data[:, 4] - 1e-6)
+    assert int(hits.sum()) > 10 and int(measured.sum()) > 10
+    assert float((base[measured] / wr).abs().median()) < 0.01
+    est.to_occupancy.sigma = 0.05
+    wider, _ = render(est.coarse_blocks(P_true, obs))
+    assert float((wider - base).abs().max()) > 1e-3
+    est.to_occupancy.sigma = est.cfg.sigma
+    est.marcher.n_samples = 4
+    coarse_samples, _ = render(est.coarse_blocks(P_true, obs))
+    assert float((coarse_samples - base).abs().max()) > 1e-3
+    est.marcher.n_samples = 64
+    torch.testing.assert_close(render(est.coarse_blocks(P_true, obs))[0], base)  # restored: the same again
+    est.render_loss.kind = "huber"
+    est.render_loss.delta = 0.001
+    huber, _ = render(est.coarse_blocks(P_true, obs))
+    big = (base / wr).abs() > 0.002
+    assert bool(big.any())
+    assert bool((huber[big].abs() < base[big].abs()).all())  # the robust form damps the large residuals
+    # the dense refinement renders through the same marcher
+    features = None
+    (dense,) = [b for b in est.refine_blocks(P_true, features, obs) if b.name == "render"]
+    before = _residuals(dense, P_true, torch.zeros(3, dtype=torch.float64))
+    est.marcher.n_samples = 4
+    (dense,) = [b for b in est.refine_blocks(P_true, features, obs) if b.name == "render"]
+    after = _residuals(dense, P_true, torch.zeros(3, dtype=torch.float64))
+    assert float((after - before).abs().max()) > 1e-3

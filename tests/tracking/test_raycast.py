@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from objmap.fusion.tsdf import TSDFVolume
+from objmap.fusion import TSDFVolume
 from objmap.geometry.camera import look_at
 from objmap.geometry.checks import ShapeError
 from objmap.tracking.raycast import pixel_rays, raycast_rays, raycast_tsdf

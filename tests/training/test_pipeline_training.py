@@ -1,0 +1,115 @@
+"""task=pipeline: its snippets against the analytic chair, gradients through the stages, train.py (one process and
+two DDP ranks on CPU), export of both trained networks."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+from objmap.data.prepare import make_config, prepare
+from objmap.data.shapes.chairs import make_chair
+from objmap.data.training_sets import PipelineDataset
+from objmap.geometry.camera import backproject_depth
+from objmap.networks.io import load_weights
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = {"width": 80, "height": 60, "frames": 2, "samples_per_shape": 1, "n_query": 512}
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("pipeline")
+    prepare(make_config("pipeline", split="train", limit=2, **TINY), root)
+    prepare(make_config("pipeline", split="val", limit=1, **TINY), root)
+    return root
+
+
+def overrides(cache: Path, run_dir: Path) -> list[str]:
+    tiny = [f"+data.cache_settings.{k}={v}" for k, v in TINY.items()]
+    return [
+        "task=pipeline", f"cache_root={cache}", f"run_dir={run_dir}", "task_name=pipeline", "data.cache_shapes=2",
+        "data.val_cache_shapes=1", "data.batch_size=1", "data.n_points=256", "model.render_rays=16",
+        "model.estimator.coarse_iters=1", "trainer.enable_progress_bar=false", *tiny,
+    ]  # fmt: skip
+
+
+def test_snippet_poses_put_the_mask_on_the_chair(cache):
+    """The cached camera-to-canonical Sim(3) of every frame maps the chair's back-projected pixels onto the
+    analytic chair's surface (its SDF), and the query labels are the chair's occupancy."""
+    ds = PipelineDataset(cache, "train", None)
+    item = ds[0]
+    chair = make_chair(int(item["shape_seed"]))
+    for k in range(int(item["n_frames"])):
+        pts, valid = backproject_depth(item["depth"][k].double(), item["K"])
+        x = pts[item["mask"][k] & valid]
+        assert len(x) > 50
+        P = item["cam_to_vol"][k]
+        v = x @ P[:3, :3].T + P[:3, 3]
+        assert float(chair.sdf(v).abs().median()) < 0.01  # depth noise only (canonical units)
+    occ = chair.occupancy(item["points"].double()).float()
+    assert torch.equal(occ, item["occ"]) and 0.05 < float(occ.mean()) < 0.6
+
+
+def test_gradients_reach_fn_through_fusion_and_umeyama(cache, tmp_path):
+    """With only the occupancy loss (no F_n loss, no rendering), F_n still gets a gradient: through the fused
+    volume and the estimated canonical frame; F0 gets none."""
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=overrides(cache, tmp_path) + ["model.lambda_nocs=0", "model.lambda_render=0"])
+    model = instantiate(cfg.model)
+    model.train()
+    item = PipelineDataset(cache, "train", 256)[0]
+    out = model.snippet(item)
+    assert out is not None and out["frames"] == int(item["n_frames"])
+    model._total(out).backward()
+    g_nocs = sum(float(p.grad.abs().sum()) for p in model.nocs.parameters() if p.grad is not None)
+    g_net = sum(float(p.grad.abs().sum()) for p in model.net.parameters() if p.grad is not None)
+    assert g_nocs > 0 and g_net > 0
+    assert all(p.grad is None for p in model.deepsdf.parameters())
+    # the estimated pose is the coarse solve's: its rotation error is that of the solver, not of F_n alone
+    assert np.isfinite(out["rot_coarse_deg"]) and out["rot_coarse_deg"] < 45
+
+
+def test_train_py_fast_dev_run_checkpoints_and_exports_both_networks(cache, tmp_path):
+    sys.path.insert(0, str(ROOT))
+    import train
+    from objmap.training.export import export_checkpoint
+
+    run = tmp_path / "run"
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        extra = ["trainer.limit_train_batches=1", "trainer.max_epochs=1", "init_weights=shipped"]
+        cfg = compose("train", overrides=overrides(cache, run) + extra)
+    metrics = train.train(cfg)
+    assert np.isfinite(metrics["train/loss"]) and 0 <= metrics["val/iou"] <= 1
+    ckpt = run / "checkpoints" / "last.ckpt"
+    f1 = load_weights(ckpt, "completion")
+    fn = load_weights(ckpt, "nocs")
+    shipped = load_weights(None, "nocs")
+    moved = sum(float((a - b).abs().sum()) for a, b in zip(fn.state_dict().values(), shipped.state_dict().values()))
+    assert moved > 0  # one step trained F_n
+    out = export_checkpoint(ckpt, "nocs", tmp_path / "nocs.pt", command="python train.py task=pipeline")
+    card = out.with_suffix(".md").read_text()
+    assert "NocsNet" in card and "pipeline" in card
+    assert sum(p.numel() for p in f1.parameters()) > 0
+
+
+def test_ddp_on_cpu_with_two_processes(cache, tmp_path):
+    """Two DDP ranks on CPU share the two training snippets: one optimiser step each."""
+    args = overrides(cache, tmp_path) + [
+        "trainer.strategy=ddp", "trainer.devices=2", "trainer.accelerator=cpu", "trainer.max_epochs=1",
+        "trainer.check_val_every_n_epoch=1", f"hydra.run.dir={tmp_path}",
+    ]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    r = subprocess.run([sys.executable, str(ROOT / "train.py"), *args], capture_output=True, text=True, cwd=ROOT,
+                       env=env, timeout=900)  # fmt: skip
+    out = r.stdout + r.stderr
+    assert r.returncode == 0, out[-3000:]
+    assert "GLOBAL_RANK: 1, MEMBER: 2/2" in out
+    assert (tmp_path / "checkpoints" / "epoch=0-step=1.ckpt").is_file()
