@@ -113,7 +113,10 @@ def train(cfg: DictConfig) -> dict:
     if cfg.get("init_weights") is not None and cfg.ckpt_path is None:
         init_net(model, cfg.init_weights)
     trainer = build_trainer(cfg.trainer, logger=logger, callbacks=callbacks)
-    trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
+    if cfg.get("validate_only"):  # the validation metrics of the starting (or ckpt_path's) weights, no training
+        trainer.validate(model, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
+    else:
+        trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.ckpt_path)
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items()}
     log.info("final metrics: %s", metrics)
     return metrics

@@ -45,6 +45,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   volume_resolution: 32   # each object's canonical TSDF: must match the completion network's training volume
   volume_size: 1.1
   truncation_voxels: 1.5
+  fusion_interpolation: nearest   # depth look-ups of the objects' fusion: nearest (Open3D's) | bilinear (as task=pipeline trains)
   visibility_stride: 8    # pixels between the rays of the ray-vs-box visibility test
   mesh_every: 10
   mesh_resolution: 48

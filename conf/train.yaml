@@ -14,6 +14,7 @@ seed: 0
 cache_root: ${oc.env:OBJMAP_CACHE,.cache/objmap}   # training-set caches (python -m objmap.data.prepare out=...)
 ckpt_path: null          # resume from a checkpoint
 init_weights: null       # fine-tune: start the task's network from a weights file or checkpoint (shipped: the shipped file)
+validate_only: false     # true: only the validation of the starting weights (init_weights or ckpt_path), no training
 run_dir: ${hydra:runtime.output_dir}
 
 hydra:

@@ -154,6 +154,9 @@ class MapperConfig:
             background only, every detection of a mapped class excluded).
         volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
             completion network's training volume).
+        fusion_interpolation: how the objects' fusion (:class:`~objmap.fusion.TSDFFusion`) reads the depth at
+            a voxel's projection: ``nearest`` (Open3D's) or ``bilinear`` (what ``train.py task=pipeline`` trains
+            through).
         visibility_stride: pixels between the rays of the visibility test (ray against the object's box).
         mesh_every: frames between updates of an object's meshes (also done at the end); an object that fused
             nothing since its last meshes (out of view, lost) keeps them.
@@ -189,6 +192,7 @@ class MapperConfig:
     volume_resolution: int = 32
     volume_size: float = 1.1
     truncation_voxels: float = 1.5
+    fusion_interpolation: str = "nearest"
     visibility_stride: int = 8
     mesh_every: int = 10
     mesh_resolution: int = 48
@@ -225,6 +229,8 @@ class MapperConfig:
                 raise ValueError(f"mapper.{name}: expected a mask IoU in [0, 1], got {v!r}")
         if not (isinstance(self.reloc_scale_ratio, (int, float)) and self.reloc_scale_ratio >= 1.0):
             raise ValueError(f"mapper.reloc_scale_ratio: expected a factor >= 1, got {self.reloc_scale_ratio!r}")
+        if self.fusion_interpolation not in ("nearest", "bilinear"):
+            raise ValueError(f"mapper.fusion_interpolation: expected nearest or bilinear, got {self.fusion_interpolation!r}")
         for name in ("static_translation", "static_rotation_deg"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
@@ -385,7 +391,9 @@ class ObjectMapper:
     def _new_volume(self) -> TSDFVolume:
         c = self.cfg
         trunc = c.truncation_voxels * c.volume_size / c.volume_resolution
-        return TSDFVolume(c.volume_resolution, c.volume_size, trunc, device=self.device)
+        return TSDFVolume(
+            c.volume_resolution, c.volume_size, trunc, device=self.device, interpolation=c.fusion_interpolation
+        )
 
     def _P(self, obj: MappedObject, T_wc: torch.Tensor, T_wo: torch.Tensor | None = None) -> torch.Tensor:
         """Camera-to-canonical Sim(3) of ``obj`` seen from ``T_wc``."""
