@@ -27,6 +27,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   lost_iou: 0.2           # a refined model overlapping its detection less: not tracked in that frame
   lost_after: 3           # frames in a row without a usable estimate before an object is lost
   min_pixels: 300
+  confirm_frames: 3       # a new object is tentative until tracked in this many frames in a row; one not tracked before is removed (1: keep all)
   reloc_iou: 0.1          # a lost object whose model, placed at a detection's estimate, overlaps it this much is fitted to it (kept if it verifies)
   reloc_scale_ratio: 1.3  # ... and whose scale agrees within this factor (matched by shape, not by where it was)
   duplicate_distance: 0.5 # ... or lies within this many scales of the estimate (tried first: a failed association)

@@ -112,6 +112,11 @@ class MapperConfig:
         lost_after: frames in a row without a usable estimate (too few points, a failed solve, an empty or
             non-overlapping re-rendered model) after which an object is lost.
         min_pixels: fewest mask pixels (with depth) to start or update an object.
+        confirm_frames: a new object is tentative until it has been tracked in this many frames in a row (the
+            frame that started it included); a tentative object not tracked in a frame is removed from the map
+            and from the outputs, and one still tentative at the end is not written. A one-frame object (on the
+            600-frame ``long`` run, the detection of a badly tracked moving chair that started a fourth object
+            at frame 320, never seen again) does not stay in the map. 1: every object is kept.
         reloc_iou: least IoU between an unmatched detection and a lost object's model placed at the
             detection's estimated pose (at the object's own scale) for the object to be fitted to the detection
             (and relocalised if the fit verifies) rather than a new object started. Low, because a completed
@@ -174,6 +179,7 @@ class MapperConfig:
     lost_iou: float = 0.2
     lost_after: int = 3
     min_pixels: int = 300
+    confirm_frames: int = 3
     reloc_iou: float = 0.1
     reloc_scale_ratio: float = 1.3
     duplicate_distance: float = 0.5
@@ -212,6 +218,7 @@ class MapperConfig:
             "mesh_every",
             "coarse_every",
             "min_pixels",
+            "confirm_frames",
         ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
@@ -262,6 +269,8 @@ class MappedObject:
         anchor, travelled: where it was first seen (world) and the farthest it has been tracked from there.
         vanished: its place was seen empty (:meth:`ObjectMapper._seen_empty`; until tracked again).
         last_solve: the mapper's frame count at its last pose solve.
+        tracked_frames: frames it was tracked in (the frame that started it included): tentative while fewer than
+            ``confirm_frames`` (see :class:`MapperConfig`).
         mesh_completed, mesh_tsdf: the latest meshes (canonical frame); mesh_frame, mesh_fused: the frame count
             and ``n_fused`` when they were made.
     """
@@ -294,6 +303,7 @@ class MappedObject:
 
     static: bool = False
     last_solve: int = -(10**9)
+    tracked_frames: int = 1
 
     def __post_init__(self) -> None:
         if self.anchor is None:
@@ -796,8 +806,28 @@ class ObjectMapper:
         rec.status = obj.status
         rec.extra.update({"n_fused": obj.n_fused, "z0_norm": float(obj.z0.norm()), "z1_norm": float(obj.z1.norm())})
 
+    def tentative(self, obj: MappedObject) -> bool:
+        """Whether ``obj`` is still tentative (tracked in fewer than ``confirm_frames`` frames)."""
+        return obj.tracked_frames < self.cfg.confirm_frames
+
+    def _drop_tentative(self, tracked: set, reason: str = "not tracked in the frame after it was seen") -> None:
+        """Remove the tentative objects not in ``tracked`` from the map and from the outputs."""
+        for obj in [o for o in self.objects.values() if self.tentative(o) and o.id not in tracked]:
+            del self.objects[obj.id]
+            self.state.objects.pop(obj.id, None)
+            log.info(
+                "frame %d: tentative object %d removed (%s; tracked in %d of the %d frames that confirm an object)",
+                self.frame_count,
+                obj.id,
+                reason,
+                obj.tracked_frames,
+                self.cfg.confirm_frames,
+            )
+
     def finish(self) -> None:
-        """Extract every object's meshes now (call at the end of a sequence, before writing)."""
+        """Extract every object's meshes now (call at the end of a sequence, before writing); objects still
+        tentative are removed (not confirmed by ``confirm_frames`` frames)."""
+        self._drop_tentative(set(), "still tentative at the end of the sequence")
         for obj in self.objects.values():
             if obj.mesh_frame != self.frame_count and obj.mesh_fused != obj.n_fused:
                 self._update_meshes(obj)
@@ -908,6 +938,8 @@ class ObjectMapper:
                     due = self.frame_count - obj.last_solve >= cfg.static_solve_every
                     solve = not obj.static or obj.missed > 0 or due or bool(obj.suspect)
                 ok, why = self._track_object(obj, T_wc, frame, det_masks[di], every or obj.missed > 0, solve)
+                if ok:
+                    obj.tracked_frames += 1
                 if ok and was_lost:
                     log.info("frame %d: object %d found again where it was lost", self.frame_count, obj.id)
                     obj.status, obj.last_frame = "relocalised", frame.index
@@ -959,6 +991,7 @@ class ObjectMapper:
                             float((kept[0][:3, 3] - obj.T_world_object[:3, 3]).norm()),
                         )
                         obj.status, obj.last_frame = "relocalised", frame.index
+                        obj.tracked_frames += 1
                         relocalised.append(obj.id)
                         taken.add(obj.id)
                         self._record(obj, frame)
@@ -1010,6 +1043,7 @@ class ObjectMapper:
                 log.info("frame %d: new object %d (%s, scale %.2f m)", self.frame_count, obj.id, obj.cls, s)
                 self._record(obj, frame)
 
+            self._drop_tentative(set(matched) | set(relocalised) | set(created))
             for obj in self.objects.values():
                 # (an object fused nothing since its last meshes, e.g. out of view, keeps them)
                 stale = obj.n_fused != obj.mesh_fused

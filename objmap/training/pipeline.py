@@ -52,7 +52,7 @@ from objmap.fusion import TSDFFusion, tsdf_sample
 from objmap.geometry.camera import BackProject
 from objmap.networks.io import load_weights, net_spec
 from objmap.networks.nocs import rotation_angle
-from objmap.rendering.rays import RayBundle
+from objmap.rendering.rays import RayBundle, rays_from_pixels
 from objmap.tracking.objects import ObjectEstimator, ObjectEstimatorConfig, observe
 from objmap.training.base import NetModule, make_grid_image
 from objmap.training.caches import CachedDataModule, CacheSpec
@@ -370,13 +370,12 @@ class PipelineModule(NetModule):
             depth, K = batch["depth"][0][0], batch["K"][0].double()
             H, W = depth.shape
             v, u = torch.meshgrid(torch.arange(0, H, 2.0), torch.arange(0, W, 2.0), indexing="ij")
-            dirs = torch.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones_like(u)], -1)
-            dirs = dirs.reshape(-1, 3).double().to(self.device)
             obs = depth[::2, ::2].reshape(-1).double()
-            near = torch.full_like(obs, 0.1)
-            far = torch.full_like(obs, float(obs.max()) + 0.5)
-            rendered = self.estimator.marcher(self.occupancy_fn(out["features"], P), RayBundle(
-                torch.zeros_like(dirs), dirs, near, far)).depth  # fmt: skip
+            pixels = torch.stack([u, v], -1).reshape(-1, 2).double()
+            rays = rays_from_pixels(pixels, K, near=0.1, far=float(obs.max()) + 0.5)
+            rays = RayBundle(*(r.to(self.device) for r in rays))
+            far = rays.far
+            rendered = self.estimator.marcher(self.occupancy_fn(out["features"], P), rays).depth
             hi = float(far[0])
             img = torch.stack([obs.reshape(v.shape), torch.where(rendered < hi - 1e-3, rendered, 0.0).reshape(v.shape)])
             writer.add_image("val/depth_observed_rendered", make_grid_image(img.float(), 0.0, hi), self.global_step)

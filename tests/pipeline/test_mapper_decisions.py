@@ -26,7 +26,10 @@ def _mapper(compose_infer, sequence, overrides=(), segmenter=None):
     from objmap.pipeline.run import mapper_config
     from objmap.segmentation.gt import GTSegmenter
 
-    cfg = compose_infer(sequence, list(overrides))
+    # every object confirmed at once (the tests below step two frames, then take the evidence away); the
+    # confirmation of new objects has its own test
+    confirm = [] if any(o.startswith("mapper.confirm_frames=") for o in overrides) else ["mapper.confirm_frames=1"]
+    cfg = compose_infer(sequence, confirm + list(overrides))
     return ObjectMapper(mapper_config(cfg.mapper), segmenter or GTSegmenter()), TUMSequence(sequence)
 
 
@@ -480,3 +483,39 @@ def test_border_cut_detection_starts_an_object_only_when_it_persists():
     assert frames([0.0] * 12, start=50) == [False] * 12
     with pytest.raises(ValueError, match="mapper.border_start_frames"):
         MapperConfig(border_start_frames=-1)
+
+
+def test_a_new_object_is_tentative_until_confirmed(compose_infer, sequence):
+    """A new object not tracked in the frame after it was started is removed from the map and from the outputs
+    (a one-frame object); one tracked in ``confirm_frames`` frames in a row stays, and a later failure only
+    leaves it untracked."""
+    mapper, seq = _mapper(compose_infer, sequence, ["mapper.confirm_frames=3"])
+    r = mapper.step(seq[0])
+    ids = sorted(r.created)
+    assert len(ids) >= 2 and all(mapper.tentative(mapper.objects[i]) for i in ids)
+    ghost = ids[0]
+    track = mapper._track_object
+
+    def fails_for_ghost(obj, *args, **kwargs):
+        if obj.id == ghost:
+            return False, "test: no usable estimate"
+        return track(obj, *args, **kwargs)
+
+    mapper._track_object = fails_for_ghost
+    r = mapper.step(seq[1])
+    assert ghost not in mapper.objects and ghost not in mapper.state.objects
+    assert ghost not in r.created  # its detection is not made a new object in the frame it failed
+    kept = [i for i in ids if i != ghost]
+    assert all(i in mapper.objects for i in kept)
+    mapper._track_object = track
+    mapper.step(seq[2])
+    confirmed = [i for i in kept if i in mapper.objects and not mapper.tentative(mapper.objects[i])]
+    assert confirmed, "objects tracked in three frames in a row are confirmed"
+    victim = confirmed[0]
+
+    def fails_for_victim(obj, *args, **kwargs):
+        return (False, "test") if obj.id == victim else track(obj, *args, **kwargs)
+
+    mapper._track_object = fails_for_victim
+    r = mapper.step(seq[3])
+    assert victim in mapper.objects and victim in r.untracked  # confirmed: a failure does not remove it
