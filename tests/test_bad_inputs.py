@@ -508,6 +508,12 @@ def _subprocess_cases(tmp: Path) -> dict[str, tuple[list[str], dict, str, str]]:
             "objmap.data.prepare",
             r"task.*'segmentation'.*nocs",
         ),
+        "prepare-pipeline-bad-frames": (
+            [py, "-m", "objmap.data.prepare", "task=pipeline", f"out={tmp / 'cache'}", "min_frames=9"],
+            {},
+            "objmap.data.prepare",
+            r"min_frames: expected 1 <= min_frames <= frames, got 9",
+        ),
         "make_sequence-bad-preset": (
             [py, "-m", "objmap.data.make_sequence", f"out={tmp / 'made'}", "preset=kitchen"],
             {},
@@ -554,6 +560,7 @@ SUBPROCESS_IDS = [
     "train-unknown-task",
     "eval-garbage-weights",
     "prepare-bad-task",
+    "prepare-pipeline-bad-frames",
     "make_sequence-bad-preset",
     "export-missing-ckpt",
     "bench-bad-argument",

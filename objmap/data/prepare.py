@@ -335,6 +335,19 @@ def validate(cfg: Any) -> None:
             bad("volume_size", "a cube larger than the unit-diagonal shape (> 1) and truncation_voxels > 0")
         if not 0 <= cfg.query_uniform_fraction <= 1:
             bad("query_uniform_fraction", "a fraction in [0, 1]")
+    if isinstance(cfg, PipelineConfig):
+        if cfg.samples_per_shape < 1:
+            bad("samples_per_shape", ">= 1")
+        if not 1 <= cfg.min_frames <= cfg.frames:
+            bad("min_frames", "1 <= min_frames <= frames")
+        if cfg.n_query < 1:
+            bad("n_query", ">= 1")
+        if not 0 <= cfg.query_uniform_fraction <= 1:
+            bad("query_uniform_fraction", "a fraction in [0, 1]")
+        if not cfg.volume_size > 1.0:
+            bad("volume_size", "a cube larger than the unit-diagonal shape (> 1)")
+        if cfg.trans_per_frame < 0 or cfg.rot_per_frame_deg < 0 or cfg.orbit_deg_per_frame < 0:
+            bad("trans_per_frame", "trans_per_frame, rot_per_frame_deg, orbit_deg_per_frame >= 0")
 
 
 def _check_task(task: str) -> None:
@@ -1135,8 +1148,8 @@ def read_manifest(root: str | os.PathLike, task: str, split: str, cfg: Any = Non
 
 # ------------------------------------------------------------------------------------------------ CLI
 _USAGE = (
-    "usage: python -m objmap.data.prepare task=nocs|deepsdf|completion out=DIR [key=value ...]\n"
-    "  keys per task: see objmap.data.prepare.NocsConfig / DeepSdfConfig / CompletionConfig"
+    "usage: python -m objmap.data.prepare task=nocs|deepsdf|completion|pipeline out=DIR [key=value ...]\n"
+    "  keys per task: see objmap.data.prepare.NocsConfig / DeepSdfConfig / CompletionConfig / PipelineConfig"
 )
 
 

@@ -237,7 +237,8 @@ class MapperConfig:
         if not (isinstance(self.reloc_scale_ratio, (int, float)) and self.reloc_scale_ratio >= 1.0):
             raise ValueError(f"mapper.reloc_scale_ratio: expected a factor >= 1, got {self.reloc_scale_ratio!r}")
         if self.fusion_interpolation not in ("nearest", "bilinear"):
-            raise ValueError(f"mapper.fusion_interpolation: expected nearest or bilinear, got {self.fusion_interpolation!r}")
+            got = self.fusion_interpolation
+            raise ValueError(f"mapper.fusion_interpolation: expected nearest or bilinear, got {got!r}")
         for name in ("static_translation", "static_rotation_deg"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
