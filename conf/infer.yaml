@@ -4,8 +4,8 @@
 # Outputs go to the Hydra run directory (hydra.run.dir=DIR moves it).
 defaults:
   - segmentation: gt
-  - estimator@mapper.estimator: default   # conf/estimator/default.yaml: the object estimator's stages (shared with train.py task=pipeline)
   - _self_
+  - estimator@mapper.estimator: default   # conf/estimator/default.yaml: the object estimator's stages (shared with train.py task=pipeline)
 
 data:
   root: null            # a TUM-layout folder (rgb.txt, depth.txt, camera.json or a fr1/fr2/fr3 folder name)
@@ -27,7 +27,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   lost_iou: 0.2           # a refined model overlapping its detection less: not tracked in that frame
   lost_after: 3           # frames in a row without a usable estimate before an object is lost
   min_pixels: 300
-  confirm_frames: 3       # a new object is tentative until tracked in this many frames in a row; one not tracked before is removed (1: keep all)
+  confirm_frames: 3       # a new object is tentative until tracked in this many frames; one in view and not tracked before is removed (1: keep all)
   reloc_iou: 0.1          # a lost object whose model, placed at a detection's estimate, overlaps it this much is fitted to it (kept if it verifies)
   reloc_scale_ratio: 1.3  # ... and whose scale agrees within this factor (matched by shape, not by where it was)
   duplicate_distance: 0.5 # ... or lies within this many scales of the estimate (tried first: a failed association)

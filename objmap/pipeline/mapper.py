@@ -112,9 +112,10 @@ class MapperConfig:
         lost_after: frames in a row without a usable estimate (too few points, a failed solve, an empty or
             non-overlapping re-rendered model) after which an object is lost.
         min_pixels: fewest mask pixels (with depth) to start or update an object.
-        confirm_frames: a new object is tentative until it has been tracked in this many frames in a row (the
-            frame that started it included); a tentative object not tracked in a frame is removed from the map
-            and from the outputs, and one still tentative at the end is not written. A one-frame object (on the
+        confirm_frames: a new object is tentative until it has been tracked in this many frames (the frame that
+            started it included); a tentative object in view and not tracked in a frame with usable detections is
+            removed from the map and from the outputs (a frame without usable detections, e.g. no valid depth,
+            decides nothing). A one-frame object (on the
             600-frame ``long`` run, the detection of a badly tracked moving chair that started a fourth object
             at frame 320, never seen again) does not stay in the map. 1: every object is kept.
         reloc_iou: least IoU between an unmatched detection and a lost object's model placed at the
@@ -811,9 +812,10 @@ class ObjectMapper:
         """Whether ``obj`` is still tentative (tracked in fewer than ``confirm_frames`` frames)."""
         return obj.tracked_frames < self.cfg.confirm_frames
 
-    def _drop_tentative(self, tracked: set, reason: str = "not tracked in the frame after it was seen") -> None:
-        """Remove the tentative objects not in ``tracked`` from the map and from the outputs."""
-        for obj in [o for o in self.objects.values() if self.tentative(o) and o.id not in tracked]:
+    def _drop_tentative(self, tracked: set, in_view: set, reason: str = "in view and not tracked") -> None:
+        """Remove the tentative objects ``in_view`` but not ``tracked`` from the map and from the outputs."""
+        drop = [o for o in self.objects.values() if self.tentative(o) and o.id in in_view and o.id not in tracked]
+        for obj in drop:
             del self.objects[obj.id]
             self.state.objects.pop(obj.id, None)
             log.info(
@@ -826,9 +828,7 @@ class ObjectMapper:
             )
 
     def finish(self) -> None:
-        """Extract every object's meshes now (call at the end of a sequence, before writing); objects still
-        tentative are removed (not confirmed by ``confirm_frames`` frames)."""
-        self._drop_tentative(set(), "still tentative at the end of the sequence")
+        """Extract every object's meshes now (call at the end of a sequence, before writing)."""
         for obj in self.objects.values():
             if obj.mesh_frame != self.frame_count and obj.mesh_fused != obj.n_fused:
                 self._update_meshes(obj)
@@ -1044,7 +1044,9 @@ class ObjectMapper:
                 log.info("frame %d: new object %d (%s, scale %.2f m)", self.frame_count, obj.id, obj.cls, s)
                 self._record(obj, frame)
 
-            self._drop_tentative(set(matched) | set(relocalised) | set(created))
+            if keep:  # evidence this frame: usable detections; a tentative object in view and not tracked goes
+                seen = {o.id for o in visible}
+                self._drop_tentative(set(matched) | set(relocalised) | set(created), seen)
             for obj in self.objects.values():
                 # (an object fused nothing since its last meshes, e.g. out of view, keeps them)
                 stale = obj.n_fused != obj.mesh_fused
