@@ -53,7 +53,7 @@ from objmap.geometry.camera import BackProject
 from objmap.networks.io import load_weights, net_spec
 from objmap.networks.nocs import rotation_angle
 from objmap.rendering.rays import RayBundle, rays_from_pixels
-from objmap.tracking.objects import ObjectEstimator, ObjectEstimatorConfig, observe
+from objmap.tracking.objects import ObjectEstimator, ObjectEstimatorConfig, observe, sim3_to_pose
 from objmap.training.base import NetModule, make_grid_image
 from objmap.training.caches import CachedDataModule, CacheSpec
 from objmap.training.completion import occupancy_bce
@@ -124,13 +124,6 @@ class PipelineDataModule(CachedDataModule):
         if self.val_set is None:
             return []
         return DataLoader(self.val_set, batch_size=1, shuffle=False, num_workers=0)
-
-
-def _rigid_parts(P: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """``(s, R, t)`` of the object pose :math:`P^{-1} = [sR | t]` of a camera-to-canonical Sim(3) ``P``."""
-    A = torch.linalg.inv(P)
-    s = torch.linalg.det(A[:3, :3]) ** (1.0 / 3.0)
-    return s, A[:3, :3] / s, A[:3, 3]
 
 
 class PipelineModule(NetModule):
@@ -235,7 +228,8 @@ class PipelineModule(NetModule):
                 continue
             x = x[torch.randperm(len(x), generator=g)[: est.cfg.init_points].to(x.device)]
             init = est.init(x.float()[None])
-            s_true, R_true, t_true = _rigid_parts(P_true)
+            T_true, s_true = sim3_to_pose(P_true)
+            R_true, t_true = T_true[:3, :3], T_true[:3, 3]
             v_true = (x @ P_true[:3, :3].T + P_true[:3, 3]).to(init.v.dtype)
             corr.append(F.smooth_l1_loss(init.v[0], v_true, beta=hp.corr_beta, reduction="none").sum(-1).mean())
             rot = rotation_angle(init.R[0].double(), R_true)
@@ -243,7 +237,7 @@ class PipelineModule(NetModule):
             pose.append(rot + trans + (init.s[0].double().clamp_min(1e-6).log() - s_true.log()).abs())
             A = torch.eye(4, dtype=torch.float64, device=dev)
             A = torch.cat([torch.cat([init.s[0].double() * init.R[0].double(), init.t[0].double()[:, None]], 1), A[3:]])
-            P_init = torch.linalg.inv(A)
+            P_init = torch.linalg.inv(A)  # out of place (pose_to_sim3 writes in place): F_n's gradient flows through
             with torch.no_grad():
                 obs = observe(depth, K, mask, est.cfg, P_init.detach(), seed=int(seed) * 97 + k)
                 if obs is None:
@@ -256,7 +250,7 @@ class PipelineModule(NetModule):
             P = step @ P_init  # the solver's value, F_n's gradient through Umeyama
             tsdf, weight, _ = self.fusion(tsdf, weight, depth.to(dt), K.to(dt), P.to(dt), mask)
             rot_init.append(float(rot.detach()))
-            rot_coarse.append(float(rotation_angle(_rigid_parts(P_c)[1], R_true)))
+            rot_coarse.append(float(rotation_angle(sim3_to_pose(P_c)[0][:3, :3], R_true)))
             frames.append((P, P_true, obs))
         if not frames:
             return None
