@@ -39,7 +39,7 @@ import torch
 
 from objmap.cli import ArgumentParser, run_main
 from objmap.data.tum import TUMSequence
-from objmap.eval.trajectory import ate, rpe
+from objmap.metrics.trajectory import ate, rpe
 from objmap.tracking.camera import CameraTracker, CameraTrackerConfig
 
 

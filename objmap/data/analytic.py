@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 import trimesh
-from skimage.measure import marching_cubes
 
 from objmap.geometry.camera import look_at
 from objmap.geometry.checks import check_intrinsics, check_shape, check_transform
 from objmap.geometry.lie import split_transform
+from objmap.geometry.meshing import marching_cubes
 
 __all__ = [
     "CameraSpec",
@@ -204,6 +204,5 @@ def sdf_to_mesh(
     vals = torch.cat([sdf_fn(grid[i : i + chunk].to(lo.dtype)).double() for i in range(0, len(grid), chunk)])
     vol = vals.reshape(resolution, resolution, resolution).numpy()
     spacing = [float(axes[i][1] - axes[i][0]) for i in range(3)]
-    verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=spacing)
-    verts = verts + np.array([float(lo[i]) for i in range(3)])
-    return trimesh.Trimesh(verts, faces, process=False)
+    origin = np.array([float(lo[i]) for i in range(3)])
+    return marching_cubes(vol, level=0.0, spacing=spacing, origin=origin, gradient_direction="descent")

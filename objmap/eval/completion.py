@@ -18,7 +18,7 @@ Metrics, as the paper defines them (Sec. IV-A):
 - ``chamfer_l1`` = (``accuracy`` + ``completeness``) / 2 from ``n_surface`` (100k) surface samples each way,
   nearest neighbours by KD-tree: ``accuracy`` the mean distance from the reconstruction to the truth,
   ``completeness`` from the truth to the reconstruction (the definitions of
-  :func:`~objmap.eval.metrics.chamfer_l1`; here the ground truth's samples and KD-tree are built once per
+  :func:`~objmap.metrics.surface.chamfer_l1`; here the ground truth's samples and KD-tree are built once per
   shape and reused by the 12 reconstructions of that shape). The networks' meshes are marching cubes of the
   logits at level 0 on a ``mesh_resolution``:sup:`3` grid of the cube.
 
@@ -37,21 +37,22 @@ import functools
 import math
 import os
 import time
-from typing import Callable, Iterable
+from typing import Iterable
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 import trimesh
 from scipy.spatial import cKDTree
 
 from objmap.data.prepare import entry_seed, entry_shape, read_manifest
 from objmap.data.shapes.chairs import make_chair
-from objmap.fusion.tsdf import tsdf_extract_mesh, tsdf_sample
-from objmap.geometry.checks import check_shape
+from objmap.fusion.tsdf import tsdf_extract_mesh
+from objmap.geometry.meshing import occupancy_grid, occupancy_mesh  # re-export
+from objmap.metrics.surface import KDTREE, chamfer_to_reference, occupancy_iou, tsdf_occupancy  # re-export
 
 __all__ = [
     "METHODS",
+    "KDTREE",
     "occupancy_iou",
     "occupancy_grid",
     "occupancy_mesh",
@@ -61,10 +62,6 @@ __all__ = [
 ]
 
 METHODS = ("completion", "conet", "tsdf")
-#: KD-tree settings: sliding-midpoint splits with unshrunk cells. scipy's default (median splits, cells shrunk
-#: to their points) was up to 13x slower here when most queries lie far from a compact set of points (the
-#: ground truth's samples against a one-view TSDF patch: 18 s against 1.4 s for 100k x 100k), same results.
-KDTREE = dict(balanced_tree=False, compact_nodes=False)
 
 
 @functools.lru_cache(maxsize=4)
@@ -73,142 +70,6 @@ def _chair(seed: int):
     chair = make_chair(seed)
     _ = chair.mesh
     return chair
-
-
-def occupancy_iou(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
-    r"""Intersection over union of two occupancy labellings along the last dimension.
-
-    Args:
-        pred, gt: :math:`(*, N)` bool.
-
-    Returns:
-        :math:`(*)` float32, :math:`|p \cap g| / |p \cup g|`; 1 where both are empty (nothing to find, nothing
-        found).
-    """
-    if pred.shape != gt.shape:
-        raise ValueError(f"pred, gt: expected the same shape, got {tuple(pred.shape)} and {tuple(gt.shape)}")
-    if pred.dtype != torch.bool or gt.dtype != torch.bool:
-        raise TypeError(f"pred, gt: expected bool tensors, got {pred.dtype} and {gt.dtype}")
-    inter = (pred & gt).sum(-1).float()
-    union = (pred | gt).sum(-1).float()
-    return torch.where(union > 0, inter / union.clamp_min(1.0), torch.ones_like(union))
-
-
-def _grid_points(size: float, resolution: int, device=None) -> torch.Tensor:
-    """Centres :math:`(R^3, 3)` of an ``R``:sup:`3` grid over the cube of side ``size`` (first index along x)."""
-    g = (torch.arange(resolution, dtype=torch.float32, device=device) + 0.5) * (size / resolution) - size / 2
-    return torch.stack(torch.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
-
-
-@torch.no_grad()
-def occupancy_grid(
-    logit_fn: Callable[[torch.Tensor], torch.Tensor],
-    size: float,
-    resolution: int = 64,
-    chunk: int = 65536,
-    device: torch.device | str | None = None,
-    coarse_to_fine: bool = True,
-    margin: float = 3.0,
-) -> torch.Tensor:
-    """Logits :math:`(R, R, R)` at the centres of an ``R``:sup:`3` grid over the cube (first index along x).
-
-    With ``coarse_to_fine`` (even ``R``) the field is first evaluated on every second grid point; a fine
-    point is evaluated only where the coarse points within two coarse steps hold a logit of magnitude below
-    ``margin`` or of both signs (near the surface); elsewhere it takes its nearest coarse value, whose sign
-    it shares with every point around it. The zero level set is that of the dense grid unless the field
-    crosses zero and comes back, with ``|logit| >= margin`` all around, between two coarse points
-    (a feature under two fine steps thick with steep logits on both sides); the test suite compares both.
-    """
-    R = int(resolution)
-    pts = _grid_points(size, R, device)
-
-    def run(p: torch.Tensor) -> torch.Tensor:
-        if len(p) == 0:
-            return torch.zeros(0)
-        return torch.cat([logit_fn(c).float().cpu() for c in p.split(chunk)])
-
-    if not coarse_to_fine or R % 2 or R < 8:
-        return run(pts).reshape(R, R, R)
-    grid = pts.reshape(R, R, R, 3)
-    coarse = run(grid[::2, ::2, ::2].reshape(-1, 3)).reshape(R // 2, R // 2, R // 2)
-    c = coarse[None, None]
-    near = (c.abs() < margin).float()
-    pos, neg = (c > 0).float(), (c <= 0).float()
-    k = dict(kernel_size=5, stride=1, padding=2)  # two coarse steps around each coarse point
-    mixed = (F.max_pool3d(pos, **k) > 0) & (F.max_pool3d(neg, **k) > 0)
-    active = (F.max_pool3d(near, **k) > 0) | mixed
-    up = lambda x: x[0, 0].repeat_interleave(2, 0).repeat_interleave(2, 1).repeat_interleave(2, 2)  # noqa: E731
-    vals = up(c).clone()
-    act = up(active.float()) > 0
-    vals[act] = run(grid[act.to(grid.device)].reshape(-1, 3))
-    return vals
-
-
-@torch.no_grad()
-def occupancy_mesh(
-    logit_fn: Callable[[torch.Tensor], torch.Tensor],
-    size: float,
-    resolution: int = 64,
-    chunk: int = 65536,
-    device: torch.device | str | None = None,
-    coarse_to_fine: bool = True,
-) -> trimesh.Trimesh:
-    """Marching cubes (level 0) of an occupancy logit field over the cube of side ``size`` centred at the origin.
-
-    The field is evaluated at the centres of a ``resolution``:sup:`3` grid (:func:`occupancy_grid`, coarse
-    to fine by default), padded by one layer of "outside" so the mesh closes where the shape reaches the
-    cube's border.
-
-    Args:
-        logit_fn: canonical points :math:`(N, 3)` -> logits :math:`(N,)`.
-        size: side of the cube.
-        resolution: grid points a side.
-        chunk: points per call of ``logit_fn``.
-        device: where the points are made.
-        coarse_to_fine: evaluate densely only near the surface (see :func:`occupancy_grid`).
-
-    Returns:
-        The mesh in canonical coordinates (outward normals); empty when the field does not cross 0.
-    """
-    from skimage.measure import marching_cubes
-
-    vals = occupancy_grid(logit_fn, size, resolution, chunk, device, coarse_to_fine).numpy()
-    vol = np.pad(vals, 1, constant_values=-1e3)
-    if not (vol.max() > 0 > vol.min()):
-        return trimesh.Trimesh()
-    step = size / resolution
-    verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(step,) * 3, gradient_direction="ascent")
-    verts = verts + (-size / 2 + step / 2 - step)  # index 0 of the padded grid is one step before the first centre
-    return trimesh.Trimesh(verts, faces, process=False)
-
-
-def chamfer_to_reference(
-    mesh: trimesh.Trimesh, ref_points: np.ndarray, ref_tree: cKDTree, n: int = 100_000, seed: int = 0
-) -> dict:
-    """Chamfer-L1 of ``mesh`` against a reference given by its surface samples and their KD-tree.
-
-    The same definitions as :func:`objmap.eval.metrics.chamfer_l1` (``accuracy``: reconstruction to
-    reference, ``completeness``: reference to reconstruction, ``chamfer_l1`` their mean) with ``n`` samples
-    of ``mesh``; the reference's samples and tree are computed once by the caller (build it with
-    ``cKDTree(points, **KDTREE)``: exact like any KD-tree, faster for far queries).
-
-    Raises:
-        ValueError: an empty ``mesh``.
-    """
-    if len(mesh.faces) == 0:
-        raise ValueError("mesh: expected a non-empty mesh")
-    pts, _ = trimesh.sample.sample_surface(mesh, n, seed=seed)
-    acc = float(ref_tree.query(pts)[0].mean())
-    comp = float(cKDTree(pts, **KDTREE).query(ref_points)[0].mean())
-    return {"accuracy": acc, "completeness": comp, "chamfer_l1": 0.5 * (acc + comp)}
-
-
-def tsdf_occupancy(tsdf: torch.Tensor, weight: torch.Tensor, points: torch.Tensor, size: float) -> torch.Tensor:
-    """The raw TSDF's occupancy at ``points`` :math:`(N, 3)`: observed (trilinear weight > 0) and trilinear
-    ``tsdf < 0``; bool :math:`(N,)`."""
-    check_shape(points, ["N", "3"], "points")
-    t, w = tsdf_sample(tsdf.float(), weight.float(), points.float(), size)
-    return (w > 0) & (t < 0)
 
 
 def _mean(values: list[float]) -> float:

@@ -15,7 +15,7 @@ frames; ``mapper.KEY=VALUE`` and
 reports, per sequence and per ground-truth chair:
 
 - ``mapped`` (a map object follows it) and ``duplicates`` (other map objects following it);
-- ``ATE_cm`` (the paper's object ATE, first-frame aligned, :func:`~objmap.eval.trajectory.object_metrics`) and
+- ``ATE_cm`` (the paper's object ATE, first-frame aligned, :func:`~objmap.metrics.trajectory.object_metrics`) and
   ``jitter_cm``, the frame-to-frame error: RPE_t at a gap of one frame (for a static chair, how far its
   estimated pose moves from one frame to the next);
 - the completed mesh's and the TSDF mesh's ``completeness`` (ground truth to reconstruction, the mean distance

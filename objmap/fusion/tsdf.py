@@ -657,8 +657,9 @@ def tsdf_extract_mesh(
 ) -> trimesh.Trimesh:
     """Marching cubes of the zero level, over the cubes whose eight corner voxels are all observed.
 
-    Runs :func:`skimage.measure.marching_cubes` on the whole grid, then drops every face that lies in a cube
-    with an unobserved corner (weight 0), as Open3D does: no skirts along the border of the observed region.
+    Runs :func:`objmap.geometry.meshing.marching_cubes` on the whole grid (in voxel index units), then drops
+    every face that lies in a cube with an unobserved corner (weight 0), as Open3D does: no skirts along the
+    border of the observed region.
 
     Args:
         tsdf: :math:`(R, R, R)` normalised TSDF.
@@ -671,7 +672,8 @@ def tsdf_extract_mesh(
         An empty ``Trimesh`` (no vertices, no faces) when no observed cube crosses the zero level.
     """
     import trimesh
-    from skimage.measure import marching_cubes
+
+    from objmap.geometry.meshing import marching_cubes
 
     check_shape(tsdf, ["R", "R", "R"], "tsdf")
     R = tsdf.shape[0]
@@ -684,9 +686,13 @@ def tsdf_extract_mesh(
             for c in (0, 1):
                 cube_ok &= seen[a : R - 1 + a, b : R - 1 + b, c : R - 1 + c]
     vol = np.where(seen, t, np.float32(1.0))
-    if R < 2 or not cube_ok.any() or vol.min() > 0 or vol.max() < 0:
+    if R < 2 or not cube_ok.any():
         return trimesh.Trimesh()
-    verts, faces, _, _ = marching_cubes(vol, level=0.0, gradient_direction="descent")
+    mesh = marching_cubes(vol, level=0.0, gradient_direction="descent")
+    if len(mesh.faces) == 0:  # no zero crossing
+        return mesh
+    # back to float32, skimage's vertex type (exact), so the cube test and the scaling round as they always have
+    verts, faces = mesh.vertices.astype(np.float32), mesh.faces
     cube = np.floor(verts[faces].mean(1)).astype(np.int64).clip(0, R - 2)
     faces = faces[cube_ok[cube[:, 0], cube[:, 1], cube[:, 2]]]
     if len(faces) == 0:

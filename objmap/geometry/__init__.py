@@ -1,4 +1,7 @@
-"""Geometry: checks, Lie groups, the pinhole camera, weighted Umeyama, ray-AABB. Imports nothing else of objmap."""
+"""Geometry: checks, Lie groups, the pinhole camera, weighted Umeyama, ray-AABB. Imports nothing else of objmap.
+
+:mod:`objmap.geometry.meshing` (marching cubes to a ``trimesh.Trimesh``) is imported on its own: it needs trimesh.
+"""
 
 from objmap.geometry.aabb import RayAABB, ray_aabb
 from objmap.geometry.camera import (

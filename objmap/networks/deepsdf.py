@@ -6,7 +6,7 @@ fully connected hidden layers with one skip (the input concatenated again to the
 ``skip_at``, 0-based; DeepSDF's ``latent_in = [4]``) and a linear output layer to the signed distance,
 bounded by ``tanh`` as DeepSDF's output non-linearity. The codes themselves live in the training module's
 latent table (:class:`objmap.training.deepsdf.DeepSDFModule`) or are optimised at test time
-(:func:`objmap.eval.deepsdf.fit_latent`); this module only decodes.
+(:func:`objmap.networks.latent.fit_latent`); this module only decodes.
 
 The forward pass is a pure function of its inputs (no in-place ops, no value-dependent branches), so the
 mapper can take Jacobians through it with ``torch.func.vmap(torch.func.jacrev(...))``.

@@ -16,8 +16,8 @@ import torch
 import trimesh
 
 from objmap.data.analytic import CameraSpec, OrbitSpec, orbit_poses, render_sdf_depth, sdf_to_mesh
-from objmap.eval.metrics import chamfer_l1
 from objmap.fusion import TSDFVolume
+from objmap.metrics.surface import chamfer_l1
 
 __all__ = ["DemoResult", "fuse_analytic_scene"]
 

@@ -74,6 +74,7 @@ from objmap.data.frame import Frame
 from objmap.fusion import TSDFVolume
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.lie import so3_log
+from objmap.geometry.meshing import occupancy_mesh
 from objmap.networks.io import load_weights
 from objmap.pipeline.outputs import MapState, ObjectRecord
 from objmap.pipeline.timing import Timer
@@ -430,8 +431,6 @@ class ObjectMapper:
 
     def completed_mesh(self, object_id: int) -> trimesh.Trimesh:
         """The completed mesh (canonical frame) of an object now: marching cubes of :math:`F_1`'s occupancy."""
-        from objmap.eval.completion import occupancy_mesh
-
         obj = self.objects[object_id]
         return occupancy_mesh(self._completed_logits(obj), self.cfg.volume_size, self.cfg.mesh_resolution)
 

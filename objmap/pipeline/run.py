@@ -11,7 +11,7 @@ Metrics, as the paper defines them (Sec. IV): camera ATE (RMSE, the first poses 
 first mapped camera, and the ground truth, a motion-capture world for real TUM data, is taken into it through that
 frame's ground-truth pose; object ground truth too) and RPE; per ground-truth object, the mapped object associated
 with it (Hungarian on the mean distance of their centres over common frames) with ATE, RPE_t, RPE_R, R_err, t_err
-after aligning the first frame to the ground-truth canonical pose (:func:`objmap.eval.trajectory.object_metrics`),
+after aligning the first frame to the ground-truth canonical pose (:func:`objmap.metrics.trajectory.object_metrics`),
 and IoU (100k points uniform in the ground-truth mesh's box), Chamfer-L1 and completeness (100k surface points each
 way) of the completed and of the TSDF mesh, both taken into the ground truth's canonical frame through the first
 tracked frame's poses. Objects mapped more than once (duplicates) are counted.
@@ -33,8 +33,8 @@ from scipy.optimize import linear_sum_assignment
 
 from objmap.data.frame import DataError
 from objmap.data.tum import TUMSequence
-from objmap.eval.metrics import chamfer_l1
-from objmap.eval.trajectory import ate, object_metrics, rpe
+from objmap.metrics.surface import chamfer_l1, tsdf_occupancy
+from objmap.metrics.trajectory import ate, object_metrics, rpe
 from objmap.pipeline.mapper import MapperConfig, ObjectMapper
 from objmap.pipeline.outputs import MapWriter
 from objmap.runtime import describe, peak_rss_mb, resolve_threads, rss_mb
@@ -161,8 +161,6 @@ def _shape_metrics(
     T_est: np.ndarray,
     n: int = 100_000,
 ) -> dict:
-    from objmap.eval.completion import tsdf_occupancy
-
     obj = mapper.objects[obj_id]
     rng = np.random.default_rng(0)
     lo, hi = gt_mesh.bounds

@@ -42,8 +42,9 @@ from torch.utils.data import ConcatDataset, DataLoader
 
 from objmap.data.shapes.chairs import make_chair
 from objmap.data.training_sets import CompletionDataset
-from objmap.eval.completion import occupancy_iou, occupancy_mesh
 from objmap.fusion.tsdf import tsdf_sample
+from objmap.geometry.meshing import occupancy_mesh
+from objmap.metrics.surface import occupancy_iou
 from objmap.training.base import LatentTable, NetModule, make_grid_image
 from objmap.training.caches import CachedDataModule, CacheSpec, extra_spec
 

@@ -22,7 +22,7 @@ uses 0.1 for shapes in the unit sphere (twice our size), so this is a slightly w
 shape (a narrower band was not tried: the shipped run reaches the Chamfer-L1 target with this one).
 
 Validation reconstructs ``n_val_shapes`` shapes of the ``val`` cache by latent optimisation
-(:func:`objmap.eval.deepsdf.fit_latent`), logs ``val/sdf_l1`` (the clamped L1 of the fit) and
+(:func:`objmap.networks.latent.fit_latent`), logs ``val/sdf_l1`` (the clamped L1 of the fit) and
 ``val/chamfer_l1`` against the ground-truth chair meshes, and to TensorBoard a slice of the fitted and true
 SDFs (the plane ``z = 0``) and the first reconstructed mesh.
 
@@ -42,8 +42,8 @@ from torch.utils.data import DataLoader, Dataset, RandomSampler
 
 from objmap.data.shapes.chairs import make_chair
 from objmap.data.training_sets import SdfSamplesDataset
-from objmap.eval.deepsdf import clamped_l1, fit_latent, sdf_mesh
-from objmap.eval.metrics import chamfer_l1
+from objmap.metrics.surface import chamfer_l1
+from objmap.networks.latent import clamped_l1, fit_latent, sdf_mesh
 from objmap.training.base import LatentTable, NetModule, make_grid_image
 from objmap.training.caches import CachedDataModule, CacheSpec
 

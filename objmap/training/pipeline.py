@@ -47,9 +47,10 @@ from torch import nn
 from torch.utils.data import DataLoader
 
 from objmap.data.training_sets import PipelineDataset
-from objmap.eval.completion import occupancy_iou, occupancy_mesh
 from objmap.fusion import TSDFFusion, tsdf_sample
 from objmap.geometry.camera import BackProject
+from objmap.geometry.meshing import occupancy_mesh
+from objmap.metrics.surface import occupancy_iou
 from objmap.networks.io import load_weights, net_spec
 from objmap.networks.nocs import rotation_angle
 from objmap.rendering.rays import RayBundle, rays_from_pixels

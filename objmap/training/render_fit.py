@@ -18,14 +18,14 @@ import lightning as L
 import numpy as np
 import torch
 import trimesh
-from skimage.measure import marching_cubes
 from torch.utils.data import DataLoader, Dataset
 
 from objmap.data.analytic import CameraSpec, OrbitSpec, orbit_poses, render_sdf_depth, sdf_to_mesh
-from objmap.eval.metrics import chamfer_l1
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.camera import backproject_depth
 from objmap.geometry.lie import transform_points
+from objmap.geometry.meshing import marching_cubes
+from objmap.metrics.surface import chamfer_l1
 from objmap.rendering import RayBundle, RayMarcher, RenderLoss, rays_from_pixels, render_depth, sdf_to_occupancy
 
 __all__ = ["RayBatches", "AnalyticDepthDataModule", "RenderFitModule"]
@@ -188,12 +188,8 @@ class RenderFitModule(L.LightningModule):
         g = torch.linspace(-box_size / 2, box_size / 2, resolution, device=self.device)
         grid = torch.stack(torch.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
         sdf = torch.cat([self.net(c) for c in grid.split(2**16)]).reshape(resolution, resolution, resolution)
-        sdf = sdf.cpu().numpy()
-        if not (sdf.min() < 0 < sdf.max()):
-            return trimesh.Trimesh()
         step = box_size / (resolution - 1)
-        verts, faces, _, _ = marching_cubes(sdf, 0.0, spacing=(step, step, step))
-        return trimesh.Trimesh(verts - box_size / 2, faces, process=False)
+        return marching_cubes(sdf.cpu().numpy(), 0.0, spacing=step, origin=-box_size / 2, gradient_direction="descent")
 
     def on_validation_epoch_end(self) -> None:
         dm = self.trainer.datamodule

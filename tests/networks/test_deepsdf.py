@@ -11,11 +11,12 @@ import trimesh
 from torch import nn
 from torch.func import jacrev, vmap
 
-from objmap.eval.deepsdf import fit_latent, fit_latent_partial, partial_view_samples, sdf_grid, sdf_mesh
-from objmap.eval.metrics import chamfer_l1
+from objmap.eval.deepsdf import partial_view_samples
 from objmap.geometry.checks import ShapeError
+from objmap.metrics.surface import chamfer_l1
 from objmap.networks.deepsdf import DeepSDF
 from objmap.networks.io import NETS, build_net
+from objmap.networks.latent import fit_latent, fit_latent_partial, sdf_grid, sdf_mesh
 
 
 class TestDeepSDFArchitecture:

@@ -11,8 +11,8 @@ import trimesh
 
 from objmap.data.render import PointLight, SceneObject, default_intrinsics, render
 from objmap.data.room import Room
-from objmap.eval.trajectory import ate
 from objmap.geometry.lie import se3_exp, so3_log
+from objmap.metrics.trajectory import ate
 from objmap.tracking.camera import (
     CameraTracker,
     CameraTrackerConfig,

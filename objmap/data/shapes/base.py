@@ -18,7 +18,8 @@ from collections.abc import Callable
 import numpy as np
 import torch
 import trimesh
-from skimage.measure import marching_cubes
+
+from objmap.geometry.meshing import marching_cubes
 
 __all__ = ["Shape", "mesh_from_sdf"]
 
@@ -110,7 +111,8 @@ def mesh_from_sdf(
         vol[idx[:, 0], idx[:, 1], idx[:, 2]] = vals
     vol = vol[: n[0], : n[1], : n[2]]
     vol[vol == 0] = 1e-12
-    verts, faces, _, _ = marching_cubes(vol, level=0.0, spacing=(voxel, voxel, voxel))
+    mesh = marching_cubes(vol, level=0.0, spacing=voxel, gradient_direction="descent")
+    verts, faces = mesh.vertices, mesh.faces
     return trimesh.Trimesh(verts + lo, faces[:, ::-1] if _inward(verts, faces) else faces, process=False)
 
 

@@ -44,11 +44,11 @@ import torch
 import trimesh
 from scipy import ndimage
 from scipy.spatial import cKDTree
-from skimage.measure import marching_cubes
 
 from objmap.data.frame import DataError
 from objmap.data.shapes.base import Shape
 from objmap.geometry.checks import check_shape
+from objmap.geometry.meshing import marching_cubes
 
 __all__ = [
     "Z_UP_FRONT_MINUS_Y",
@@ -285,8 +285,7 @@ def repair_mesh(mesh: trimesh.Trimesh, resolution: int = 128, n_samples: int = 2
         f_near = np.minimum(f_near, udf_sheet - h)
     field[near] = f_near
     field[field == 0] = 1e-12
-    verts, faces, _, _ = marching_cubes(field, level=0.0, spacing=(h, h, h))
-    out = trimesh.Trimesh(verts + glo, faces, process=False)
+    out = marching_cubes(field, level=0.0, spacing=h, origin=glo, gradient_direction="descent")
     if out.volume < 0:
         out.invert()
     parts = out.split(only_watertight=False)

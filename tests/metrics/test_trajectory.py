@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from objmap.eval.trajectory import align_first, ate, object_metrics, rotation_angle_deg, rpe
+from objmap.metrics.trajectory import align_first, ate, object_metrics, rotation_angle_deg, rpe
 
 
 def _random_trajectory(n: int = 40, seed: int = 0) -> np.ndarray:
