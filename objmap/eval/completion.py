@@ -132,7 +132,10 @@ def evaluate_completion(
         (plain floats and ints, means over shapes), ``"paired"`` (with :math:`F_1`: per view count and other
         method, the per-shape IoU difference ``completion_minus_<method>``: ``iou_mean``, ``iou_se`` (its
         standard error, ``None`` for one shape), ``wins``, ``n``) and ``"meta"`` (split, shapes, settings,
-        seconds).
+        seconds), and ``"per_shape"``: one entry a shape in the cache's order, ``{"shape": its key (a real
+        model) or seed, "views_<n>": {method: {"iou", and where the mesh is not empty "chamfer_l1",
+        "completeness", "accuracy"}}}``, so that two evaluations of the same cache can be compared shape by
+        shape.
 
     Raises:
         objmap.data.frame.DataError: a missing or incomplete cache (the message names the command).
@@ -154,6 +157,7 @@ def evaluate_completion(
         n: {m: {"iou": [], "chamfer_l1": [], "completeness": [], "accuracy": []} for m in methods} for n in views
     }
     empty = {n: {m: 0 for m in methods} for n in views}
+    per_shape: list[dict] = []
     for si, f in enumerate(files):
         ts = time.perf_counter()
         with np.load(directory / f["file"]) as z:
@@ -174,6 +178,8 @@ def evaluate_completion(
         q = q.float()
         ref_pts, _ = trimesh.sample.sample_surface(gt_mesh, n_surface, seed=seed + 1)
         ref_tree = cKDTree(ref_pts, **KDTREE)
+        shape_row: dict = {"shape": f.get("shape_key", int(a["shape_seed"]))}
+        per_shape.append(shape_row)
         for n in views:
             j = have.index(n)
             tsdf = torch.from_numpy(a["tsdf"][j].astype(np.float32))
@@ -197,10 +203,12 @@ def evaluate_completion(
                     mesh = occupancy_mesh(fn, size, mesh_resolution, device=dev)
                 r = rows[n][m]
                 r["iou"].append(float(occupancy_iou(pred, gt_occ)))
+                cell = shape_row.setdefault(f"views_{n}", {}).setdefault(m, {"iou": r["iou"][-1]})
                 if len(mesh.faces):
                     cd = chamfer_to_reference(mesh, ref_pts, ref_tree, n_surface, seed=seed + 2)
                     for k in ("chamfer_l1", "completeness", "accuracy"):
                         r[k].append(cd[k])
+                        cell[k] = cd[k]
                 else:
                     empty[n][m] += 1
         if progress:
@@ -222,6 +230,7 @@ def evaluate_completion(
         }
     if "completion" in methods:
         out["paired"] = {f"views_{n}": _paired(rows[n], methods) for n in views}
+    out["per_shape"] = per_shape
     out["meta"] = {
         "split": split,
         "root": str(root),

@@ -137,6 +137,12 @@ def test_oracles_of_the_metric_code(root):
         {"iou_mean": 1.0 - tsdf_iou, "iou_se": None, "wins": 1, "n": 1}
     )
     assert empty["paired"]["views_1"]["completion_minus_tsdf"]["wins"] == 0
+    # per shape: the same values as the means of one shape, the shape named by its seed
+    (row,) = exact["per_shape"]
+    assert row["shape"] == SEED and row["views_1"]["completion"]["iou"] == 1.0
+    assert row["views_1"]["tsdf"]["iou"] == tsdf_iou
+    assert row["views_1"]["completion"]["chamfer_l1"] == m["chamfer_l1"]
+    assert set(empty["per_shape"][0]["views_1"]["completion"]) == {"iou"}  # an empty mesh has no distances
 
 
 def test_tsdf_baseline_improves_with_views(root):
