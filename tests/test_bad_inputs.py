@@ -526,6 +526,12 @@ def _subprocess_cases(tmp: Path) -> dict[str, tuple[list[str], dict, str, str]]:
             "objmap.training.export",
             r"ckpt: no checkpoint at .*none\.ckpt",
         ),
+        "objmap-bench-bad-data": (
+            [py, "-m", "objmap.bench.timing", f"data={seq}", "frames=2", f"out={tmp / 'bench'}"],
+            {},
+            "objmap.bench.timing",
+            r"infer\.py .*seq/depth\.txt: not found",
+        ),
         "bench-bad-argument": (
             [py, "bench/bench_tsdf.py", "--reps", "many"],
             {},
@@ -563,6 +569,7 @@ SUBPROCESS_IDS = [
     "prepare-pipeline-bad-frames",
     "make_sequence-bad-preset",
     "export-missing-ckpt",
+    "objmap-bench-bad-data",
     "bench-bad-argument",
 ]
 

@@ -585,8 +585,9 @@ class ObjectMapper:
                 return False, f"coarse solve failed ({info.status_names})"
             P, z0 = P_c, z0_c
         if solve:
-            with self.timer("dense"):
+            with self.timer("completion"):  # F1's encoding of the volume (once per fusion: cached)
                 feats = self._features(obj)
+            with self.timer("dense"):
                 P_d, z1, info = self.estimator.refine(P, obj.z1, feats, obs)
             if bool(info.failed) or not (torch.isfinite(P_d).all() and torch.isfinite(z1).all()):
                 return False, f"dense solve failed ({info.status_names})"

@@ -1,0 +1,10 @@
+r"""The paper's experiments as benchmarks (Sec. IV), each ``python -m objmap.bench.<name> [key=value ...]``.
+
+- :mod:`objmap.bench.timing`: the mapper's time per component and per frame at 320x240, beside the paper's table.
+
+Each writes into its output folder (``out=DIR``; default a dated folder under ``outputs/bench/<name>/``)
+``results.json`` (:func:`objmap.bench.results.write_results`: ``{"benchmark", "quick", "command", "machine",
+"date", "n", "results", "paper"}``), ``results.md`` (the table it prints) and ``plot.png``, and has
+``quick=true`` for routine runs. The paper's figures appear beside ours under ``"paper"``, labelled as the
+paper's, never in place of a measurement.
+"""
