@@ -37,7 +37,7 @@ import functools
 import math
 import os
 import time
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 import torch
@@ -110,6 +110,7 @@ def evaluate_completion(
     seed: int = 0,
     device: torch.device | str | None = None,
     progress: bool = False,
+    extra: dict[str, Callable[[dict], Callable[[torch.Tensor], torch.Tensor]]] | None = None,
 ) -> dict:
     r"""IoU, Chamfer-L1 and completeness of :math:`F_1`, the ConvONet baseline and the raw TSDF per view count.
 
@@ -126,6 +127,11 @@ def evaluate_completion(
         seed: seed of the IoU points and of the surface samples.
         device: where the networks run (default: the device of their parameters).
         progress: print one line per shape.
+        extra: more methods, evaluated the same way: name -> ``make(observation)`` returning a logit function
+            of canonical points :math:`(N, 3)` -> :math:`(N,)` (inside where the logit is > 0; its mesh is the
+            level 0 on the ``mesh_resolution`` grid). ``observation`` holds one view count's arrays of the
+            cache: ``tsdf``, ``weight`` (float32 tensors), ``cloud`` :math:`(C, 3)`, ``cloud_valid``,
+            ``n_views``, ``truncation`` and ``volume_size`` (canonical units).
 
     Returns:
         ``{"views_<n>": {method: {"iou", "chamfer_l1", "completeness", "accuracy", "n_empty", "n_shapes"}}}``
@@ -152,7 +158,11 @@ def evaluate_completion(
             net.eval()
             if not math.isclose(float(net.volume_size), size, rel_tol=1e-6):
                 raise ValueError(f"{name}: the network covers a cube of {net.volume_size}, the cache's volumes {size}")
-    methods = [m for m in METHODS if m == "tsdf" or nets[m] is not None]
+    extra = dict(extra or {})
+    clash = sorted(set(extra) & set(METHODS))
+    if clash:
+        raise ValueError(f"extra: {clash} are built-in methods; give the extra methods other names")
+    methods = [m for m in METHODS if m == "tsdf" or nets[m] is not None] + list(extra)
     rows: dict[int, dict[str, dict[str, list]]] = {
         n: {m: {"iou": [], "chamfer_l1": [], "completeness": [], "accuracy": []} for m in methods} for n in views
     }
@@ -161,7 +171,7 @@ def evaluate_completion(
     for si, f in enumerate(files):
         ts = time.perf_counter()
         with np.load(directory / f["file"]) as z:
-            a = {k: z[k] for k in ("tsdf", "weight", "n_views", "cloud", "cloud_valid", "shape_seed")}
+            a = {k: z[k] for k in ("tsdf", "weight", "n_views", "cloud", "cloud_valid", "shape_seed", "truncation")}
         have = [int(v) for v in a["n_views"]]
         missing = [n for n in views if n not in have]
         if missing:
@@ -188,6 +198,19 @@ def evaluate_completion(
                 if m == "tsdf":
                     pred = tsdf_occupancy(tsdf, weight, q, size)
                     mesh = tsdf_extract_mesh(tsdf, weight, size)
+                elif m in extra:
+                    obs = {
+                        "tsdf": tsdf,
+                        "weight": weight,
+                        "cloud": torch.from_numpy(a["cloud"][j]),
+                        "cloud_valid": torch.from_numpy(a["cloud_valid"][j]),
+                        "n_views": n,
+                        "truncation": float(a["truncation"]),
+                        "volume_size": size,
+                    }
+                    fn = extra[m](obs)
+                    pred = torch.cat([fn(c).cpu() > 0 for c in q.split(65536)])
+                    mesh = occupancy_mesh(fn, size, mesh_resolution)
                 else:
                     net = nets[m]
                     dev = device if device is not None else next(net.parameters()).device

@@ -1,0 +1,295 @@
+r"""Reconstruction against the number of views (the paper's Sec. IV-A): TSDF, DeepSDF, ConvONet and ours.
+
+::
+
+    python -m objmap.bench.reconstruction [quick=true] [out=DIR] [shapes=DIR[,DIR...]] [shapes_up=auto|y|z]
+        [limit=N] [views=1,2,3,5,10] [methods=tsdf,deepsdf,conet,ours] [root=.cache/objmap]
+        [completion_weights=PATH] [conet_weights=PATH] [deepsdf_weights=PATH] [deepsdf_iters=300] [n_iou=100000]
+
+Per shape, depth is rendered from a pool of viewpoints spread around the object (known poses; the ``completion``
+cache generator, :func:`objmap.data.prepare.generate_completion_shape`: azimuths around the circle, elevations
+and distances drawn as in training) and one observation per view count is fused from consecutive viewpoints of
+the pool. The cache is built once (progress bar, resumable) under ``<root>/bench/reconstruction`` (the 50
+procedural test chairs; ``quick=true``: the first 5) or, with ``shapes=DIR`` (folders of ``.obj`` / ``.off`` /
+``.ply`` files or ShapeNet's ``<id>/models/model_normalized.obj``, :mod:`objmap.data.mesh_folders`: y up unless
+``shapes_up`` says otherwise, turned about the up axis into the canonical frame by the backrest rule, centred,
+scaled to a unit diagonal, repaired where not watertight; unreadable files skipped and named), under
+``<root>/bench/reconstruction/shapes-<hash of the folders>``. Methods, each on the same observation:
+
+- ``tsdf``: the fused volume (occupied where observed and ``tsdf < 0``; its mesh the observed zero level);
+- ``deepsdf``: the prior :math:`F_0` alone, its code fitted to the observation (the paper's DeepSDF baseline):
+  :func:`~objmap.networks.latent.fit_latent_partial` (``deepsdf_iters`` Adam steps, 300) on the observed surface
+  points (the views' fused cloud) and free-space points (observed voxels in front of the surface, their SDF
+  bounded by the TSDF's distance);
+- ``conet``: the ConvONet-style baseline from the views' point cloud;
+- ``ours``: :math:`F_1` from the fused TSDF, its code :math:`z_1` optimised on the observation as the mapper's
+  dense refinement does (the pose known here, so the code alone: Gauss–Newton on the occupancy residuals of eq.
+  fine loss — observed surface points at 0.5, free points at 0 — with the :math:`z_1` prior, the estimator's
+  weights and iterations, :mod:`objmap.tracking.objects`); ``ours_z0`` is the same network with :math:`z_1 = 0`
+  (the offline evaluation's setting), reported beside it.
+
+Metrics (:func:`objmap.eval.completion.evaluate_completion`, as the paper defines them): IoU from 100k uniform
+points in the ground truth's bounding box, Chamfer-L1 from 100k surface samples each way, completeness (ground
+truth to reconstruction), in the unit-diagonal canonical frame. ``results["views_<k>"][method] = {"iou",
+"chamfer_l1", "completeness", "n_shapes"}``; ``paper``: the paper's reconstruction figure is a plot without a
+table of numbers, so nothing is copied from it.
+
+Cost (measured on a 2-core CPU): see the README's Results section; ``quick=true`` (5 shapes, 10k IoU points and
+surface samples) is the routine run.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from objmap.bench.results import default_out, parse_args, write_results
+from objmap.cli import fail, run_main
+from objmap.data.frame import DataError
+from objmap.networks.io import WeightsError, load_weights
+
+__all__ = ["METHODS", "VIEWS", "cache_root", "deepsdf_method", "fit_code", "free_space_points", "ours_method", "main"]
+
+PROG = "objmap.bench.reconstruction"
+_USAGE = (
+    "usage: python -m objmap.bench.reconstruction [quick=true] [out=DIR] [shapes=DIR] [limit=N] "
+    "[views=1,2,3,5,10] [methods=tsdf,deepsdf,conet,ours] [root=DIR] [completion_weights=PATH] "
+    "[conet_weights=PATH] [deepsdf_weights=PATH] [shapes_up=auto|y|z]"
+)
+METHODS = ("tsdf", "deepsdf", "conet", "ours")
+VIEWS = (1, 2, 3, 5, 10)
+_NAMES = {"completion": "ours_z0"}  # evaluate_completion's name -> the benchmark's
+
+
+def cache_root(root: str | os.PathLike, shapes: str | None) -> Path:
+    """Where the benchmark's observations are cached: ``<root>/bench/reconstruction[/shapes-<hash>]``."""
+    from objmap.eval.nets import shapes_root
+
+    base = Path(root) / "bench" / "reconstruction"
+    return shapes_root(base, shapes) if shapes else base
+
+
+def free_space_points(obs: dict, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Observed free space: voxel centres seen in front of the surface (weight > 0, 0.2 < tsdf < 1), with the
+    TSDF's distance along the ray (``tsdf * truncation``) as an upper bound of their SDF; at most ``n``.
+
+    Returns:
+        ``(points (F, 3), bound (F,))`` in the volume's canonical frame.
+    """
+    tsdf, weight, size = obs["tsdf"], obs["weight"], obs["volume_size"]
+    R = tsdf.shape[0]
+    idx = torch.nonzero((weight > 0) & (tsdf > 0.2) & (tsdf < 1.0))
+    if len(idx) > n:
+        g = torch.Generator().manual_seed(seed)
+        idx = idx[torch.randperm(len(idx), generator=g)[:n]]
+    pts = (idx.float() + 0.5) * (size / R) - size / 2
+    return pts, tsdf[idx[:, 0], idx[:, 1], idx[:, 2]] * obs["truncation"]
+
+
+def _surface_points(obs: dict, n: int, seed: int) -> torch.Tensor:
+    pts = obs["cloud"][obs["cloud_valid"]].float()
+    if len(pts) > n:
+        g = torch.Generator().manual_seed(seed)
+        pts = pts[torch.randperm(len(pts), generator=g)[:n]]
+    return pts
+
+
+def deepsdf_method(net: torch.nn.Module, n_iters: int = 300) -> Callable[[dict], Callable]:
+    """The ``deepsdf`` method: :math:`F_0`'s code fitted to the observation; the logit is :math:`-F_0`."""
+    from objmap.networks.latent import fit_latent_partial
+
+    def make(obs: dict):
+        surface = _surface_points(obs, 2048, 0)
+        free, free_max = free_space_points(obs, 2048, 1)
+        if len(surface) == 0:
+            return lambda p: torch.full((len(p),), -1.0)  # nothing observed: nothing reconstructed
+        z = fit_latent_partial(net, surface, free, free_max, n_iters=n_iters)
+        return lambda p, z=z: -net(p.float()[None], z[None])[0].float()
+
+    return make
+
+
+def fit_code(net: torch.nn.Module, feats, obs: dict, estimator_cfg=None):
+    r""":math:`z_1` fitted to an observation with the pose known: Gauss–Newton on the occupancy residuals of
+    eq. fine loss (observed surface points at 0.5, free points at 0) and the :math:`z_1` prior, with the
+    estimator's weights, point counts and iterations (:class:`~objmap.tracking.objects.ObjectEstimatorConfig`).
+
+    Returns:
+        ``(z1 (L,) float32, info)``: zeros and ``None`` when nothing was observed; the solver's
+        :class:`~objmap.optim.solver.SolverInfo` otherwise (a failed or non-finite solve keeps zeros).
+    """
+    from objmap.optim.solver import ResidualBlock, SolverParams, solve
+    from objmap.tracking.objects import ObjectEstimatorConfig
+
+    cfg = estimator_cfg or ObjectEstimatorConfig()
+    z1 = torch.zeros(net.latent_dim, dtype=torch.float64)
+    surface = _surface_points(obs, cfg.n_points, 0)
+    if len(surface) == 0:
+        return z1.float(), None
+    free, _ = free_space_points(obs, cfg.n_free, 1)
+    pts = torch.cat([surface, free]).double()
+    target = torch.cat([torch.full((len(surface),), 0.5), torch.zeros(len(free))]).double()
+    data = torch.cat([pts, target[:, None]], -1)
+    wo, wz = (cfg.lambda_o / len(data)) ** 0.5, cfg.lambda_z1**0.5
+
+    def r_occ(_, z_, datum):
+        logit = net.decode(feats, datum[None, :3].float(), z_.float()[None])[0]
+        return wo * (torch.sigmoid(logit).to(datum.dtype) - datum[3])
+
+    blocks = [
+        ResidualBlock(r_occ, data, name="occupancy"),
+        ResidualBlock(lambda _P, z_, _d: wz * z_, None, name="z1_prior"),
+    ]
+    params = SolverParams(max_iters=cfg.dense_iters, rel_tol=cfg.rel_tol)
+    _, z_fit, info = solve(blocks, None, z1, pose_dof=0, params=params)
+    if bool(info.failed) or not torch.isfinite(z_fit).all():
+        return z1.float(), info  # never a NaN code
+    return z_fit.float(), info
+
+
+def ours_method(net: torch.nn.Module, estimator_cfg=None) -> Callable[[dict], Callable]:
+    """The ``ours`` method: :math:`F_1`'s features of the TSDF and its code fitted by :func:`fit_code`."""
+
+    def make(obs: dict):
+        feats = net.encode(obs["tsdf"][None], obs["weight"][None])
+        z1, _ = fit_code(net, feats, obs, estimator_cfg)
+        return lambda p, z1=z1: net.decode(feats, p.float()[None], z1[None])[0]
+
+    return make
+
+
+def _table(results: dict, views: tuple[int, ...], methods: list[str], n_shapes: int, what: str) -> str:
+    rows = [
+        f"Reconstruction on {n_shapes} {what} (IoU higher is better; Chamfer-L1 and completeness lower; "
+        "unit-diagonal frame):",
+        "",
+        "| views | " + " | ".join(f"{m} IoU" for m in methods) + " | "
+        + " | ".join(f"{m} compl." for m in methods) + " |",
+        "|---:|" + "---:|" * (2 * len(methods)),
+    ]  # fmt: skip
+    for k in views:
+        r = results[f"views_{k}"]
+        best_iou = max(r[m]["iou"] for m in methods)
+        best_c = min((r[m]["completeness"] for m in methods if math.isfinite(r[m]["completeness"])), default=None)
+
+        def cell(v, best):
+            return f"**{v:.3f}**" if v == best else (f"{v:.3f}" if math.isfinite(v) else "—")
+
+        rows.append(
+            f"| {k} | " + " | ".join(cell(r[m]["iou"], best_iou) for m in methods) + " | "
+            + " | ".join(cell(r[m]["completeness"], best_c) for m in methods) + " |"
+        )  # fmt: skip
+    return "\n".join(rows)
+
+
+def _plot(results: dict, views: tuple[int, ...], methods: list[str]):
+    def draw(path: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+        for m in methods:
+            axes[0].plot(views, [results[f"views_{k}"][m]["iou"] for k in views], "o-", label=m)
+            axes[1].plot(views, [results[f"views_{k}"][m]["completeness"] for k in views], "o-", label=m)
+        axes[0].set(xlabel="views", ylabel="IoU")
+        axes[1].set(xlabel="views", ylabel="completeness (lower is better)")
+        axes[0].legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(path, format="png", dpi=100)
+        plt.close(fig)
+
+    return draw
+
+
+def _ints(text: str, key: str) -> tuple[int, ...]:
+    try:
+        vals = tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ValueError(f"{key}: expected integers separated by commas, got {text!r}") from None
+    if not vals or min(vals) < 1:
+        raise ValueError(f"{key}: expected integers >= 1, got {text!r}")
+    return vals
+
+
+def main(argv: list[str] | None = None) -> int:
+    """The command line (module docstring); 2 with one line on stderr for a bad argument, data or weights."""
+    argv = sys.argv[1:] if argv is None else argv
+    if any(a in ("-h", "--help") for a in argv):
+        print(__doc__)
+        return 0
+    keys = ["quick", "out", "shapes", "shapes_up", "limit", "views", "methods", "root"]
+    keys += ["completion_weights", "conet_weights", "deepsdf_weights", "n_iou", "deepsdf_iters"]
+    try:
+        args = parse_args(argv, dict.fromkeys(keys, ""), _USAGE)
+        quick = args.get("quick", "false").lower() in ("true", "1", "yes")
+        views = _ints(args.get("views", ",".join(map(str, VIEWS))), "views")
+        limit = _ints(args["limit"], "limit")[0] if "limit" in args else (5 if quick else None)
+        n_iou = _ints(args["n_iou"], "n_iou")[0] if "n_iou" in args else (10_000 if quick else 100_000)
+        iters = _ints(args.get("deepsdf_iters", "300"), "deepsdf_iters")[0]
+        methods = [m.strip() for m in args.get("methods", ",".join(METHODS)).split(",") if m.strip()]
+        bad = [m for m in methods if m not in METHODS]
+        if bad or not methods:
+            raise ValueError(f"methods: expected some of {','.join(METHODS)}, got {args.get('methods')!r}")
+    except ValueError as e:
+        return fail(PROG, str(e))
+    shapes = args.get("shapes")
+    root = args.get("root", os.environ.get("OBJMAP_CACHE", ".cache/objmap"))
+    out = Path(args.get("out") or default_out("reconstruction"))
+    torch.manual_seed(0)
+    try:
+        from objmap.data.prepare import ensure_cache
+        from objmap.eval.completion import evaluate_completion
+
+        croot = cache_root(root, shapes)
+        n_shapes = limit if limit is not None else (None if shapes else 50)
+        ensure_cache(
+            "completion", croot, split="test", limit=n_shapes, views=",".join(map(str, views)),
+            **({"shapes": shapes, "shapes_up": args.get("shapes_up", "auto")} if shapes else {}),
+        )  # fmt: skip
+        f1 = load_weights(args.get("completion_weights"), "completion") if "ours" in methods else None
+        conet = load_weights(args.get("conet_weights"), "conet") if "conet" in methods else None
+        extra = {}
+        if "deepsdf" in methods:
+            extra["deepsdf"] = deepsdf_method(load_weights(args.get("deepsdf_weights"), "deepsdf").eval(), iters)
+        if "ours" in methods:
+            extra["ours"] = ours_method(f1.eval())
+        metrics = evaluate_completion(
+            f1, conet, croot, views=views, limit=n_shapes, n_iou=n_iou, n_surface=n_iou, extra=extra,
+            progress=True,
+        )  # fmt: skip
+    except (DataError, WeightsError) as e:
+        return fail(PROG, e)
+    except ValueError as e:
+        return fail(PROG, str(e))
+    shown = [m for m in ("tsdf", "deepsdf", "conet", "ours") if m in methods] + (["ours_z0"] if f1 else [])
+    results = {}
+    for k in views:
+        r = metrics[f"views_{k}"]
+        results[f"views_{k}"] = {
+            _NAMES.get(m, m): {key: r[m][key] for key in ("iou", "chamfer_l1", "completeness", "n_shapes")}
+            for m in r
+        }
+    def renamed(cell):
+        return {_NAMES.get(m, m): v for m, v in cell.items()} if isinstance(cell, dict) else cell
+
+    results["per_shape"] = [{k: renamed(v) for k, v in row.items()} for row in metrics.get("per_shape", [])]
+    n = {"shapes": int(metrics["meta"]["shapes"]), "views": list(views), "iou_points": n_iou, "deepsdf_iters": iters}
+    what = f"models of {shapes}" if shapes else "procedural test chairs"
+    table = _table(results, views, shown, n["shapes"], what)
+    paper = {"note": "the paper's reconstruction figure has no table of numbers; none is copied"}
+    command = " ".join(["python -m", PROG, *argv])
+    path = write_results(out, "reconstruction", quick, command, n, results, paper, table, _plot(results, views, shown))
+    print(table)
+    print(f"\n{PROG}: {n['shapes']} shapes -> {path.parent}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(run_main(PROG, main))

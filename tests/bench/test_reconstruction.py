@@ -1,0 +1,94 @@
+"""The reconstruction benchmark: free space from a TSDF against an analytic plane, the code fit, a tiny run."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from objmap.bench.reconstruction import fit_code, free_space_points, main
+from objmap.networks.io import load_weights
+
+SCHEMA = {"benchmark", "quick", "command", "machine", "date", "n", "results", "paper"}
+
+
+def test_free_space_of_a_plane_is_bounded_by_its_distance():
+    R, size, trunc, x0 = 32, 1.1, 0.1, 0.05
+    c = (torch.arange(R) + 0.5) * size / R - size / 2
+    x = c[:, None, None].expand(R, R, R)
+    obs = {
+        "tsdf": ((x - x0) / trunc).clamp(-1, 1),  # a plane at x = x0 seen from +x
+        "weight": (x > x0 - trunc).float(),
+        "truncation": trunc,
+        "volume_size": size,
+    }
+    pts, bound = free_space_points(obs, 500, 0)
+    assert len(pts) == 500
+    assert (pts[:, 0] > x0).all()  # in front of the surface only
+    assert torch.allclose(bound, pts[:, 0] - x0, atol=1e-5)  # the distance to the plane
+    assert (bound > 0.2 * trunc - 1e-6).all() and (bound < trunc).all()
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("rec")
+    argv = [f"root={tmp / 'cache'}", f"out={tmp / 'out'}", "limit=1", "views=1,3", "n_iou=2000", "deepsdf_iters=20"]
+    assert main(argv) == 0
+    return tmp
+
+
+def test_a_tiny_run_writes_every_method(run):
+    doc = json.loads((run / "out/results.json").read_text())
+    assert set(doc) == SCHEMA and doc["benchmark"] == "reconstruction" and doc["n"]["shapes"] == 1
+    for k in (1, 3):
+        r = doc["results"][f"views_{k}"]
+        assert set(r) == {"tsdf", "deepsdf", "conet", "ours", "ours_z0"}
+        for m in r.values():
+            assert 0.0 <= m["iou"] <= 1.0 and m["n_shapes"] == 1
+            assert m["completeness"] is None or m["completeness"] > 0
+    (row,) = doc["results"]["per_shape"]
+    assert set(row["views_1"]) == {"tsdf", "deepsdf", "conet", "ours", "ours_z0"}
+    assert (run / "out/plot.png").read_bytes().startswith(b"\x89PNG")
+    assert "| views |" in (run / "out/results.md").read_text()
+
+
+def test_the_code_fit_lowers_its_cost(run):
+    (f,) = sorted((run / "cache/bench/reconstruction/completion/test").glob("shape_*.npz"))
+    with np.load(f) as z:
+        j = list(z["n_views"]).index(1)
+        obs = {
+            "tsdf": torch.from_numpy(z["tsdf"][j].astype(np.float32)),
+            "weight": torch.from_numpy(z["weight"][j].astype(np.float32)),
+            "cloud": torch.from_numpy(z["cloud"][j]),
+            "cloud_valid": torch.from_numpy(z["cloud_valid"][j]),
+            "truncation": float(z["truncation"]),
+            "volume_size": float(z["volume_size"]),
+        }
+    net = load_weights(None, "completion").eval()
+    with torch.no_grad():
+        feats = net.encode(obs["tsdf"][None], obs["weight"][None])
+        z1, info = fit_code(net, feats, obs)
+    assert torch.isfinite(z1).all() and z1.abs().sum() > 0
+    costs = info.cost_history[torch.isfinite(info.cost_history)]
+    assert costs[-1] < costs[0]
+    empty = {**obs, "cloud_valid": torch.zeros_like(obs["cloud_valid"])}
+    z0, none = fit_code(net, feats, empty)
+    assert none is None and (z0 == 0).all()  # nothing observed: no fit, the prior's code
+
+
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["methods=tsdf,icp"], r"methods: expected some of tsdf,deepsdf,conet,ours"),
+        (["views=0"], r"views: expected integers >= 1"),
+        (["limit=x"], r"limit: expected integers"),
+        (["colour=red"], r"unknown key 'colour'"),
+    ],
+)
+def test_bad_arguments_are_one_line(argv, match, capsys):
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("objmap.bench.reconstruction: error: ")
+    assert __import__("re").search(match, err[0])
