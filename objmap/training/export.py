@@ -204,7 +204,8 @@ def model_card(net: str, spec: dict, meta: dict, out: Path) -> str:
     lines += [f"| {k} | {_fmt(v)} |" for k, v in sorted(meta.get("val_metrics", {}).items())]
     if meta.get("test_metrics"):
         lines += ["", "## Test split (`python -m objmap.eval.nets`)", "", "| metric | value |", "|---|---|"]
-        lines += [f"| {k} | {_fmt(v)} |" for k, v in _flatten(meta["test_metrics"])]
+        flat = _flatten(meta["test_metrics"])  # the means; the per-shape rows stay in the evaluation's JSON
+        lines += [f"| {k} | {_fmt(v)} |" for k, v in flat if not k.split(".")[-1] == "per_shape"]
     run_cfg = meta.get("run_config") or {}
     if run_cfg:
         lines += ["", "## Run config", "```yaml", yaml.safe_dump(run_cfg, sort_keys=False).rstrip(), "```"]
