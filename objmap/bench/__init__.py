@@ -1,6 +1,7 @@
 r"""The paper's experiments as benchmarks (Sec. IV), each ``python -m objmap.bench.<name> [key=value ...]``.
 
 - :mod:`objmap.bench.timing`: the mapper's time per component and per frame at 320x240, beside the paper's table.
+- :mod:`objmap.bench.reconstruction`: TSDF, DeepSDF, ConvONet and ours against the number of views (Sec. IV-A).
 
 Each writes into its output folder (``out=DIR``; default a dated folder under ``outputs/bench/<name>/``)
 ``results.json`` (:func:`objmap.bench.results.write_results`: ``{"benchmark", "quick", "command", "machine",
