@@ -9,18 +9,19 @@ r"""Reconstruction against the number of views (the paper's Sec. IV-A): TSDF, De
 Per shape, depth is rendered from a pool of viewpoints spread around the object (known poses; the ``completion``
 cache generator, :func:`objmap.data.prepare.generate_completion_shape`: azimuths around the circle, elevations
 and distances drawn as in training) and one observation per view count is fused from consecutive viewpoints of
-the pool. The cache is built once (progress bar, resumable) under ``<root>/bench/reconstruction`` (the 50
-procedural test chairs; ``quick=true``: the first 5) or, with ``shapes=DIR`` (folders of ``.obj`` / ``.off`` /
-``.ply`` files or ShapeNet's ``<id>/models/model_normalized.obj``, :mod:`objmap.data.mesh_folders`: y up unless
-``shapes_up`` says otherwise, turned about the up axis into the canonical frame by the backrest rule, centred,
-scaled to a unit diagonal, repaired where not watertight; unreadable files skipped and named), under
-``<root>/bench/reconstruction/shapes-<hash of the folders>``. Methods, each on the same observation:
+the pool. The cache is built once (progress bar, resumable) under ``<root>/bench/reconstruction/views-<list>``
+(the 50 procedural test chairs; ``quick=true``: the first 5) or, with ``shapes=DIR`` (folders of ``.obj`` /
+``.off`` / ``.ply`` files or ShapeNet's ``<id>/models/model_normalized.obj``, :mod:`objmap.data.mesh_folders`: y
+up unless ``shapes_up`` says otherwise, turned about the up axis into the canonical frame by the backrest rule,
+centred, scaled to a unit diagonal, repaired where not watertight; unreadable files skipped and named), under
+``<root>/bench/reconstruction/views-<list>/shapes-<hash of the folders>``. Methods, each on the same
+observation:
 
 - ``tsdf``: the fused volume (occupied where observed and ``tsdf < 0``; its mesh the observed zero level);
 - ``deepsdf``: the prior :math:`F_0` alone, its code fitted to the observation (the paper's DeepSDF baseline):
   :func:`~objmap.networks.latent.fit_latent_partial` (``deepsdf_iters`` Adam steps, 300) on the observed surface
   points (the views' fused cloud) and free-space points (observed voxels in front of the surface, their SDF
-  bounded by the TSDF's distance);
+  bounded by the TSDF's distance, and observed empty voxels beyond the truncation band);
 - ``conet``: the ConvONet-style baseline from the views' point cloud;
 - ``ours``: :math:`F_1` from the fused TSDF, its code :math:`z_1` optimised on the observation as the mapper's
   dense refinement does (the pose known here, so the code alone: Gauss–Newton on the occupancy residuals of eq.
@@ -31,8 +32,9 @@ scaled to a unit diagonal, repaired where not watertight; unreadable files skipp
 Metrics (:func:`objmap.eval.completion.evaluate_completion`, as the paper defines them): IoU from 100k uniform
 points in the ground truth's bounding box, Chamfer-L1 from 100k surface samples each way, completeness (ground
 truth to reconstruction), in the unit-diagonal canonical frame. ``results["views_<k>"][method] = {"iou",
-"chamfer_l1", "completeness", "n_shapes"}``; ``paper``: the paper's reconstruction figure is a plot without a
-table of numbers, so nothing is copied from it.
+"chamfer_l1", "completeness", "n_shapes"}`` (the methods asked for, and ``ours_z0`` with ``ours``),
+``results["per_shape"]``: one entry a shape, ``{"shape", "views_<k>": {method: {"iou", ...}}}``; ``paper``: the
+paper's reconstruction figure is a plot without a table of numbers, so nothing is copied from it.
 
 Cost (measured on a 2-core CPU): see the README's Results section; ``quick=true`` (5 shapes, 10k IoU points and
 surface samples) is the routine run.
@@ -66,29 +68,42 @@ VIEWS = (1, 2, 3, 5, 10)
 _NAMES = {"completion": "ours_z0"}  # evaluate_completion's name -> the benchmark's
 
 
-def cache_root(root: str | os.PathLike, shapes: str | None) -> Path:
-    """Where the benchmark's observations are cached: ``<root>/bench/reconstruction[/shapes-<hash>]``."""
+def cache_root(root: str | os.PathLike, shapes: str | None, views: tuple[int, ...] = VIEWS) -> Path:
+    """Where the benchmark's observations are cached: ``<root>/bench/reconstruction/views-<k_k_...>[/shapes-<hash>]``
+    (the view counts are part of the cache's settings, so each list has its own folder)."""
     from objmap.eval.nets import shapes_root
 
-    base = Path(root) / "bench" / "reconstruction"
+    base = Path(root) / "bench" / "reconstruction" / ("views-" + "_".join(map(str, views)))
     return shapes_root(base, shapes) if shapes else base
 
 
-def free_space_points(obs: dict, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Observed free space: voxel centres seen in front of the surface (weight > 0, 0.2 < tsdf < 1), with the
-    TSDF's distance along the ray (``tsdf * truncation``) as an upper bound of their SDF; at most ``n``.
+def free_space_points(obs: dict, n: int, seed: int, far: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+    """Observed free space from the fused TSDF: voxel centres seen in front of the surface (weight > 0 and
+    0.2 < tsdf < 1), whose SDF is bounded by the TSDF's distance ``tsdf * truncation`` (approximately: the cache
+    fuses depth differences along the optical axis, which are shorter than along the pixel's ray by its cosine,
+    at most ~4% at the image corners here), and with ``far`` also the observed empty space beyond the truncation
+    band (weight > 0, tsdf = 1; bound ``inf``), half and half; at most ``n``.
 
     Returns:
-        ``(points (F, 3), bound (F,))`` in the volume's canonical frame.
+        ``(points (F, 3), bound (F,))`` in the volume's canonical frame (``F`` may be 0: nothing observed).
     """
     tsdf, weight, size = obs["tsdf"], obs["weight"], obs["volume_size"]
     R = tsdf.shape[0]
-    idx = torch.nonzero((weight > 0) & (tsdf > 0.2) & (tsdf < 1.0))
-    if len(idx) > n:
-        g = torch.Generator().manual_seed(seed)
-        idx = idx[torch.randperm(len(idx), generator=g)[:n]]
+    g = torch.Generator().manual_seed(seed)
+    seen = weight > 0
+    groups = [torch.nonzero(seen & (tsdf > 0.2) & (tsdf < 1.0))]
+    if far:
+        groups.append(torch.nonzero(seen & (tsdf >= 1.0)))
+    per = n // len(groups)
+    picked = []
+    for i, idx in enumerate(groups):
+        k = per if i < len(groups) - 1 else n - per * (len(groups) - 1)
+        picked.append(idx[torch.randperm(len(idx), generator=g)[:k]] if len(idx) > k else idx)
+    idx = torch.cat(picked)
     pts = (idx.float() + 0.5) * (size / R) - size / 2
-    return pts, tsdf[idx[:, 0], idx[:, 1], idx[:, 2]] * obs["truncation"]
+    vals = tsdf[idx[:, 0], idx[:, 1], idx[:, 2]]
+    bound = torch.where(vals < 1.0, vals * obs["truncation"], torch.full_like(vals, math.inf))
+    return pts, bound
 
 
 def _surface_points(obs: dict, n: int, seed: int) -> torch.Tensor:
@@ -108,7 +123,11 @@ def deepsdf_method(net: torch.nn.Module, n_iters: int = 300) -> Callable[[dict],
         free, free_max = free_space_points(obs, 2048, 1)
         if len(surface) == 0:
             return lambda p: torch.full((len(p),), -1.0)  # nothing observed: nothing reconstructed
-        z = fit_latent_partial(net, surface, free, free_max, n_iters=n_iters)
+        if len(free) == 0:  # no observed free space: the surface term alone (a mean over no point would be NaN)
+            free, free_max = surface[:1], torch.full((1,), math.inf)
+            z = fit_latent_partial(net, surface, free, free_max, n_iters=n_iters, free_weight=0.0)
+        else:
+            z = fit_latent_partial(net, surface, free, free_max, n_iters=n_iters)
         return lambda p, z=z: -net(p.float()[None], z[None])[0].float()
 
     return make
@@ -118,6 +137,9 @@ def fit_code(net: torch.nn.Module, feats, obs: dict, estimator_cfg=None):
     r""":math:`z_1` fitted to an observation with the pose known: Gauss–Newton on the occupancy residuals of
     eq. fine loss (observed surface points at 0.5, free points at 0) and the :math:`z_1` prior, with the
     estimator's weights, point counts and iterations (:class:`~objmap.tracking.objects.ObjectEstimatorConfig`).
+    The free points are observed voxels within the truncation band in front of the surface
+    (:func:`free_space_points` without ``far``); the mapper samples them along its pixels' rays, 3 cm and more in
+    front of the measured depth — the same residuals on a fused volume instead of one frame.
 
     Returns:
         ``(z1 (L,) float32, info)``: zeros and ``None`` when nothing was observed; the solver's
@@ -131,7 +153,7 @@ def fit_code(net: torch.nn.Module, feats, obs: dict, estimator_cfg=None):
     surface = _surface_points(obs, cfg.n_points, 0)
     if len(surface) == 0:
         return z1.float(), None
-    free, _ = free_space_points(obs, cfg.n_free, 1)
+    free, _ = free_space_points(obs, cfg.n_free, 1, far=False)
     pts = torch.cat([surface, free]).double()
     target = torch.cat([torch.full((len(surface),), 0.5), torch.zeros(len(free))]).double()
     data = torch.cat([pts, target[:, None]], -1)
@@ -208,6 +230,19 @@ def _plot(results: dict, views: tuple[int, ...], methods: list[str]):
     return draw
 
 
+def _int(text: str, key: str) -> int:
+    if not (text.strip().isdigit() and int(text) >= 1):
+        raise ValueError(f"{key}: expected an integer >= 1, got {text!r}")
+    return int(text)
+
+
+def _bool(text: str, key: str) -> bool:
+    t = text.strip().lower()
+    if t not in ("true", "false", "1", "0", "yes", "no"):
+        raise ValueError(f"{key}: expected true or false, got {text!r}")
+    return t in ("true", "1", "yes")
+
+
 def _ints(text: str, key: str) -> tuple[int, ...]:
     try:
         vals = tuple(int(v) for v in text.split(",") if v.strip())
@@ -228,11 +263,11 @@ def main(argv: list[str] | None = None) -> int:
     keys += ["completion_weights", "conet_weights", "deepsdf_weights", "n_iou", "deepsdf_iters"]
     try:
         args = parse_args(argv, dict.fromkeys(keys, ""), _USAGE)
-        quick = args.get("quick", "false").lower() in ("true", "1", "yes")
+        quick = _bool(args.get("quick", "false"), "quick")
         views = _ints(args.get("views", ",".join(map(str, VIEWS))), "views")
-        limit = _ints(args["limit"], "limit")[0] if "limit" in args else (5 if quick else None)
-        n_iou = _ints(args["n_iou"], "n_iou")[0] if "n_iou" in args else (10_000 if quick else 100_000)
-        iters = _ints(args.get("deepsdf_iters", "300"), "deepsdf_iters")[0]
+        limit = _int(args["limit"], "limit") if "limit" in args else (5 if quick else None)
+        n_iou = _int(args["n_iou"], "n_iou") if "n_iou" in args else (10_000 if quick else 100_000)
+        iters = _int(args.get("deepsdf_iters", "300"), "deepsdf_iters")
         methods = [m.strip() for m in args.get("methods", ",".join(METHODS)).split(",") if m.strip()]
         bad = [m for m in methods if m not in METHODS]
         if bad or not methods:
@@ -247,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
         from objmap.data.prepare import ensure_cache
         from objmap.eval.completion import evaluate_completion
 
-        croot = cache_root(root, shapes)
+        croot = cache_root(root, shapes, views)
         n_shapes = limit if limit is not None else (None if shapes else 50)
         ensure_cache(
             "completion", croot, split="test", limit=n_shapes, views=",".join(map(str, views)),
@@ -268,16 +303,19 @@ def main(argv: list[str] | None = None) -> int:
         return fail(PROG, e)
     except ValueError as e:
         return fail(PROG, str(e))
-    shown = [m for m in ("tsdf", "deepsdf", "conet", "ours") if m in methods] + (["ours_z0"] if f1 else [])
+    shown = [m for m in ("tsdf", "deepsdf", "conet", "ours") if m in methods] + (["ours_z0"] if f1 is not None else [])
     results = {}
     for k in views:
         r = metrics[f"views_{k}"]
         results[f"views_{k}"] = {
             _NAMES.get(m, m): {key: r[m][key] for key in ("iou", "chamfer_l1", "completeness", "n_shapes")}
             for m in r
+            if _NAMES.get(m, m) in shown
         }
     def renamed(cell):
-        return {_NAMES.get(m, m): v for m, v in cell.items()} if isinstance(cell, dict) else cell
+        if not isinstance(cell, dict):
+            return cell
+        return {_NAMES.get(m, m): v for m, v in cell.items() if _NAMES.get(m, m) in shown}
 
     results["per_shape"] = [{k: renamed(v) for k, v in row.items()} for row in metrics.get("per_shape", [])]
     n = {"shapes": int(metrics["meta"]["shapes"]), "views": list(views), "iou_points": n_iou, "deepsdf_iters": iters}

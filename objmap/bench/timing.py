@@ -171,7 +171,10 @@ def main(argv: list[str] | None = None) -> int:
         args = parse_args(argv, allowed, _USAGE)
     except ValueError as e:
         return fail(PROG, str(e))
-    quick = args.get("quick", "false").lower() in ("true", "1", "yes")
+    q = args.get("quick", "false").strip().lower()
+    if q not in ("true", "false", "1", "0", "yes", "no"):
+        return fail(PROG, f"quick: expected true or false, got {args['quick']!r}")
+    quick = q in ("true", "1", "yes")
     frames = args.get("frames", "20" if quick else "all")
     if frames != "all" and not (frames.isdigit() and int(frames) >= 2):
         return fail(PROG, f"frames: expected an integer >= 2 or all, got {frames!r}")

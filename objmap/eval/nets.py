@@ -253,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     tmp = out.with_name(out.name + ".tmp")
     tmp.write_text(json.dumps(result, indent=2))
     os.replace(tmp, out)
-    print(json.dumps(metrics, indent=2))
+    print(json.dumps({k: v for k, v in metrics.items() if k != "per_shape"}, indent=2))  # per shape: in the JSON
     for t in targets:
         print(f"[{'PASS' if t['passed'] else 'FAIL'}] {t['target']}: {t['measured']}")
     print(f"{net}: evaluated in {seconds:.0f} s -> {out}")

@@ -111,6 +111,8 @@ def export_checkpoint(
         spec = {**spec, **part, "net": net}
     run_cfg = _run_config(ckpt)
     test_metrics = json.loads(Path(eval_json).read_text()) if eval_json else None
+    if test_metrics and isinstance(test_metrics.get("metrics"), dict):  # the means; per-shape rows stay in the JSON
+        test_metrics["metrics"] = {k: v for k, v in test_metrics["metrics"].items() if k != "per_shape"}
     meta = {
         "checkpoint": str(ckpt),
         "epoch": int(payload.get("epoch", -1)),

@@ -24,11 +24,18 @@ def test_free_space_of_a_plane_is_bounded_by_its_distance():
         "truncation": trunc,
         "volume_size": size,
     }
-    pts, bound = free_space_points(obs, 500, 0)
+    pts, bound = free_space_points(obs, 500, 0, far=False)
     assert len(pts) == 500
     assert (pts[:, 0] > x0).all()  # in front of the surface only
     assert torch.allclose(bound, pts[:, 0] - x0, atol=1e-5)  # the distance to the plane
     assert (bound > 0.2 * trunc - 1e-6).all() and (bound < trunc).all()
+    # with the far free space: half beyond the truncation band, unbounded; none behind the surface
+    pts, bound = free_space_points(obs, 500, 0)
+    far = torch.isinf(bound)
+    assert len(pts) == 500 and int(far.sum()) == 250 and (pts[far, 0] >= x0 + trunc - 1e-6).all()
+    assert torch.allclose(bound[~far], pts[~far, 0] - x0, atol=1e-5) and (pts[:, 0] > x0).all()
+    unseen = {**obs, "weight": torch.zeros_like(obs["weight"])}
+    assert len(free_space_points(unseen, 500, 0)[0]) == 0  # nothing observed, no free space
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +51,7 @@ def test_a_tiny_run_writes_every_method(run):
     assert set(doc) == SCHEMA and doc["benchmark"] == "reconstruction" and doc["n"]["shapes"] == 1
     for k in (1, 3):
         r = doc["results"][f"views_{k}"]
-        assert set(r) == {"tsdf", "deepsdf", "conet", "ours", "ours_z0"}
+        assert set(r) == {"tsdf", "deepsdf", "conet", "ours", "ours_z0"}  # every method asked for
         for m in r.values():
             assert 0.0 <= m["iou"] <= 1.0 and m["n_shapes"] == 1
             assert m["completeness"] is None or m["completeness"] > 0
@@ -55,7 +62,7 @@ def test_a_tiny_run_writes_every_method(run):
 
 
 def test_the_code_fit_lowers_its_cost(run):
-    (f,) = sorted((run / "cache/bench/reconstruction/completion/test").glob("shape_*.npz"))
+    (f,) = sorted((run / "cache/bench/reconstruction/views-1_3/completion/test").glob("shape_*.npz"))
     with np.load(f) as z:
         j = list(z["n_views"]).index(1)
         obs = {
@@ -83,7 +90,8 @@ def test_the_code_fit_lowers_its_cost(run):
     [
         (["methods=tsdf,icp"], r"methods: expected some of tsdf,deepsdf,conet,ours"),
         (["views=0"], r"views: expected integers >= 1"),
-        (["limit=x"], r"limit: expected integers"),
+        (["limit=x"], r"limit: expected an integer >= 1"),
+        (["quick=ture"], r"quick: expected true or false"),
         (["colour=red"], r"unknown key 'colour'"),
     ],
 )
