@@ -45,16 +45,29 @@ def _imported_modules(path: Path) -> set[str]:
     return names
 
 
-def test_nothing_outside_eval_imports_eval():
-    offenders = []
+def _offenders(leaf: str, allowed: tuple[str, ...]) -> list[str]:
+    """Modules of the package outside ``allowed`` (top-level folders) that import ``objmap.<leaf>``."""
+    out = []
     for path in sorted(PACKAGE.rglob("*.py")):
         rel = path.relative_to(PACKAGE)
-        if rel.parts[0] == "eval":
+        if rel.parts[0] in allowed:
             continue
-        bad = sorted(m for m in _imported_modules(path) if m == "objmap.eval" or m.startswith("objmap.eval."))
+        name = f"objmap.{leaf}"
+        bad = sorted(m for m in _imported_modules(path) if m == name or m.startswith(name + "."))
         if bad:
-            offenders.append(f"objmap/{rel}: {', '.join(bad)}")
+            out.append(f"objmap/{rel}: {', '.join(bad)}")
+    return out
+
+
+def test_nothing_outside_eval_imports_eval():
+    # the benchmarks (objmap.bench) sit above the evaluation: they measure with it
+    offenders = _offenders("eval", ("eval", "bench"))
     assert not offenders, "imports of objmap.eval outside it:\n" + "\n".join(offenders)
+
+
+def test_nothing_imports_the_benchmarks():
+    offenders = _offenders("bench", ("bench",))
+    assert not offenders, "imports of objmap.bench outside it:\n" + "\n".join(offenders)
 
 
 @pytest.mark.parametrize("old", sorted(MOVED))
