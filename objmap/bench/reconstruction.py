@@ -50,7 +50,7 @@ from typing import Callable
 
 import torch
 
-from objmap.bench.results import default_out, parse_args, write_results
+from objmap.bench.results import default_out, parse_args, parse_bool, write_results
 from objmap.cli import fail, run_main
 from objmap.data.frame import DataError
 from objmap.networks.io import WeightsError, load_weights
@@ -236,13 +236,6 @@ def _int(text: str, key: str) -> int:
     return int(text)
 
 
-def _bool(text: str, key: str) -> bool:
-    t = text.strip().lower()
-    if t not in ("true", "false", "1", "0", "yes", "no"):
-        raise ValueError(f"{key}: expected true or false, got {text!r}")
-    return t in ("true", "1", "yes")
-
-
 def _ints(text: str, key: str) -> tuple[int, ...]:
     try:
         vals = tuple(int(v) for v in text.split(",") if v.strip())
@@ -263,7 +256,7 @@ def main(argv: list[str] | None = None) -> int:
     keys += ["completion_weights", "conet_weights", "deepsdf_weights", "n_iou", "deepsdf_iters"]
     try:
         args = parse_args(argv, dict.fromkeys(keys, ""), _USAGE)
-        quick = _bool(args.get("quick", "false"), "quick")
+        quick = parse_bool(args.get("quick", "false"), "quick")
         views = _ints(args.get("views", ",".join(map(str, VIEWS))), "views")
         limit = _int(args["limit"], "limit") if "limit" in args else (5 if quick else None)
         n_iou = _int(args["n_iou"], "n_iou") if "n_iou" in args else (10_000 if quick else 100_000)

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["default_out", "machine", "parse_args", "write_results"]
+__all__ = ["default_out", "machine", "parse_args", "parse_bool", "write_results"]
 
 
 def machine(device: str = "cpu") -> str:
@@ -55,6 +55,14 @@ def parse_args(argv: list[str], allowed: dict[str, str], usage: str) -> dict[str
             raise ValueError(f"unknown key {k!r}; valid keys: {', '.join(sorted(allowed))}; {usage}")
         args[k] = v
     return args
+
+
+def parse_bool(text: str, key: str) -> bool:
+    """``true``/``false`` (or ``1``/``0``, ``yes``/``no``); raises ``ValueError`` naming ``key`` otherwise."""
+    t = text.strip().lower()
+    if t not in ("true", "false", "1", "0", "yes", "no"):
+        raise ValueError(f"{key}: expected true or false, got {text!r}")
+    return t in ("true", "1", "yes")
 
 
 def _plain(x: Any) -> Any:

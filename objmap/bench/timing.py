@@ -26,14 +26,15 @@ in place of them.
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
-from objmap.bench.results import default_out, parse_args, write_results
+import numpy as np
+
+from objmap.bench.results import default_out, parse_args, parse_bool, write_results
 from objmap.cli import USER_ERROR_EXIT, fail, run_main
 
 __all__ = ["COMPONENTS", "PAPER", "summarise", "main"]
@@ -73,11 +74,8 @@ PAPER = {
 
 
 def _quantile(values: list[float], q: float) -> float:
-    """Linear-interpolation quantile (numpy's default) of a non-empty list."""
-    v = sorted(values)
-    pos = q * (len(v) - 1)
-    lo, hi = math.floor(pos), math.ceil(pos)
-    return v[lo] + (v[hi] - v[lo]) * (pos - lo)
+    """numpy's default (linear) quantile of a non-empty list, as a float."""
+    return float(np.quantile(values, q))
 
 
 def summarise(timing: dict) -> dict:
@@ -171,10 +169,10 @@ def main(argv: list[str] | None = None) -> int:
         args = parse_args(argv, allowed, _USAGE)
     except ValueError as e:
         return fail(PROG, str(e))
-    q = args.get("quick", "false").strip().lower()
-    if q not in ("true", "false", "1", "0", "yes", "no"):
-        return fail(PROG, f"quick: expected true or false, got {args['quick']!r}")
-    quick = q in ("true", "1", "yes")
+    try:
+        quick = parse_bool(args.get("quick", "false"), "quick")
+    except ValueError as e:
+        return fail(PROG, str(e))
     frames = args.get("frames", "20" if quick else "all")
     if frames != "all" and not (frames.isdigit() and int(frames) >= 2):
         return fail(PROG, f"frames: expected an integer >= 2 or all, got {frames!r}")
