@@ -5,7 +5,7 @@
 
 Builds a :class:`objmap.tracking.CameraTracker` (``--set`` overrides :class:`CameraTrackerConfig` fields, e.g.
 ``--set volume_resolution=192 --set raycast_scale=1.0``), tracks every frame of a sequence in the TUM layout
-(``python -m objmap.data.make_sequence out=DIR preset=demo seed=0``) with the ground-truth instance masks
+(``python -m objmap.world.make_sequence out=DIR preset=demo seed=0``) with the ground-truth instance masks
 excluded (all instances: chairs and the person), and prints the camera ATE (no alignment: world = the first
 camera in both), the RPE and the milliseconds per frame per stage (median and mean over the frames after
 the first). With ``--compare-solver`` it also times one point-to-plane Gauss-Newton step on the last frame's

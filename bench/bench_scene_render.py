@@ -9,10 +9,10 @@ import torch
 import trimesh
 
 from objmap.cli import ArgumentParser, run_main
-from objmap.data.human import HumanWalker
-from objmap.data.render import DepthNoise, SceneObject, default_intrinsics, random_lights, render
-from objmap.data.room import Room
 from objmap.geometry.camera import look_at
+from objmap.world.human import HumanWalker
+from objmap.world.render import DepthNoise, SceneObject, default_intrinsics, random_lights, render
+from objmap.world.room import Room
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ defaults:
   - _self_
 
 camera:
-  _target_: objmap.data.analytic.CameraSpec
+  _target_: objmap.world.analytic.CameraSpec
   width: 320
   height: 240
   fx: 300.0
@@ -16,7 +16,7 @@ camera:
   cy: 119.5
 
 orbit:
-  _target_: objmap.data.analytic.OrbitSpec
+  _target_: objmap.world.analytic.OrbitSpec
   n_views: 12
   radius: 1.6
   elevation_deg: 30.0

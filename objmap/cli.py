@@ -1,7 +1,7 @@
 r"""One line for every bad input: the error handling that every command of objmap shares.
 
 Each entry point (``infer.py``, ``train.py``, ``python -m objmap.eval.nets``, ``python -m objmap.data.prepare``,
-``python -m objmap.data.make_sequence``, ``python -m objmap.training.export``, the scripts in ``bench/``) runs
+``python -m objmap.world.make_sequence``, ``python -m objmap.training.export``, the scripts in ``bench/``) runs
 its work through :func:`run_main`. A user error — a bad file, a bad setting, an unknown override — ends the
 command with one line on stderr and exit status 2::
 

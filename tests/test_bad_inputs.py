@@ -515,9 +515,9 @@ def _subprocess_cases(tmp: Path) -> dict[str, tuple[list[str], dict, str, str]]:
             r"min_frames: expected 1 <= min_frames <= frames, got 9",
         ),
         "make_sequence-bad-preset": (
-            [py, "-m", "objmap.data.make_sequence", f"out={tmp / 'made'}", "preset=kitchen"],
+            [py, "-m", "objmap.world.make_sequence", f"out={tmp / 'made'}", "preset=kitchen"],
             {},
-            "objmap.data.make_sequence",
+            "objmap.world.make_sequence",
             r"preset='kitchen': unknown preset; expected one of \['cluttered', 'demo'",
         ),
         "export-missing-ckpt": (

@@ -17,7 +17,7 @@ long as the folder's content is.
 
 1. *Up.* ``up="y"`` (the default; IKEA, ShapeNet, objmap's own files) keeps the file's axes; ``up="z"`` (ModelNet)
    maps :math:`(x, y, z) \to (x, z, -y)`, so a ModelNet chair facing -y faces +z
-   (:data:`~objmap.data.shapes.mesh_shape.Z_UP_FRONT_MINUS_Y`); ``up="auto"`` takes ``z`` when any part of the
+   (:data:`~objmap.world.shapes.mesh_shape.Z_UP_FRONT_MINUS_Y`); ``up="auto"`` takes ``z`` when any part of the
    folder's path contains ``modelnet`` (case-insensitive) and ``y`` otherwise.
 2. *Front, found from the shape* (:func:`front_rotation`): after the up fix the mesh is normalised (bounding box
    centred, unit diagonal) and ``n_samples`` points are drawn uniformly over its surface. The **upper part** is the
@@ -30,7 +30,7 @@ long as the folder's content is.
    ``min_displacement`` (0.01 of the unit diagonal) the shape gives no front and the up-fixed file orientation is
    kept (``ambiguous``).
 3. Centred on its bounding box and scaled to unit diagonal, then repaired to a watertight mesh where it is not
-   closed (:class:`~objmap.data.shapes.mesh_shape.MeshShape`): the repaired mesh gives the ground-truth occupancy.
+   closed (:class:`~objmap.world.shapes.mesh_shape.MeshShape`): the repaired mesh gives the ground-truth occupancy.
 
 Failure modes of the front rule: a shape without a backrest (a stool, a bench) or with a symmetric upper part is
 ambiguous and keeps the file's orientation (right for ModelNet's usual -y front, arbitrary otherwise); the front
@@ -65,8 +65,8 @@ import trimesh
 
 from objmap.data.frame import DataError
 from objmap.data.shapenet import SHAPENET_V1_TO_CANONICAL, SHAPENET_V2_TO_CANONICAL, find_model
-from objmap.data.shapes.mesh_shape import Z_UP_FRONT_MINUS_Y, MeshShape, load_mesh, normalize_mesh
-from objmap.data.shapes.primitives import rotation_y
+from objmap.world.shapes.mesh_shape import Z_UP_FRONT_MINUS_Y, MeshShape, load_mesh, normalize_mesh
+from objmap.world.shapes.primitives import rotation_y
 
 __all__ = [
     "MESH_SUFFIXES",
@@ -214,7 +214,7 @@ def _read_folder(folder: str, up: str, front: str) -> tuple[tuple[MeshModel, ...
 
 class MeshFolder:
     """The models of a folder of meshes, canonicalised by the rule of the module docstring; items are
-    :class:`~objmap.data.shapes.mesh_shape.MeshShape` (repaired, on first use of ``.mesh``).
+    :class:`~objmap.world.shapes.mesh_shape.MeshShape` (repaired, on first use of ``.mesh``).
 
     Reading the folder loads every file once (to skip unreadable ones and to find each front); the result is
     cached per process for the same folder and settings.

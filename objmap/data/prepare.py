@@ -104,11 +104,11 @@ from tqdm import tqdm
 
 import objmap
 from objmap.data.frame import DataError
-from objmap.data.render import DepthNoise, SceneObject, default_intrinsics, render
-from objmap.data.shapes.chairs import ProceduralChair, chair_split, make_chair
 from objmap.fusion import TSDFVolume
 from objmap.geometry.camera import backproject_depth, look_at
 from objmap.geometry.lie import so3_exp
+from objmap.world.render import DepthNoise, SceneObject, default_intrinsics, render
+from objmap.world.shapes.chairs import ProceduralChair, chair_split, make_chair
 
 __all__ = [
     "FORMAT_VERSION",
@@ -148,7 +148,7 @@ class _Common:
     """Settings shared by every task.
 
     Attributes:
-        split: ``train``, ``val`` or ``test`` (seeds from :func:`~objmap.data.shapes.chairs.chair_split`).
+        split: ``train``, ``val`` or ``test`` (seeds from :func:`~objmap.world.shapes.chairs.chair_split`).
         limit: the first ``limit`` shapes of the split (``None``: all).
         seed: base seed; a shape's generator is ``default_rng([seed, task id, shape seed])``.
         mesh_voxel: marching-cubes spacing of the chair meshes (canonical units).
@@ -524,7 +524,7 @@ def _real_shape(model: Any):
 
 
 def _shape(cfg: Any, item: Item):
-    """The :class:`~objmap.data.shapes.base.Shape` of a shape item (canonical frame, watertight mesh)."""
+    """The :class:`~objmap.world.shapes.base.Shape` of a shape item (canonical frame, watertight mesh)."""
     return _real_shape(item[1]) if _is_real(item) else _chair(int(item), float(cfg.mesh_voxel))
 
 

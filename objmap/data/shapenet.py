@@ -14,13 +14,13 @@ Split files:
 **Orientation.** Both layouts are y up, but they differ in where the front is. ShapeNet documents v2 OBJ files
 as "up +Y, front -Z" and notes right-left flipping in some v1 OBJ files. The real v1 chair in the shared data
 (``03001627/21bfb150cfc23accb01c58badc8bbc39``) has its back at -x and its seat open towards +x, i.e. v1 chairs
-face **+x**. The canonical frame of objmap faces **+z** (:mod:`objmap.data.shapes`), so by default
+face **+x**. The canonical frame of objmap faces **+z** (:mod:`objmap.world.shapes`), so by default
 (``rotation="auto"``) v1 models are turned by -90 degrees about y (:data:`SHAPENET_V1_TO_CANONICAL`, +x -> +z;
 checked on the real mesh) and v2 models by 180 degrees about y (:data:`SHAPENET_V2_TO_CANONICAL`, -z -> +z;
 from ShapeNet's documentation, not checked on a real v2 file). ``rotation=None`` keeps the file's frame;
 any 3x3 rotation may be given instead. Chairs are mostly left-right symmetric, so v1's flipping hardly matters
 for them. After the rotation each model is centred and scaled to a unit bounding-box diagonal and
-repaired to a watertight mesh (:class:`~objmap.data.shapes.mesh_shape.MeshShape`).
+repaired to a watertight mesh (:class:`~objmap.world.shapes.mesh_shape.MeshShape`).
 """
 
 from __future__ import annotations
@@ -32,8 +32,8 @@ from typing import NamedTuple
 import numpy as np
 
 from objmap.data.frame import DataError
-from objmap.data.shapes.mesh_shape import MeshShape, load_mesh_shape
-from objmap.data.shapes.primitives import rotation_y
+from objmap.world.shapes.mesh_shape import MeshShape, load_mesh_shape
+from objmap.world.shapes.primitives import rotation_y
 
 __all__ = [
     "CHAIR_SYNSET",

@@ -2,7 +2,7 @@ r"""Shape completion on the held-out test chairs: :math:`F_1`, the ConvONet-styl
 
 A test cache holds, per shape, one fused observation per view count (``python -m objmap.data.prepare
 task=completion out=ROOT split=test limit=50 views=1,2,5,10``). For every observation three reconstructions
-are compared with the ground-truth chair (:func:`~objmap.data.shapes.chairs.make_chair` of the shape's seed, or
+are compared with the ground-truth chair (:func:`~objmap.world.shapes.chairs.make_chair` of the shape's seed, or
 for a cache of real models, ``shapes=DIR``, the repaired model, :func:`~objmap.data.prepare.entry_shape`):
 
 - ``completion``: :math:`F_1` with :math:`z_1 = 0` (the mapper's starting code), occupancy ``logit > 0``;
@@ -45,10 +45,10 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from objmap.data.prepare import entry_seed, entry_shape, read_manifest
-from objmap.data.shapes.chairs import make_chair
 from objmap.fusion.tsdf import tsdf_extract_mesh
 from objmap.geometry.meshing import occupancy_grid, occupancy_mesh  # re-export
 from objmap.metrics.surface import KDTREE, chamfer_to_reference, occupancy_iou, tsdf_occupancy  # re-export
+from objmap.world.shapes.chairs import make_chair
 
 __all__ = [
     "METHODS",

@@ -146,8 +146,8 @@ def render_partial_view(shape_seed: int, mesh: trimesh.Trimesh, width: int = 160
     Returns:
         ``(depth (H, W), mask (H, W), K (3, 3), T_can_cam (4, 4))`` as float64 / bool tensors.
     """
-    from objmap.data.render import SceneObject, default_intrinsics, render
     from objmap.geometry.camera import look_at
+    from objmap.world.render import SceneObject, default_intrinsics, render
 
     rng = np.random.default_rng([int(seed), 4, int(shape_seed)])
     az = rng.uniform(0, 2 * math.pi)

@@ -15,9 +15,9 @@ import numpy as np
 import torch
 import trimesh
 
-from objmap.data.analytic import CameraSpec, OrbitSpec, orbit_poses, render_sdf_depth, sdf_to_mesh
 from objmap.fusion import TSDFVolume
 from objmap.metrics.surface import chamfer_l1
+from objmap.world.analytic import CameraSpec, OrbitSpec, orbit_poses, render_sdf_depth, sdf_to_mesh
 
 __all__ = ["DemoResult", "fuse_analytic_scene"]
 

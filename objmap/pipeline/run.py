@@ -107,7 +107,7 @@ def open_sequence(data: DictConfig | dict) -> TUMSequence:
     """The sequence ``data.root`` names, or the demo sequence (built into ``data.demo.cache`` once)."""
     root = data.get("root")
     if root is None:
-        from objmap.data.sequence import PRESETS, write_sequence
+        from objmap.world.sequence import PRESETS, write_sequence
 
         demo = data["demo"]
         folder = Path(demo["cache"]) / f"{demo['preset']}_seed{demo['seed']}"

@@ -9,8 +9,8 @@ Layout (a fixed :data:`SUMMARY_SIZE` of 1280 x 960 pixels, 2 x 2 panels)::
     | meshes from above       | trajectories, top view  |
     +-------------------------+-------------------------+
 
-Meshes are rendered with the project's renderer (:func:`objmap.data.render.render`, one
-:class:`~objmap.data.render.SceneObject` per object) and shaded by their normals, one colour per object id
+Meshes are rendered with the project's renderer (:func:`objmap.world.render.render`, one
+:class:`~objmap.world.render.SceneObject` per object) and shaded by their normals, one colour per object id
 (the same colour in every panel). "Above" is the direction ``up`` (by default the first camera's ``-y``,
 i.e. up for a level first camera in the OpenCV convention); the top view looks down along ``-up`` with the
 first camera's viewing direction pointing up the image, and the trajectory plot uses the same axes.
@@ -30,8 +30,8 @@ import numpy as np
 import torch
 import trimesh
 
-from objmap.data.render import SceneObject, render
 from objmap.geometry.camera import look_at
+from objmap.world.render import SceneObject, render
 
 __all__ = [
     "SUMMARY_SIZE",

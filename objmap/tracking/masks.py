@@ -10,7 +10,7 @@ cube are cast. Occlusions between the objects are resolved with a depth buffer.
 A ray :math:`x(t) = t\,d` of the camera (``d`` with unit z, so ``t`` is the z-depth) becomes
 :math:`A x(t) = o_c + t\,d_c` in the canonical frame (``A`` the camera-to-canonical Sim(3)), with the same
 ``t``; the hit parameter is recomputed in float64 on the hit triangle's plane
-(:func:`objmap.data.render._plane_hit`).
+(:func:`objmap.world.render._plane_hit`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import numpy as np
 import torch
 import trimesh
 
-from objmap.data.render import _Caster, _plane_hit
+from objmap.world.render import _Caster, _plane_hit
 
 __all__ = ["MaskCaster"]
 

@@ -40,13 +40,13 @@ import torch.nn.functional as F
 from torch import nn
 from torch.utils.data import ConcatDataset, DataLoader
 
-from objmap.data.shapes.chairs import make_chair
 from objmap.data.training_sets import CompletionDataset
 from objmap.fusion.tsdf import tsdf_sample
 from objmap.geometry.meshing import occupancy_mesh
 from objmap.metrics.surface import occupancy_iou
 from objmap.training.base import LatentTable, NetModule, make_grid_image
 from objmap.training.caches import CachedDataModule, CacheSpec, extra_spec
+from objmap.world.shapes.chairs import make_chair
 
 __all__ = [
     "ResidentCompletionDataset",
@@ -68,7 +68,7 @@ class ResidentCompletionDataset(CompletionDataset):
 
     With ``mirror_prob > 0`` an item is mirrored across the plane :math:`x = 0` with that probability: the
     volumes flipped along their first (x) index, the query points and the cloud with :math:`x \to -x`. The
-    procedural chairs are mirror-symmetric in x (:mod:`objmap.data.shapes.chairs`) and the grid's voxel
+    procedural chairs are mirror-symmetric in x (:mod:`objmap.world.shapes.chairs`) and the grid's voxel
     centres are symmetric about 0, so the mirrored item is exactly the observation of the same chair from the
     mirrored cameras: twice the distinct observations for free, the same latent code.
     """

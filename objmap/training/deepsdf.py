@@ -40,12 +40,12 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, Dataset, RandomSampler
 
-from objmap.data.shapes.chairs import make_chair
 from objmap.data.training_sets import SdfSamplesDataset
 from objmap.metrics.surface import chamfer_l1
 from objmap.networks.latent import clamped_l1, fit_latent, sdf_mesh
 from objmap.training.base import LatentTable, NetModule, make_grid_image
 from objmap.training.caches import CachedDataModule, CacheSpec
+from objmap.world.shapes.chairs import make_chair
 
 __all__ = ["ResidentSdfSamples", "DeepSDFDataModule", "DeepSDFModule", "deepsdf_loss"]
 

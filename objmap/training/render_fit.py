@@ -20,13 +20,13 @@ import torch
 import trimesh
 from torch.utils.data import DataLoader, Dataset
 
-from objmap.data.analytic import CameraSpec, OrbitSpec, orbit_poses, render_sdf_depth, sdf_to_mesh
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.camera import backproject_depth
 from objmap.geometry.lie import transform_points
 from objmap.geometry.meshing import marching_cubes
 from objmap.metrics.surface import chamfer_l1
 from objmap.rendering import RayBundle, RayMarcher, RenderLoss, rays_from_pixels, render_depth, sdf_to_occupancy
+from objmap.world.analytic import CameraSpec, OrbitSpec, orbit_poses, render_sdf_depth, sdf_to_mesh
 
 __all__ = ["RayBatches", "AnalyticDepthDataModule", "RenderFitModule"]
 

@@ -26,9 +26,9 @@ from objmap.data.prepare import (
     shape_items,
     task_dir,
 )
-from objmap.data.shapes.chairs import make_chair
-from objmap.data.shapes.primitives import rotation_y
 from objmap.eval.completion import evaluate_completion
+from objmap.world.shapes.chairs import make_chair
+from objmap.world.shapes.primitives import rotation_y
 
 VOXEL = 1.0 / 96
 SEEDS = [0, 2, 3, 4, 5]  # dining, armchair, office, sled, slatback: every family with a backrest (not stools)

@@ -27,8 +27,8 @@ from objmap.data.prepare import (
     prepare,
     task_dir,
 )
-from objmap.data.shapes.chairs import chair_split, make_chair
 from objmap.data.training_sets import CompletionDataset, NocsDataset, SdfSamplesDataset
+from objmap.world.shapes.chairs import chair_split, make_chair
 
 VOXEL = 1.0 / 96  # coarse chair meshes: fast to build, faceting error ~ VOXEL / 2
 

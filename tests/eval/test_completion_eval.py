@@ -12,11 +12,11 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from objmap.data.prepare import CompletionConfig, prepare
-from objmap.data.shapes.chairs import chair_split, make_chair
 from objmap.eval.completion import evaluate_completion
 from objmap.fusion import TSDFVolume
 from objmap.geometry.meshing import occupancy_mesh
 from objmap.metrics.surface import chamfer_l1, chamfer_to_reference, occupancy_iou, tsdf_occupancy
+from objmap.world.shapes.chairs import chair_split, make_chair
 
 SEED = chair_split("test")[0]
 SIZE = 1.1

@@ -177,8 +177,8 @@ class _Sphere(nn.Module):
 class TestPartialFit:
     def test_partial_view_recovers_sphere_radius(self):
         """Free space in front of a sphere seen from one side plus its visible surface pin the radius down."""
-        from objmap.data.render import default_intrinsics
         from objmap.geometry.camera import look_at
+        from objmap.world.render import default_intrinsics
 
         r = 0.35
         eye = torch.tensor([0.0, 0.3, 1.5], dtype=torch.float64)

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 from hydra import compose, initialize_config_dir
 
-from objmap.data.sequence import demo_preset, write_sequence
+from objmap.world.sequence import demo_preset, write_sequence
 
 ROOT = Path(__file__).resolve().parents[2]
 #: frames of the short demo sequence

@@ -15,7 +15,6 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 import objmap.pipeline.outputs as outputs
-from objmap.data.render import default_intrinsics
 from objmap.data.tum import read_tum_trajectory
 from objmap.pipeline.outputs import MapState, MapWriter, ObjectRecord, write_json_atomic
 from objmap.pipeline.summary import (
@@ -27,6 +26,7 @@ from objmap.pipeline.summary import (
     write_summary_png,
 )
 from objmap.pipeline.timing import Timer
+from objmap.world.render import default_intrinsics
 
 
 def rigid(seed: int) -> np.ndarray:

@@ -15,7 +15,6 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from objmap.data.frame import DataError, Frame
-from objmap.data.render import SceneObject, default_intrinsics, render
 from objmap.segmentation import (
     COCO_CATEGORIES,
     SEGMENTERS,
@@ -29,6 +28,7 @@ from objmap.segmentation import (
     make_exclusive,
     make_segmenter,
 )
+from objmap.world.render import SceneObject, default_intrinsics, render
 
 CONF = Path(__file__).resolve().parents[2] / "conf" / "segmentation"
 HAS_TORCHVISION = importlib.util.find_spec("torchvision") is not None

@@ -9,8 +9,6 @@ import pytest
 import torch
 import trimesh
 
-from objmap.data.render import PointLight, SceneObject, default_intrinsics, render
-from objmap.data.room import Room
 from objmap.geometry.lie import se3_exp, so3_log
 from objmap.metrics.trajectory import ate
 from objmap.tracking.camera import (
@@ -20,6 +18,8 @@ from objmap.tracking.camera import (
     scale_intrinsics,
 )
 from objmap.tracking.raycast import raycast_tsdf
+from objmap.world.render import PointLight, SceneObject, default_intrinsics, render
+from objmap.world.room import Room
 
 W, H = 160, 120
 N_FRAMES = 7
@@ -146,7 +146,7 @@ class TestTracking:
 def test_static_camera_does_not_drift():
     """A static camera over noisy depth: the keyframe's photometric term holds the pose (no creeping along the
     model's own bias, which depth-only frame-to-model ICP follows by ~1 mm per frame)."""
-    from objmap.data.render import DepthNoise
+    from objmap.world.render import DepthNoise
 
     room = Room()
     K = default_intrinsics(W, H)

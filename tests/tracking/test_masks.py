@@ -1,4 +1,4 @@
-"""MaskCaster against the scene renderer (objmap.data.render): the same instance image for two chairs that
+"""MaskCaster against the scene renderer (objmap.world.render): the same instance image for two chairs that
 occlude each other, a chair straddling the camera plane, and a cached structure that follows a new mesh."""
 
 from __future__ import annotations
@@ -8,10 +8,10 @@ import pytest
 import torch
 import trimesh
 
-from objmap.data.render import SceneObject, default_intrinsics, render
-from objmap.data.shapes.chairs import make_chair
 from objmap.tracking.masks import MaskCaster
 from objmap.tracking.objects import pose_to_sim3
+from objmap.world.render import SceneObject, default_intrinsics, render
+from objmap.world.shapes.chairs import make_chair
 
 W, H = 160, 120
 

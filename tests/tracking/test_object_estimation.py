@@ -8,9 +8,9 @@ import pytest
 import torch
 from torch import nn
 
-from objmap.data.analytic import render_sdf_depth
 from objmap.geometry.lie import se3_exp
 from objmap.tracking.objects import ObjectEstimator, ObjectEstimatorConfig, observe, pose_to_sim3, sim3_to_pose
+from objmap.world.analytic import render_sdf_depth
 
 HALF = torch.tensor([0.30, 0.20, 0.12], dtype=torch.float64)  # an asymmetric box: its pose is unique up to flips
 

@@ -164,9 +164,9 @@ def test_mirrored_items_are_observations_of_the_same_chair(root):
     """The mirror augmentation against the chair's exact occupancy and the fused volume itself: the mirrored
     query points keep their labels (the chairs are symmetric in x), and the mirrored volume sampled at a
     mirrored point equals the original volume at the point."""
-    from objmap.data.shapes.chairs import make_chair
     from objmap.fusion.tsdf import tsdf_sample
     from objmap.training.completion import ResidentCompletionDataset, mirror_item
+    from objmap.world.shapes.chairs import make_chair
 
     ds = ResidentCompletionDataset(root, "train", n_points=400)
     item = ds[0]

@@ -175,7 +175,7 @@ class _OracleChairs(torch.nn.Module):
 
     def __init__(self, seed: int):
         super().__init__()
-        from objmap.data.shapes.chairs import make_chair
+        from objmap.world.shapes.chairs import make_chair
 
         self.chair = make_chair(seed)
         self.dummy = torch.nn.Parameter(torch.zeros(()))

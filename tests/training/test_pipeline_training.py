@@ -15,10 +15,10 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
 from objmap.data.prepare import make_config, prepare
-from objmap.data.shapes.chairs import make_chair
 from objmap.data.training_sets import PipelineDataset
 from objmap.geometry.camera import backproject_depth
 from objmap.networks.io import load_weights
+from objmap.world.shapes.chairs import make_chair
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = {"width": 80, "height": 60, "frames": 2, "samples_per_shape": 1, "n_query": 512}

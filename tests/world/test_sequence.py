@@ -16,8 +16,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from objmap.data.make_sequence import UsageError, parse_args
-from objmap.data.sequence import (
+from objmap.data.tum import TUMSequence
+from objmap.world.make_sequence import UsageError, parse_args
+from objmap.world.sequence import (
     PRESETS,
     chair_trajectories,
     cluttered_preset,
@@ -29,7 +30,6 @@ from objmap.data.sequence import (
     tracking_preset,
     write_sequence,
 )
-from objmap.data.tum import TUMSequence
 
 VOXEL = 1.0 / 64  # coarse chair meshes: the checks compare against the same mesh, so its detail is irrelevant
 
@@ -278,7 +278,7 @@ class TestCLI:
     def test_writes_a_complete_folder(self, tmp_path):
         out = tmp_path / "demo"
         args = [f"out={out}", "preset=demo", "seed=1", "frames=3", "width=80", "height=60", f"chair_voxel={VOXEL}"]
-        r = subprocess.run([sys.executable, "-m", "objmap.data.make_sequence", *args], capture_output=True, text=True)
+        r = subprocess.run([sys.executable, "-m", "objmap.world.make_sequence", *args], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
         seq = TUMSequence(out)
         assert len(seq) == 3 and sorted(seq.objects) == [1, 2, 3] and seq.instance_classes[4] == "human"
@@ -298,7 +298,7 @@ class TestCLI:
     @pytest.mark.parametrize("arg", ["framez=3", "preset=tracker"])
     def test_bad_arguments_exit_nonzero_and_write_nothing(self, tmp_path, arg):
         argv = [f"out={tmp_path / 'x'}", arg]
-        r = subprocess.run([sys.executable, "-m", "objmap.data.make_sequence", *argv], capture_output=True, text=True)
+        r = subprocess.run([sys.executable, "-m", "objmap.world.make_sequence", *argv], capture_output=True, text=True)
         assert r.returncode != 0 and ("framez" in r.stderr if "framez" in arg else "tracker" in r.stderr)
         assert "valid keys: out, preset" in r.stderr or "expected one of ['cluttered'" in r.stderr
         assert list(tmp_path.iterdir()) == []

@@ -2,12 +2,12 @@
 
 The canonical frame (shared by every shape in objmap): y up, the front (the side a person sits down from)
 towards +z, the axis-aligned bounding box centred at the origin with diagonal 1. See
-:mod:`objmap.data.shapes.chairs` for the procedural category and :mod:`objmap.data.shapes.mesh_shape` for
+:mod:`objmap.world.shapes.chairs` for the procedural category and :mod:`objmap.world.shapes.mesh_shape` for
 meshes from files.
 """
 
-from objmap.data.shapes.base import Shape, mesh_from_sdf
-from objmap.data.shapes.chairs import (
+from objmap.world.shapes.base import Shape, mesh_from_sdf
+from objmap.world.shapes.chairs import (
     FAMILIES,
     PART_NAMES,
     SPLITS,
@@ -18,7 +18,7 @@ from objmap.data.shapes.chairs import (
     make_chair,
     sample_chair_params,
 )
-from objmap.data.shapes.mesh_shape import (
+from objmap.world.shapes.mesh_shape import (
     Z_UP_FRONT_MINUS_Y,
     MeshShape,
     SurfaceDistance,

@@ -1,6 +1,6 @@
 r"""The :class:`Shape` interface shared by procedural shapes and shapes read from mesh files.
 
-A shape lives in its *canonical frame* (see :mod:`objmap.data.shapes`): y up, front towards +z, bounding box
+A shape lives in its *canonical frame* (see :mod:`objmap.world.shapes`): y up, front towards +z, bounding box
 centred at the origin with diagonal 1. It answers
 
 - ``sdf(points)``: signed distance :math:`(N,)` of points :math:`(N, 3)`, negative inside, in canonical units;

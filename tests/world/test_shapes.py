@@ -12,7 +12,6 @@ import torch
 import trimesh
 from scipy.spatial import Delaunay, cKDTree
 
-from objmap.data.analytic import box_sdf
 from objmap.data.frame import DataError
 from objmap.data.shapenet import (
     SHAPENET_V1_TO_CANONICAL,
@@ -20,7 +19,9 @@ from objmap.data.shapenet import (
     ShapeNetReader,
     read_split_file,
 )
-from objmap.data.shapes import (
+from objmap.geometry.checks import ShapeError
+from objmap.world.analytic import box_sdf
+from objmap.world.shapes import (
     FAMILIES,
     PART_NAMES,
     Z_UP_FRONT_MINUS_Y,
@@ -32,8 +33,8 @@ from objmap.data.shapes import (
     make_chair,
     sample_chair_params,
 )
-from objmap.data.shapes.mesh_shape import SurfaceDistance, closest_point_on_triangles
-from objmap.data.shapes.primitives import (
+from objmap.world.shapes.mesh_shape import SurfaceDistance, closest_point_on_triangles
+from objmap.world.shapes.primitives import (
     ArcTube,
     CappedCylinder,
     Capsule,
@@ -45,7 +46,6 @@ from objmap.data.shapes.primitives import (
     rotation_y,
     round_cone_sdf,
 )
-from objmap.geometry.checks import ShapeError
 
 PART = {name: i for i, name in enumerate(PART_NAMES)}
 WITH_BACK = ("dining", "armchair", "office", "sled", "slatback")

@@ -3,7 +3,7 @@ r"""Static furniture and clutter of the synthetic rooms: a table with four legs 
 Meshes are in their own frame: y up, standing on ``y = 0`` (the floor), centred on the origin in x and z; a
 table's length runs along x and its width along z. Each comes with a per-face part index (table: 0 = top,
 1 = legs; a box is one part) for the renderer's part colours. These are the occluders of the ``cluttered``
-sequences (:mod:`objmap.data.sequence`): they are rigid and static, classes ``"table"`` and ``"box"`` — a
+sequences (:mod:`objmap.world.sequence`): they are rigid and static, classes ``"table"`` and ``"box"`` — a
 mapper that maps chairs takes them as background, as it would a detector's tables.
 """
 

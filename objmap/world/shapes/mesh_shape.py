@@ -46,9 +46,9 @@ from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from objmap.data.frame import DataError
-from objmap.data.shapes.base import Shape
 from objmap.geometry.checks import check_shape
 from objmap.geometry.meshing import marching_cubes
+from objmap.world.shapes.base import Shape
 
 __all__ = [
     "Z_UP_FRONT_MINUS_Y",

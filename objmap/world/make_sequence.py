@@ -2,10 +2,10 @@
 
 Usage::
 
-    python -m objmap.data.make_sequence out=DIR preset=tracking|reconstruction|demo|long|cluttered [seed=S]
+    python -m objmap.world.make_sequence out=DIR preset=tracking|reconstruction|demo|long|cluttered [seed=S]
         [key=value ...]
 
-Every field of :class:`objmap.data.sequence.SequenceConfig` can be set as ``key=value`` (OmegaConf dotlist
+Every field of :class:`objmap.world.sequence.SequenceConfig` can be set as ``key=value`` (OmegaConf dotlist
 syntax: ``frames=8``, ``noise=false``, ``scale_range=[1.0,1.2]``, ``azimuth_deg=null``); the values are
 merged onto the preset's dataclass, so a misspelt key or a value of the wrong type is refused with the list
 of valid keys, before anything is written. ``overwrite=true`` replaces an existing ``out``.
@@ -21,12 +21,12 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from objmap.cli import fail, run_main
-from objmap.data.sequence import PRESETS, SequenceConfig, write_sequence
+from objmap.world.sequence import PRESETS, SequenceConfig, write_sequence
 
-PROG = "objmap.data.make_sequence"
+PROG = "objmap.world.make_sequence"
 
 _USAGE = (
-    "usage: python -m objmap.data.make_sequence out=DIR preset={" + "|".join(PRESETS) + "} [seed=S] [key=value ...]"
+    "usage: python -m objmap.world.make_sequence out=DIR preset={" + "|".join(PRESETS) + "} [seed=S] [key=value ...]"
 )
 
 

@@ -15,7 +15,7 @@ is :math:`p = s (p_m - c)` and the SDF is scaled by the same factor:
 is the plane :math:`y = \text{lo}_y` (the bottom of the bounding box); legs, runners, casters or the base
 touch it.
 
-The SDF is a union (minimum) of the exact primitives of :mod:`objmap.data.shapes.primitives`, so it is exact
+The SDF is a union (minimum) of the exact primitives of :mod:`objmap.world.shapes.primitives`, so it is exact
 outside the chair and a lower bound of the depth inside. The mesh is marching cubes of that SDF on a grid of
 spacing ``voxel`` (1/256 of the diagonal by default: 3.9 mm at unit scale, ~200 voxels along the height); each
 face is labelled with the part of the primitive nearest its centroid (``face_part``, names in ``PART_NAMES``).
@@ -50,8 +50,9 @@ import numpy as np
 import torch
 import trimesh
 
-from objmap.data.shapes.base import Shape, _sample_mesh, mesh_from_sdf
-from objmap.data.shapes.primitives import (
+from objmap.geometry.checks import check_shape
+from objmap.world.shapes.base import Shape, _sample_mesh, mesh_from_sdf
+from objmap.world.shapes.primitives import (
     ArcTube,
     CappedCylinder,
     Capsule,
@@ -61,7 +62,6 @@ from objmap.data.shapes.primitives import (
     RoundedBox,
     frame_from_axis,
 )
-from objmap.geometry.checks import check_shape
 
 __all__ = [
     "FAMILIES",

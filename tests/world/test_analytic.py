@@ -3,8 +3,8 @@ import math
 import pytest
 import torch
 
-from objmap.data.analytic import BoxUnion, box_sdf, orbit_poses, render_sdf_depth, sphere_sdf, toy_chair
 from objmap.geometry import backproject_depth, transform_points
+from objmap.world.analytic import BoxUnion, box_sdf, orbit_poses, render_sdf_depth, sphere_sdf, toy_chair
 
 
 def intrinsics(dtype=torch.float64):

@@ -1,7 +1,7 @@
 r"""Synthetic dynamic RGB-D sequences: chairs moving on the floor of a room, a walking person, a moving camera.
 
 :func:`simulate` turns a :class:`SequenceConfig` into poses (camera, chairs, person) for every frame;
-:func:`write_sequence` renders them with :func:`objmap.data.render.render` and writes a folder in the TUM RGB-D
+:func:`write_sequence` renders them with :func:`objmap.world.render.render` and writes a folder in the TUM RGB-D
 layout with this project's synthetic extension, exactly as :class:`objmap.data.tum.TUMSequence` reads it::
 
     rgb/<t>.png, depth/<t>.png      8-bit colour, 16-bit depth (5000 units per metre); t = "%.6f" seconds
@@ -18,7 +18,7 @@ is the identity, and the floor is *not* ``y = 0`` in that frame. ``world="room"`
 floor ``y = 0``, room centred on the origin).
 
 Chairs (ids 1..n_chairs, class ``"chair"``, source ``"procedural_chair"``, seed = the chair's seed) are
-:func:`~objmap.data.shapes.chairs.make_chair` meshes, scaled by :math:`s \sim U(\text{scale\_range})` (the
+:func:`~objmap.world.shapes.chairs.make_chair` meshes, scaled by :math:`s \sim U(\text{scale\_range})` (the
 canonical bounding-box diagonal is 1, so :math:`s` is the chair's diagonal in metres) and resting on the floor
 (their lowest vertex at ``y = 0``). The mesh written to ``mesh.ply`` is the one rendered (vertices rounded to
 float32 first, as PLY stores them). The person (id n_chairs + 1, class ``"human"``) is articulated, so no
@@ -49,7 +49,7 @@ lattice, over the spherical cap ``sphere_elevation_deg`` around the first chair,
 pose turned to look at a point swinging sideways by ``pan_m`` with period ``pan_period`` frames, jitter on top).
 
 Table layout (``layout="table"``, the ``cluttered`` preset): a table (1.3-1.6 x 0.75-0.9 m, 0.74 m high, four
-legs; :mod:`objmap.data.furniture`) at the scene centre, its length across the camera's view. Static chairs
+legs; :mod:`objmap.world.furniture`) at the scene centre, its length across the camera's view. Static chairs
 take slots around it — two on the far side (the table hides their seats and legs), two on the near side, one
 at each end — facing it (yaw +-10 degrees), their nearest point 3-12 cm from its edge. A moving chair (at most
 one) is *pulled out* from a near slot and pushed back: the floor motion's larger component moves it away from
@@ -85,13 +85,13 @@ import trimesh
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
-from objmap.data.furniture import Furniture, make_box, make_table
-from objmap.data.human import HumanWalker
-from objmap.data.render import DepthNoise, SceneObject, default_intrinsics, random_lights, render
-from objmap.data.room import Room
-from objmap.data.shapes.chairs import chair_split, make_chair
 from objmap.data.tum import CameraIntrinsics, write_camera_json, write_tum_trajectory
 from objmap.geometry.camera import look_at
+from objmap.world.furniture import Furniture, make_box, make_table
+from objmap.world.human import HumanWalker
+from objmap.world.render import DepthNoise, SceneObject, default_intrinsics, random_lights, render
+from objmap.world.room import Room
+from objmap.world.shapes.chairs import chair_split, make_chair
 
 __all__ = [
     "SequenceConfig",
@@ -127,7 +127,7 @@ class SequenceConfig:
         width, height: image size. fov_x_deg: horizontal field of view of the default intrinsics;
             fx, fy, cx, cy: override them (``None`` = from the field of view, centred).
         n_chairs: chairs in the scene. n_moving: how many of them move (the first ``n_moving``).
-        chair_split: split of :func:`~objmap.data.shapes.chairs.chair_split` the chair seeds come from.
+        chair_split: split of :func:`~objmap.world.shapes.chairs.chair_split` the chair seeds come from.
         chair_seeds: explicit chair seeds (overrides the split; length ``n_chairs``).
         chair_voxel: marching-cubes spacing of the chair meshes, canonical units.
         scale_range: ``[lo, hi]`` of the chair scale (= its bounding-box diagonal in metres).
@@ -150,7 +150,7 @@ class SequenceConfig:
         sphere_elevation_deg: ``[lo, hi]`` elevation of the ``sphere`` views.
         human: a person walks through the scene. human_speed: m/s. human_height: metres.
         occlusions: arrange moving chairs and the person to pass in front of the static chairs.
-        noise: Kinect-like depth noise (:class:`~objmap.data.render.DepthNoise` defaults).
+        noise: Kinect-like depth noise (:class:`~objmap.world.render.DepthNoise` defaults).
         n_lights: random point lights. shadows: cast shadow rays.
         world: ``first_camera`` (poses relative to frame 0's camera) or ``room``.
         layout: ``row`` (static chairs in a row, the layout above) or ``table`` (static chairs around a table,
@@ -370,7 +370,7 @@ class ChairSpec:
 
 @dataclass
 class FurnitureSpec:
-    """A static piece of furniture of a simulated sequence: its id, :class:`~objmap.data.furniture.Furniture`
+    """A static piece of furniture of a simulated sequence: its id, :class:`~objmap.world.furniture.Furniture`
     and room pose."""
 
     instance_id: int

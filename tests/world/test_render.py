@@ -6,8 +6,11 @@ import torch
 import trimesh
 from trimesh.ray.ray_triangle import RayMeshIntersector as NumpyRayCaster
 
-from objmap.data.human import HUMAN_PARTS, HumanWalker, human_mesh
-from objmap.data.render import (
+from objmap.geometry.camera import backproject_depth, look_at
+from objmap.geometry.checks import ShapeError
+from objmap.geometry.lie import invert_transform, so3_exp, transform_points
+from objmap.world.human import HUMAN_PARTS, HumanWalker, human_mesh
+from objmap.world.render import (
     DepthNoise,
     PointLight,
     SceneObject,
@@ -16,10 +19,7 @@ from objmap.data.render import (
     render,
     value_noise,
 )
-from objmap.data.room import CEILING, FLOOR, WALL, Room
-from objmap.geometry.camera import backproject_depth, look_at
-from objmap.geometry.checks import ShapeError
-from objmap.geometry.lie import invert_transform, so3_exp, transform_points
+from objmap.world.room import CEILING, FLOOR, WALL, Room
 
 W, H = 80, 60
 

@@ -24,7 +24,7 @@ with ambient :math:`a`, light intensity :math:`I_l` (RGB), direction :math:`\ome
 to ``[0, 1]`` and rounded to ``uint8``. The albedo :math:`\rho` of an object is its part colour modulated by
 3D value noise and stripes evaluated at the hit point *in the object's canonical frame*, so the texture moves
 with the object (which the photometric and colour-ICP baselines need); the room's is a function of the world
-point (see :mod:`objmap.data.room`).
+point (see :mod:`objmap.world.room`).
 
 Depth noise (:class:`DepthNoise`, off by default) follows a Kinect v1: axial noise of Nguyen et al. (2012),
 disparity quantisation, dropouts at grazing angles and at depth edges, random holes and a working range.
@@ -168,7 +168,7 @@ def random_lights(
     Args:
         rng: a ``numpy.random.Generator`` or an integer seed (``None`` = seed 0): the same seed, the same lights.
         n: number of lights, ``>= 1``.
-        bounds: a :class:`~objmap.data.room.Room` (anything with ``.bounds``) or ``(lo (3,), hi (3,))``;
+        bounds: a :class:`~objmap.world.room.Room` (anything with ``.bounds``) or ``(lo (3,), hi (3,))``;
             ``None`` means the default room, ``x, z in [-3, 3]``, ``y in [0, 3]``.
         intensity_range: range of the scalar intensity of each light.
         margin: distance kept from the walls, floor and ceiling, metres.
@@ -594,7 +594,7 @@ def render(
     r"""Render depth, colour and instances of a room with objects, seen by a pinhole camera.
 
     Args:
-        room: a :class:`~objmap.data.room.Room` (anything with ``mesh``, ``face_material`` and
+        room: a :class:`~objmap.world.room.Room` (anything with ``mesh``, ``face_material`` and
             ``albedo(points, material)``), or ``None`` for objects in empty space.
         objects: the :class:`SceneObject` s, with unique ``instance_id >= 1``.
         lights: the :class:`PointLight` s (may be empty: ambient only).

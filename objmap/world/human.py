@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from objmap.data.render import SceneObject, _vec3
+from objmap.world.render import SceneObject, _vec3
 
 __all__ = ["HUMAN_PARTS", "HUMAN_PART_COLORS", "gait_angles", "human_mesh", "HumanWalker"]
 
@@ -199,7 +199,7 @@ class HumanWalker:
         return human_mesh(self.phase(t), self.height, segments)
 
     def scene_object(self, t: float, instance_id: int, texture_seed: int = 0, segments: int = 16) -> SceneObject:
-        """The walking person at time ``t`` as a :class:`~objmap.data.render.SceneObject` of class ``"human"``."""
+        """The walking person at time ``t`` as a :class:`~objmap.world.render.SceneObject` of class ``"human"``."""
         mesh, face_part = self.mesh(t, segments)
         return SceneObject(
             mesh=mesh,
