@@ -4,7 +4,7 @@ Composes ``conf/infer.yaml``. With no arguments it maps the demo sequence of the
 into the cache) with the shipped networks; ``data.root=DIR`` maps any folder in the TUM layout. Outputs go to
 the Hydra run directory (``hydra.run.dir=DIR`` moves it): ``camera.txt``, ``objects/<id>/``, ``metrics.json``
 (with ground truth), ``timing.json``, ``summary.png``, TensorBoard events. See :mod:`objmap.pipeline.run`.
-The foundation's analytic fusion demo is ``python -m objmap.pipeline.analytic_demo``. A bad input or setting
+The foundation's analytic fusion demo is ``python examples/analytic_demo/run.py``. A bad input or setting
 ends it with one line, ``infer.py: error: ...`` (:mod:`objmap.cli`; ``OBJMAP_DEBUG=1`` for the traceback).
 """
 

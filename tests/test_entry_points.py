@@ -12,6 +12,7 @@ from hydra.utils import instantiate
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = str(ROOT / "conf")
+DEMO = ROOT / "examples" / "analytic_demo"
 sys.path.insert(0, str(ROOT))
 
 import train  # noqa: E402
@@ -22,9 +23,14 @@ def compose_train(overrides):
         return compose("train", overrides=overrides)
 
 
-def compose_infer(overrides, name="analytic_demo"):
+def compose_infer(overrides):
     with initialize_config_dir(config_dir=CONF, version_base="1.3"):
-        return compose(name, overrides=overrides)
+        return compose("infer", overrides=overrides)
+
+
+def compose_demo(overrides):
+    with initialize_config_dir(config_dir=str(DEMO / "conf"), version_base="1.3"):
+        return compose("analytic_demo", overrides=overrides)
 
 
 TASKS = sorted(p.stem for p in (ROOT / "conf" / "task").glob("*.yaml"))
@@ -46,8 +52,8 @@ class TestConfigs:
         assert cfg.model is not None and cfg.data is not None
 
     @pytest.mark.parametrize("volume", ["tsdf64", "tsdf128"])
-    def test_infer_composes(self, volume):
-        cfg = compose_infer([f"volume={volume}"])
+    def test_analytic_demo_composes(self, volume):
+        cfg = compose_demo([f"volume={volume}"])
         vol = instantiate(cfg.volume)
         assert vol.resolution == int(volume[4:])
         assert instantiate(cfg.scene).sdf is not None
@@ -61,7 +67,7 @@ class TestConfigs:
         from objmap.pipeline.run import mapper_config
         from objmap.tracking.objects import ObjectEstimatorConfig
 
-        cfg = compose_infer([], name="infer")
+        cfg = compose_infer([])
         for cls, node in ((MapperConfig, cfg.mapper), (ObjectEstimatorConfig, cfg.mapper.estimator)):
             missing = [f.name for f in fields(cls) if f.name not in node]
             assert not missing, f"conf/infer.yaml: {cls.__name__} settings not listed: {missing}"
@@ -72,7 +78,7 @@ class TestConfigs:
         for f in fields(MapperConfig):
             if f.default is not MISSING:
                 assert getattr(built, f.name) == f.default, f.name
-        over = compose_infer(["mapper.estimator.n_samples=8", "mapper.volume_resolution=32"], name="infer")
+        over = compose_infer(["mapper.estimator.n_samples=8", "mapper.volume_resolution=32"])
         assert mapper_config(over.mapper).estimator.n_samples == 8
 
     def test_unknown_task_is_a_clear_error(self, tmp_path):
@@ -131,16 +137,32 @@ class TestTrain:
 
 class TestAnalyticDemo:
     def test_demo_writes_outputs_and_measures_the_mesh(self, tmp_path):
-        from objmap.pipeline.analytic_demo import run
+        """``python examples/analytic_demo/run.py`` as a user runs it (its config beside it), on a coarse volume."""
+        import subprocess
 
-        cfg = compose_infer(["volume=tsdf64", "orbit.n_views=6"])
-        metrics = run(cfg, tmp_path)
+        args = ["volume=tsdf64", "orbit.n_views=6", f"hydra.run.dir={tmp_path}"]
+        r = subprocess.run(
+            [sys.executable, str(DEMO / "run.py"), *args], capture_output=True, text=True, cwd=tmp_path, timeout=300
+        )
+        assert r.returncode == 0, (r.stdout + r.stderr)[-3000:]
         for name in ("mesh_tsdf.ply", "mesh_reference.ply", "metrics.json", "timing.json"):
             assert (tmp_path / name).is_file(), name
-        written = json.loads((tmp_path / "metrics.json").read_text())
-        assert written == pytest.approx(metrics)
+        metrics = json.loads((tmp_path / "metrics.json").read_text())
+        assert metrics["n_views"] == 6
         # Known cameras and exact depth: the fused mesh is within about a voxel of the exact surface.
         assert metrics["chamfer_l1"] < metrics["voxel_size"]
+
+    def test_a_bad_setting_is_one_line(self, tmp_path):
+        import subprocess
+
+        r = subprocess.run(
+            [sys.executable, str(DEMO / "run.py"), "volume=tsdf32", f"hydra.run.dir={tmp_path}"],
+            capture_output=True,
+            text=True,
+            cwd=tmp_path,
+        )
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.startswith("examples/analytic_demo/run.py: error:") and "tsdf64" in r.stderr, r.stderr
 
 
 class TestCommandLine:

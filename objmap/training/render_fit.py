@@ -65,7 +65,8 @@ class AnalyticDepthDataModule(L.LightningDataModule):
     Args:
         shape: factory of the analytic scene (``sdf(points)``, ``bounds()``), e.g. ``toy_chair``.
         box_size: side of the cube (centred on the origin) that contains the scene.
-        camera, orbit: images and views; see :mod:`objmap.pipeline.analytic_demo`.
+        camera, orbit: images and views (:class:`~objmap.world.analytic.CameraSpec`,
+            :class:`~objmap.world.analytic.OrbitSpec`).
         rays_per_batch, train_batches, val_batches: ray batches per step and per epoch.
         seed: seed of the batch sampling.
     """

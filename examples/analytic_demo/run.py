@@ -1,25 +1,37 @@
-"""Fuse an analytic scene seen from known cameras and measure the mesh against the exact surface.
+"""Example: fuse an analytic scene seen from known cameras and measure the mesh against the exact surface.
 
-This is what ``python infer.py`` runs until the object mapper lands: every frame is rendered exactly from an
-analytic SDF, optionally corrupted with depth noise, fused into a :class:`~objmap.fusion.TSDFVolume`, and the
-extracted mesh is compared with a dense marching-cubes mesh of the same SDF (Chamfer-L1, accuracy,
-completeness, all computed here).
+``python examples/analytic_demo/run.py [hydra overrides]`` (config ``conf/analytic_demo.yaml`` beside this script,
+with its ``scene`` and ``volume`` groups; e.g. ``volume=tsdf64 orbit.n_views=6 depth_noise=0.002``). Every frame is
+rendered exactly from an analytic SDF (:mod:`objmap.world.analytic`), optionally corrupted with depth noise, fused
+into a :class:`~objmap.fusion.TSDFVolume`, and the extracted mesh is compared with a dense marching-cubes mesh of
+the same SDF (Chamfer-L1, accuracy, completeness). Outputs go to the Hydra run directory: ``mesh_tsdf.ply``,
+``mesh_reference.ply``, ``metrics.json``, ``timing.json``.
 """
 
 from __future__ import annotations
 
+import json
+import logging
+import sys
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
+import hydra
 import numpy as np
 import torch
 import trimesh
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from tqdm import tqdm
 
+from objmap.cli import guard, run_main
 from objmap.fusion import TSDFVolume
 from objmap.metrics.surface import chamfer_l1
 from objmap.world.analytic import CameraSpec, OrbitSpec, orbit_poses, render_sdf_depth, sdf_to_mesh
 
-__all__ = ["DemoResult", "fuse_analytic_scene"]
+PROG = "examples/analytic_demo/run.py"
+log = logging.getLogger("objmap.analytic_demo")
 
 
 @dataclass
@@ -95,14 +107,6 @@ def fuse_analytic_scene(
 
 def run(cfg, out):
     """Run the analytic fusion demo that ``cfg`` (``conf/analytic_demo.yaml``) describes; write into ``out``."""
-    import json
-    import logging
-    from pathlib import Path
-
-    from hydra.utils import instantiate
-    from tqdm import tqdm
-
-    log = logging.getLogger("objmap.analytic_demo")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     result = fuse_analytic_scene(
@@ -128,28 +132,10 @@ def run(cfg, out):
     return m
 
 
-def main() -> int:
-    """``python -m objmap.pipeline.analytic_demo [hydra overrides]`` (config ``conf/analytic_demo.yaml``); returns
-    the exit status (2 with one line on stderr for a bad setting, :mod:`objmap.cli`)."""
-    from pathlib import Path
-
-    import hydra
-    from hydra.core.hydra_config import HydraConfig
-
-    conf = str(Path(__file__).resolve().parents[2] / "conf")
-
-    from objmap.cli import guard, run_main
-
-    prog = "objmap.pipeline.analytic_demo"
-
-    @hydra.main(config_path=conf, config_name="analytic_demo", version_base="1.3")
-    def _main(cfg):
-        return guard(prog, run, cfg, Path(HydraConfig.get().runtime.output_dir))
-
-    return run_main(prog, _main)
+@hydra.main(config_path="conf", config_name="analytic_demo", version_base="1.3")
+def main(cfg):
+    return guard(PROG, run, cfg, Path(HydraConfig.get().runtime.output_dir))
 
 
 if __name__ == "__main__":
-    import sys
-
-    sys.exit(main())
+    sys.exit(run_main(PROG, main))

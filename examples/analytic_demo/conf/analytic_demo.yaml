@@ -1,4 +1,4 @@
-# python -m objmap.pipeline.analytic_demo [key=value ...]
+# python examples/analytic_demo/run.py [key=value ...]
 # The foundation demo: fuses an analytic scene seen from known cameras into a TSDF
 # volume and reports the mesh error against the exact surface.
 defaults:
@@ -26,6 +26,6 @@ seed: 0
 
 hydra:
   run:
-    dir: outputs/infer/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/analytic_demo/${now:%Y-%m-%d_%H-%M-%S}
   job:
     chdir: false
