@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 from pathlib import Path
 
 import pytest
@@ -39,3 +40,21 @@ def _seed():
 def tol(dtype: torch.dtype) -> float:
     """An absolute tolerance that fits the precision of ``dtype``."""
     return 1e-4 if dtype == torch.float32 else 1e-9
+
+
+def _imported_modules(path: Path) -> set[str]:
+    names = set()
+    for node in ast.walk(ast.parse(Path(path).read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            names.add(node.module)
+            names.update(f"{node.module}.{a.name}" for a in node.names)
+    return names
+
+
+@pytest.fixture(scope="session")
+def imported_modules():
+    """``imported_modules(path)``: the modules a Python file imports, anywhere in it (absolute imports;
+    ``from m import n`` counts as ``m`` and ``m.n``), for the tests of the package's layout."""
+    return _imported_modules

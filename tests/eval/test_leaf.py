@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import ast
 import importlib
 from pathlib import Path
 
@@ -34,18 +33,7 @@ MOVED = {
 }
 
 
-def _imported_modules(path: Path) -> set[str]:
-    names = set()
-    for node in ast.walk(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.Import):
-            names.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module)
-            names.update(f"{node.module}.{a.name}" for a in node.names)
-    return names
-
-
-def _offenders(leaf: str, allowed: tuple[str, ...]) -> list[str]:
+def _offenders(imported_modules, leaf: str, allowed: tuple[str, ...]) -> list[str]:
     """Modules of the package outside ``allowed`` (top-level folders) that import ``objmap.<leaf>``."""
     out = []
     for path in sorted(PACKAGE.rglob("*.py")):
@@ -53,20 +41,20 @@ def _offenders(leaf: str, allowed: tuple[str, ...]) -> list[str]:
         if rel.parts[0] in allowed:
             continue
         name = f"objmap.{leaf}"
-        bad = sorted(m for m in _imported_modules(path) if m == name or m.startswith(name + "."))
+        bad = sorted(m for m in imported_modules(path) if m == name or m.startswith(name + "."))
         if bad:
             out.append(f"objmap/{rel}: {', '.join(bad)}")
     return out
 
 
-def test_nothing_outside_eval_imports_eval():
+def test_nothing_outside_eval_imports_eval(imported_modules):
     # the benchmarks (objmap.bench) sit above the evaluation: they measure with it
-    offenders = _offenders("eval", ("eval", "bench"))
+    offenders = _offenders(imported_modules, "eval", ("eval", "bench"))
     assert not offenders, "imports of objmap.eval outside it:\n" + "\n".join(offenders)
 
 
-def test_nothing_imports_the_benchmarks():
-    offenders = _offenders("bench", ("bench",))
+def test_nothing_imports_the_benchmarks(imported_modules):
+    offenders = _offenders(imported_modules, "bench", ("bench",))
     assert not offenders, "imports of objmap.bench outside it:\n" + "\n".join(offenders)
 
 

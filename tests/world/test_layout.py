@@ -45,17 +45,6 @@ def _file(module: str) -> Path:
 SHIMS = {_file(old) for old in MOVED}
 
 
-def _imported_modules(tree: ast.AST) -> set[str]:
-    names = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            names.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            names.add(node.module)
-            names.update(f"{node.module}.{a.name}" for a in node.names)
-    return names
-
-
 def _old_paths(names) -> list[str]:
     return sorted(n for n in names if any(n == old or n.startswith(old + ".") for old in MOVED))
 
@@ -82,10 +71,10 @@ def _sources() -> list[Path]:
     return sorted(files + [p for p in (ROOT / "infer.py", ROOT / "train.py") if p.is_file()])
 
 
-def test_nothing_imports_the_old_paths():
+def test_nothing_imports_the_old_paths(imported_modules):
     offenders = []
     for path in _sources():
-        bad = _old_paths(_imported_modules(ast.parse(path.read_text(), str(path))))
+        bad = _old_paths(imported_modules(path))
         if bad:
             offenders.append(f"{path.relative_to(ROOT)}: {', '.join(bad)}")
     assert not offenders, "imports of the old objmap.data paths (use objmap.world):\n" + "\n".join(offenders)
