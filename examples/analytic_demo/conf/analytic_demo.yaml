@@ -1,4 +1,4 @@
-# python -m objmap.pipeline.analytic_demo [key=value ...]
+# python examples/analytic_demo/run.py [key=value ...]
 # The foundation demo: fuses an analytic scene seen from known cameras into a TSDF
 # volume and reports the mesh error against the exact surface.
 defaults:
@@ -7,7 +7,7 @@ defaults:
   - _self_
 
 camera:
-  _target_: objmap.data.analytic.CameraSpec
+  _target_: objmap.world.analytic.CameraSpec
   width: 320
   height: 240
   fx: 300.0
@@ -16,7 +16,7 @@ camera:
   cy: 119.5
 
 orbit:
-  _target_: objmap.data.analytic.OrbitSpec
+  _target_: objmap.world.analytic.OrbitSpec
   n_views: 12
   radius: 1.6
   elevation_deg: 30.0
@@ -26,6 +26,6 @@ seed: 0
 
 hydra:
   run:
-    dir: outputs/infer/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/analytic_demo/${now:%Y-%m-%d_%H-%M-%S}
   job:
     chdir: false
