@@ -52,7 +52,7 @@ METHODS = ("objmap", "rgbd_odometry")
 
 def demo_sequence(root: str | os.PathLike, seed: int) -> Path:
     """The ``demo`` preset's sequence of ``seed``, built once into ``<root>/sequences/demo_seed<seed>``."""
-    from objmap.data.sequence import PRESETS, write_sequence
+    from objmap.world.sequence import PRESETS, write_sequence
 
     folder = Path(root) / "sequences" / f"demo_seed{seed}"
     if not (folder / "sequence.json").is_file():

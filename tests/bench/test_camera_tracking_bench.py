@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from objmap.bench.camera_tracking import main, track_objmap, track_rgbd_odometry
-from objmap.data.sequence import demo_preset, write_sequence
 from objmap.data.tum import TUMSequence
 from objmap.metrics.trajectory import ate
+from objmap.world.sequence import demo_preset, write_sequence
 
 SCHEMA = {"benchmark", "quick", "command", "machine", "date", "n", "results", "paper"}
 

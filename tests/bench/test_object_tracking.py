@@ -10,9 +10,9 @@ import pytest
 import torch
 
 from objmap.bench.object_tracking import METHODS, ground_truth, hold_last, main, score, track_open3d
-from objmap.data.sequence import tracking_preset, write_sequence
 from objmap.data.tum import TUMSequence, read_tum_trajectory
 from objmap.geometry.lie import se3_exp
+from objmap.world.sequence import tracking_preset, write_sequence
 
 SCHEMA = {"benchmark", "quick", "command", "machine", "date", "n", "results", "paper"}
 FRAMES = 8
