@@ -284,9 +284,12 @@ class SequenceConfig:
 def tracking_preset() -> SequenceConfig:
     """Sec. IV-B: one test-split chair moving in front of a static camera at a random viewpoint, 200 frames,
     4 random lights, Kinect-like noise. 4 cm and 6 degrees per frame on average (16 cm / 24 degrees at the
-    paper's subsampling gap 4), so frame-to-frame ICP drifts: ``python bench/icp_object_baseline.py`` on a
-    120-frame version (seed 0) measured Open3D point-to-plane ICP object ATE 0.026 / 0.014 / 0.399 m at gaps
-    1 / 2 / 4 (the paper: 0.047 / 0.070 / 0.807 m). At 2 cm / 3 degrees ICP kept within 2.4 cm at every gap."""
+    paper's subsampling gap 4), so frame-to-frame ICP drifts: ``python -m objmap.bench.object_tracking
+    seeds=0 methods=icp_point_to_plane,icp_colored`` (all 200 frames of seed 0, the identity as each pair's
+    initial motion) measured Open3D point-to-plane ICP object ATE 0.263 / 0.319 / 0.567 m and coloured ICP
+    0.028 / 0.015 / 0.475 m at gaps 1 / 2 / 4 (the paper: 0.047 / 0.070 / 0.807 and 0.254 / 0.536 / 2.786 m).
+    (Initialised with the previous relative motion instead, point-to-plane ICP did 0.026 / 0.014 / 0.399 m on
+    120 frames.)"""
     return SequenceConfig(
         preset="tracking", frames=200, n_chairs=1, n_moving=1, trans_per_frame=0.04, rot_per_frame=6.0,
         motion_extent=0.45, camera_motion="static", camera_distance=2.0, noise=True, human=False,
