@@ -15,7 +15,7 @@ import numpy as np
 import torch
 import trimesh
 
-from objmap.geometry.camera import look_at
+from objmap.geometry.camera import look_at, pixel_rays
 from objmap.geometry.checks import check_intrinsics, check_shape, check_transform
 from objmap.geometry.lie import split_transform
 from objmap.geometry.meshing import marching_cubes
@@ -164,13 +164,8 @@ def render_sdf_depth(
     """
     check_intrinsics(K)
     check_transform(T_world_cam, "T_world_cam")
-    dtype, device = K.dtype, K.device
-    v, u = torch.meshgrid(
-        torch.arange(height, dtype=dtype, device=device),
-        torch.arange(width, dtype=dtype, device=device),
-        indexing="ij",
-    )
-    dirs_cam = torch.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], torch.ones_like(u)], -1).reshape(-1, 3)
+    dtype = K.dtype
+    dirs_cam = pixel_rays(K, height, width, dtype).reshape(-1, 3)
     R, t = split_transform(T_world_cam.to(dtype))
     dirs = dirs_cam @ R.T
     origins = t.expand_as(dirs)

@@ -22,6 +22,7 @@ import torch
 import trimesh
 from torch import nn
 
+from objmap.geometry.camera import pixel_rays
 from objmap.geometry.checks import check_shape
 from objmap.metrics.surface import chamfer_l1
 from objmap.networks.latent import clamped_l1, fit_latent, fit_latent_partial, sdf_grid, sdf_mesh  # re-export
@@ -111,12 +112,10 @@ def partial_view_samples(
     free_obj = sel - direction * before
     max_obj = before[:, 0]
     # background rays through the cube
-    v, uu = torch.meshgrid(torch.arange(H, dtype=dtype), torch.arange(W, dtype=dtype), indexing="ij")
-    pix = torch.stack([uu, v, torch.ones_like(uu)], -1)[~mask.bool()]  # (M, 3)
+    d_cam = pixel_rays(K, H, W, dtype)[~mask.bool()]  # (M, 3)
     n_bg = n_free - n_obj
     free_bg = torch.zeros(0, 3, dtype=dtype)
-    if len(pix) and n_bg:
-        d_cam = pix @ torch.linalg.inv(K).T
+    if len(d_cam) and n_bg:
         d_can = d_cam @ R.T
         d_can = d_can / d_can.norm(dim=-1, keepdim=True)
         n0, f0, hit = ray_aabb(origin.expand_as(d_can), d_can, lo, hi)

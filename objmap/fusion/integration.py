@@ -47,6 +47,7 @@ from objmap.fusion.tsdf import (
     check_interpolation,
     voxel_centers,
 )
+from objmap.geometry.camera import pixel_rays
 
 __all__ = ["TSDFFusion", "tsdf_integrate_dense"]
 
@@ -103,10 +104,7 @@ def tsdf_integrate_dense(
     meas = torch.where(valid, d * kappa, torch.full_like(d, _NO_DEPTH))
     channels = [meas]
     if along_ray:
-        ar = dict(dtype=dt, device=dev)
-        Hs, Ws = torch.meshgrid(torch.arange(H, **ar), torch.arange(W, **ar), indexing="ij")
-        pix = torch.stack([Ws, Hs, torch.ones_like(Ws)], -1)
-        ray = torch.linalg.norm(pix @ torch.linalg.inv(Kt).T, dim=-1)
+        ray = torch.linalg.norm(pixel_rays(Kt, H, W, dt), dim=-1)
         channels = [torch.where(valid, meas * ray, meas), ray]
     pads = [_NO_DEPTH, 0.0]
     lookup = torch.stack([F.pad(ch, (1, 1, 1, 1), value=pads[i]) for i, ch in enumerate(channels)])[None]

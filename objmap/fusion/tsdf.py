@@ -49,6 +49,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from objmap.geometry.camera import pixel_rays
 from objmap.geometry.checks import check_floating, check_shape
 
 if TYPE_CHECKING:
@@ -355,9 +356,8 @@ def _integrate(
         if along_ray or scratch is _no_scratch:
             meas = torch.sign(dk).mul_(-_NO_DEPTH).add_(_NO_DEPTH).add_(dk)
             if along_ray:
-                Ki = np.linalg.inv(K.detach().to("cpu", torch.float64).numpy())
-                ray = np.linalg.norm(np.einsum("ij,hwj->hwi", Ki, _pixel_grid(H, W)), axis=-1)
-                ray = torch.from_numpy(ray).to(device=dev, dtype=dt)
+                ray = pixel_rays(K.detach().to("cpu", torch.float64), H, W, torch.float64).norm(dim=-1)
+                ray = ray.to(device=dev, dtype=dt)
                 lookup = torch.stack([F.pad(meas * ray, (1, 1, 1, 1), value=_NO_DEPTH), F.pad(ray, (1, 1, 1, 1))])[None]
             else:
                 lookup = F.pad(meas, (1, 1, 1, 1), value=_NO_DEPTH)[None, None]
@@ -475,12 +475,6 @@ def _update_bricks(
         c_rows.index_copy_(0, rid, c_new.view(-1, 3 * L))
     t_rows.index_copy_(0, rid, t_new.view(-1, L))
     w_rows.index_copy_(0, rid, w_new.view(-1, L))
-
-
-def _pixel_grid(H: int, W: int) -> np.ndarray:
-    """:math:`(H, W, 3)` homogeneous pixel coordinates ``(u, v, 1)``."""
-    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
-    return np.stack([u, v, np.ones_like(u)], -1)
 
 
 def _frame_constants(K: torch.Tensor, cam_to_vol: torch.Tensor, truncation: float, size: float, R: int, H: int, W: int):

@@ -1,4 +1,5 @@
-r"""Pinhole camera: back-projection of depth maps, projection with its analytic Jacobian, normals from depth.
+r"""Pinhole camera: pixel grids and rays, back-projection of depth maps, projection with its analytic Jacobian,
+normals from depth.
 
 Camera axes follow OpenCV: x right, y down, z forward. ``K`` is the :math:`3 \times 3` pinhole matrix
 ``[[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``; pixel ``(u, v)`` is column ``u``, row ``v``, and the centre of
@@ -13,9 +14,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from objmap.geometry.checks import check_floating, check_intrinsics, check_shape
+from objmap.geometry.checks import check_floating, check_intrinsics, check_shape, is_concrete
 
 __all__ = [
+    "pixel_grid",
+    "pixel_directions",
+    "pixel_rays",
     "valid_depth_mask",
     "backproject_depth",
     "backproject_pixels",
@@ -27,6 +31,53 @@ __all__ = [
     "Project",
     "DepthToNormals",
 ]
+
+
+def pixel_grid(
+    height: int, width: int, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
+    r"""The pixel coordinates ``(u, v)`` of every pixel of an image, :math:`(H, W, 2)`: ``grid[v, u] = (u, v)``.
+
+    Integer coordinates are pixel centres (the module's convention); an integer ``dtype`` gives indices. It is
+    kornia's ``create_meshgrid(height, width, normalized_coordinates=False)`` without the batch axis, the one
+    grid of pixel coordinates of the package.
+    """
+    return kornia.geometry.create_meshgrid(height, width, False, device, dtype)[0]
+
+
+def pixel_directions(uv: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    r"""Camera-frame ray directions with unit z through pixels, :math:`K^{-1}[u, v, 1]^\top`.
+
+    A skew term ``K[0, 1]`` is honoured (kornia's ``normalize_points_with_intrinsics`` and ``unproject_meshgrid``
+    drop it, hence this function).
+
+    Args:
+        uv: :math:`(*, N, 2)` pixel coordinates.
+        K: :math:`(*, 3, 3)` intrinsics, broadcast against the leading dimensions of ``uv``.
+
+    Returns:
+        :math:`(*, N, 3)` directions, z component 1.
+    """
+    fx, fy = K[..., 0, 0, None], K[..., 1, 1, None]
+    cx, cy = K[..., 0, 2, None], K[..., 1, 2, None]
+    y = (uv[..., 1] - cy) / fy
+    x = (uv[..., 0] - cx - K[..., 0, 1, None] * y) / fx
+    return torch.stack([x, y, torch.ones_like(x)], dim=-1)
+
+
+def pixel_rays(K: torch.Tensor, height: int, width: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    r"""The grid of pixel rays: :func:`pixel_directions` of every pixel of :func:`pixel_grid`, :math:`(*, H, W, 3)`.
+
+    Args:
+        K: :math:`(*, 3, 3)` intrinsics (cast to ``dtype``).
+        height, width: image size.
+        dtype: floating dtype of the result.
+    """
+    if is_concrete(K):
+        check_intrinsics(K)
+    K = K.to(dtype)
+    uv = pixel_grid(height, width, K.device, dtype).reshape(-1, 2)
+    return pixel_directions(uv, K).reshape(K.shape[:-2] + (height, width, 3))
 
 
 def valid_depth_mask(depth: torch.Tensor) -> torch.Tensor:
@@ -124,8 +175,15 @@ def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tens
     r"""Camera-frame surface normals from a depth map, pointing towards the camera.
 
     The normal at a pixel is the normalised cross product of central differences of the back-projected
-    points. It is marked valid only where the pixel and its four neighbours all hold a measurement
-    (so no normal is made up across a hole or the image border).
+    points (kornia's ``spatial_gradient(mode="diff", normalized=False)``). It is marked valid only where the
+    pixel and its four neighbours all hold a measurement (so no normal is made up across a hole or the image
+    border).
+
+    Not kornia's ``depth_to_normals``: its Sobel tangents mix in all eight neighbours, holes included (their
+    points sit at the camera centre), and it neither masks nor orients its normals. On a tilted plane with 2 %
+    of the pixels invalid (``tests/geometry/test_camera.py::TestNormals::test_kornia_depth_to_normals``), at
+    the pixels valid here its normals are off by up to 114 degrees, these by 1e-6 degrees; with no hole the
+    two agree.
 
     Args:
         depth: :math:`(*, H, W)` z-depth in metres.
@@ -137,13 +195,12 @@ def normals_from_depth(depth: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tens
     points, valid = backproject_depth(depth, K)
     lead, (H, W) = points.shape[:-3], points.shape[-3:-1]
     p = points.reshape((-1, H, W, 3)).permute(0, 3, 1, 2)  # (B, 3, H, W)
-    p = F.pad(p, (1, 1, 1, 1), mode="replicate")
-    du = p[..., 1:-1, 2:] - p[..., 1:-1, :-2]
-    dv = p[..., 2:, 1:-1] - p[..., :-2, 1:-1]
+    # p(u + 1) - p(u - 1) and p(v + 1) - p(v - 1), the border replicated
+    du, dv = kornia.filters.spatial_gradient(p, mode="diff", normalized=False).unbind(2)
     n = torch.cross(du, dv, dim=1)
     norm = n.norm(dim=1, keepdim=True)
     # Orient towards the camera: n . p < 0.
-    flip = torch.where((n * p[..., 1:-1, 1:-1]).sum(1, keepdim=True) > 0, -1.0, 1.0).to(n.dtype)
+    flip = torch.where((n * p).sum(1, keepdim=True) > 0, -1.0, 1.0).to(n.dtype)
     n = flip * n / norm.clamp_min(1e-12)
     v = valid.reshape((-1, 1, H, W)).to(p.dtype)
     # A pixel is valid when it and its 4-neighbours are (min-pool over a cross; border counts as invalid).

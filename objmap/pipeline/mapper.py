@@ -73,6 +73,7 @@ import trimesh
 from objmap.data.frame import Frame
 from objmap.fusion import TSDFVolume
 from objmap.geometry.aabb import ray_aabb
+from objmap.geometry.camera import pixel_rays
 from objmap.geometry.lie import so3_log
 from objmap.geometry.meshing import occupancy_mesh
 from objmap.networks.io import load_weights
@@ -457,11 +458,10 @@ class ObjectMapper:
         step = max(int(self.cfg.visibility_stride), 1)
         key = (H, W, step, tuple(K.flatten().tolist()))
         if self._vis_rays is None or self._vis_rays[0] != key:
-            us = torch.unique(torch.cat([torch.arange(0, W, step), torch.tensor([W - 1])])).double()
-            vs = torch.unique(torch.cat([torch.arange(0, H, step), torch.tensor([H - 1])])).double()
-            v, u = torch.meshgrid(vs, us, indexing="ij")
-            pix = torch.stack([u.flatten(), v.flatten(), torch.ones(u.numel(), dtype=torch.float64)], -1)
-            self._vis_rays = (key, pix @ torch.linalg.inv(K.double().cpu()).T)  # unit-z directions
+            us = torch.unique(torch.cat([torch.arange(0, W, step), torch.tensor([W - 1])]))
+            vs = torch.unique(torch.cat([torch.arange(0, H, step), torch.tensor([H - 1])]))
+            rays = pixel_rays(K.double().cpu(), H, W, torch.float64)[vs][:, us]  # unit-z directions
+            self._vis_rays = (key, rays.reshape(-1, 3))
         dirs = self._vis_rays[1]
         A = self._P(obj, T_wc).cpu()  # camera -> canonical Sim(3)
         half = torch.full((3,), CANONICAL_HALF, dtype=torch.float64)

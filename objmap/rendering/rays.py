@@ -15,6 +15,7 @@ from typing import NamedTuple
 
 import torch
 
+from objmap.geometry.camera import pixel_directions
 from objmap.geometry.checks import check_floating, check_intrinsics, check_shape, check_transform, is_concrete
 
 __all__ = ["RayBundle", "rays_from_pixels", "transform_rays", "sample_along_rays"]
@@ -92,13 +93,7 @@ def rays_from_pixels(
         if is_concrete(T_world_cam):
             check_transform(T_world_cam, "T_world_cam")
 
-    u, v = pixels[..., 0], pixels[..., 1]
-    fx, fy = K[..., 0, 0, None], K[..., 1, 1, None]
-    cx, cy = K[..., 0, 2, None], K[..., 1, 2, None]
-    skew = K[..., 0, 1, None]
-    y = (v - cy) / fy
-    x = (u - cx - skew * y) / fx
-    d_cam = torch.stack([x, y, torch.ones_like(x)], dim=-1)  # (*, N, 3)
+    d_cam = pixel_directions(pixels, K)  # (*, N, 3)
     if T_world_cam is None:
         origins = torch.zeros_like(d_cam)
         directions = d_cam

@@ -2,14 +2,13 @@
 and the objects (see the submodules)."""
 
 from objmap.tracking.camera import CameraTracker, CameraTrackerConfig, TrackingInfo
-from objmap.tracking.raycast import RaycastResult, pixel_rays, raycast_rays, raycast_tsdf
+from objmap.tracking.raycast import RaycastResult, raycast_rays, raycast_tsdf
 
 __all__ = [
     "CameraTracker",
     "CameraTrackerConfig",
     "TrackingInfo",
     "RaycastResult",
-    "pixel_rays",
     "raycast_rays",
     "raycast_tsdf",
 ]

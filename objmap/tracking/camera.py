@@ -63,12 +63,13 @@ import time
 from dataclasses import dataclass, field
 from typing import Optional
 
+import kornia
 import numpy as np
 import torch
 import torch.nn.functional as F
 
 from objmap.fusion import TSDFVolume
-from objmap.geometry.camera import BackProject, DepthToNormals
+from objmap.geometry.camera import BackProject, DepthToNormals, pixel_grid
 from objmap.geometry.checks import check_intrinsics, check_shape, check_transform
 from objmap.geometry.lie import se3_exp, so3_log
 from objmap.optim.robust import Cauchy, Huber
@@ -294,26 +295,28 @@ def _box_smooth(depth: torch.Tensor, mask: torch.Tensor, radius: int) -> tuple[t
 
 
 def _gray(rgb: torch.Tensor) -> torch.Tensor:
-    """Luma in [0, 1] of an :math:`(H, W, 3)` uint8 or [0, 1] float image (ITU-R BT.601 weights)."""
+    """Luma in [0, 1] of an :math:`(H, W, 3)` uint8 or [0, 1] float image (kornia, ITU-R BT.601 weights)."""
     x = rgb.float() / 255.0 if rgb.dtype == torch.uint8 else rgb.float()
-    return x[..., 0] * 0.299 + x[..., 1] * 0.587 + x[..., 2] * 0.114
+    return kornia.color.rgb_to_grayscale(x.movedim(-1, 0))[0]
 
 
 def _gaussian_blur(img: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Separable Gaussian blur of an :math:`(H, W)` image (radius ``ceil(2 sigma)``, replicated border)."""
+    """Gaussian blur of an :math:`(H, W)` image (kornia; radius ``ceil(2 sigma)``, replicated border)."""
     if sigma <= 0:
         return img
     r = max(1, int(math.ceil(2 * sigma)))
-    x = torch.arange(-r, r + 1, dtype=img.dtype, device=img.device)
-    k = torch.exp(-0.5 * (x / sigma) ** 2)
-    k = k / k.sum()
-    p = F.pad(img[None, None], (r, r, r, r), mode="replicate")
-    p = F.conv2d(p, k.view(1, 1, 1, -1))
-    return F.conv2d(p, k.view(1, 1, -1, 1))[0, 0]
+    return kornia.filters.gaussian_blur2d(img[None, None], 2 * r + 1, (sigma, sigma), border_type="replicate")[0, 0]
 
 
 def _image_pyramid(img: torch.Tensor, levels: int, blur: float = 0.0) -> list[torch.Tensor]:
-    """Blurred by ``blur`` pixels, then 2 x 2 block means, finest first: level ``l`` is :math:`(H/2^l, W/2^l)`."""
+    """Blurred by ``blur`` pixels, then 2 x 2 block means, finest first: level ``l`` is :math:`(H/2^l, W/2^l)`.
+
+    Not kornia's ``build_pyramid``: its ``pyrdown`` blurs every level again with a 5 x 5 binomial kernel before
+    halving, so its levels are not these (on the demo's first image, intensities in [0, 1]: up to 0.07 apart
+    at level 1 and 0.14 at level 2, 0.005 and 0.012 on average). The demo's tracking was as good with it
+    (``bench/bench_camera_tracking.py``, 60 frames: ATE 0.29 / 0.45 cm RMSE / max either way), so it is kept
+    for an unchanged behaviour, not for accuracy.
+    """
     out = [_gaussian_blur(img, blur)]
     for _ in range(1, levels):
         out.append(F.avg_pool2d(out[-1][None, None], 2)[0, 0])
@@ -321,11 +324,12 @@ def _image_pyramid(img: torch.Tensor, levels: int, blur: float = 0.0) -> list[to
 
 
 def _with_gradients(img: torch.Tensor) -> torch.Tensor:
-    """:math:`(3, H, W)`: the image and its central-difference gradients along u and v (per pixel)."""
-    p = F.pad(img[None, None], (1, 1, 1, 1), mode="replicate")[0, 0]
-    gx = 0.5 * (p[1:-1, 2:] - p[1:-1, :-2])
-    gy = 0.5 * (p[2:, 1:-1] - p[:-2, 1:-1])
-    return torch.stack([img, gx, gy])
+    """:math:`(3, H, W)`: the image and its central-difference gradients along u and v (per pixel).
+
+    kornia's ``spatial_gradient`` in ``"diff"`` mode, normalised: :math:`(I(u + 1) - I(u - 1)) / 2`, the border
+    replicated."""
+    g = kornia.filters.spatial_gradient(img[None, None], mode="diff")[0, 0]
+    return torch.cat([img[None], g])
 
 
 def _bilinear(img: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -751,13 +755,8 @@ class CameraTracker:
         Hm, Wm = m_valid.shape
         sx, sy = W / Wm, H / Hm  # full-resolution pixels per model pixel
         stride = max(1, int(round((2**level) / sx)))
-        vm, um = torch.meshgrid(
-            torch.arange(0, Hm, stride, device=m_pts.device),
-            torch.arange(0, Wm, stride, device=m_pts.device),
-            indexing="ij",
-        )
-        keep = m_valid[vm, um]
-        vm, um = vm[keep], um[keep]
+        uv = pixel_grid(Hm, Wm, m_pts.device, torch.long)[::stride, ::stride]
+        um, vm = uv[m_valid[::stride, ::stride]].unbind(-1)
         # model pixel centre -> full resolution -> level l pixel coordinates
         s = 0.5**level
         u_l = ((um.to(K_l.dtype) + 0.5) * sx) * s - 0.5

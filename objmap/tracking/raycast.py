@@ -48,9 +48,10 @@ import torch.nn.functional as F
 
 from objmap.fusion import TSDFVolume
 from objmap.geometry.aabb import ray_aabb
+from objmap.geometry.camera import pixel_rays
 from objmap.geometry.checks import check_finite, check_floating, check_intrinsics, check_shape, check_transform
 
-__all__ = ["RaycastResult", "raycast_tsdf", "raycast_rays", "pixel_rays"]
+__all__ = ["RaycastResult", "raycast_tsdf", "raycast_rays"]
 
 _FREE_STEP = 0.8  # fraction of the truncation stepped where the TSDF reads +1
 
@@ -68,19 +69,6 @@ class RaycastResult(NamedTuple):
     depth: torch.Tensor
     normals: torch.Tensor
     valid: torch.Tensor
-
-
-def pixel_rays(K: torch.Tensor, height: int, width: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    r"""Camera-frame ray directions with unit z, :math:`K^{-1}[u, v, 1]^\top`, for every pixel: :math:`(H, W, 3)`."""
-    K = K.to(dtype)
-    v, u = torch.meshgrid(
-        torch.arange(height, dtype=dtype, device=K.device),
-        torch.arange(width, dtype=dtype, device=K.device),
-        indexing="ij",
-    )
-    x = (u - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) / K[0, 0]
-    y = (v - K[1, 2]) / K[1, 1]
-    return torch.stack([x, y, torch.ones_like(x)], -1)
 
 
 class _Grid:

@@ -48,7 +48,7 @@ from torch.utils.data import DataLoader
 
 from objmap.data.training_sets import PipelineDataset
 from objmap.fusion import TSDFFusion, tsdf_sample
-from objmap.geometry.camera import BackProject
+from objmap.geometry.camera import BackProject, pixel_grid
 from objmap.geometry.meshing import occupancy_mesh
 from objmap.metrics.surface import occupancy_iou
 from objmap.networks.io import load_weights, net_spec
@@ -364,15 +364,15 @@ class PipelineModule(NetModule):
             P, _, _ = out["first"]
             depth, K = batch["depth"][0][0], batch["K"][0].double()
             H, W = depth.shape
-            v, u = torch.meshgrid(torch.arange(0, H, 2.0), torch.arange(0, W, 2.0), indexing="ij")
+            grid = pixel_grid(H, W, dtype=torch.float64)[::2, ::2]
             obs = depth[::2, ::2].reshape(-1).double()
-            pixels = torch.stack([u, v], -1).reshape(-1, 2).double()
+            pixels = grid.reshape(-1, 2)
             rays = rays_from_pixels(pixels, K, near=0.1, far=float(obs.max()) + 0.5)
             rays = RayBundle(*(r.to(self.device) for r in rays))
             far = rays.far
             rendered = self.estimator.marcher(self.occupancy_fn(out["features"], P), rays).depth
             hi = float(far[0])
-            img = torch.stack([obs.reshape(v.shape), torch.where(rendered < hi - 1e-3, rendered, 0.0).reshape(v.shape)])
+            img = torch.stack([obs, torch.where(rendered < hi - 1e-3, rendered, 0.0)]).reshape(2, *grid.shape[:2])
             writer.add_image("val/depth_observed_rendered", make_grid_image(img.float(), 0.0, hi), self.global_step)
             mesh = occupancy_mesh(lambda p: self.net.decode(out["features"], p[None])[0], size, resolution=48,
                                   device=self.device)  # fmt: skip

@@ -22,7 +22,7 @@ from torch.utils.data import DataLoader, Dataset
 
 from objmap.data.analytic import CameraSpec, OrbitSpec, orbit_poses, render_sdf_depth, sdf_to_mesh
 from objmap.geometry.aabb import ray_aabb
-from objmap.geometry.camera import backproject_depth
+from objmap.geometry.camera import backproject_depth, pixel_grid
 from objmap.geometry.lie import transform_points
 from objmap.geometry.meshing import marching_cubes
 from objmap.metrics.surface import chamfer_l1
@@ -100,10 +100,7 @@ class AnalyticDepthDataModule(L.LightningDataModule):
         self.shape = self.shape_factory() if callable(self.shape_factory) else self.shape_factory
         cam, K = self.camera, self.camera.K()
         poses = orbit_poses(self.orbit.n_views, self.orbit.radius, self.orbit.elevation_deg)
-        v, u = torch.meshgrid(
-            torch.arange(cam.height, dtype=torch.float32), torch.arange(cam.width, dtype=torch.float32), indexing="ij"
-        )
-        pixels = torch.stack([u, v], -1).reshape(-1, 2)
+        pixels = pixel_grid(cam.height, cam.width).reshape(-1, 2)
         half = torch.full((3,), self.box_size / 2)
         keys = ("origins", "directions", "near", "far", "depth")
         rays: dict[str, list] = {k: [] for k in keys}
@@ -210,10 +207,7 @@ class RenderFitModule(L.LightningModule):
         if writer is None or not hasattr(writer, "add_image"):
             return
         cam = dm.camera
-        v, u = torch.meshgrid(
-            torch.arange(cam.height, dtype=torch.float32), torch.arange(cam.width, dtype=torch.float32), indexing="ij"
-        )
-        pixels = torch.stack([u, v], -1).reshape(-1, 2).to(self.device)
+        pixels = pixel_grid(cam.height, cam.width, self.device).reshape(-1, 2)
         half = torch.full((3,), dm.box_size / 2, device=self.device)
         r = rays_from_pixels(pixels, dm.K.to(self.device), dm.poses[0].to(self.device))
         near, far, _ = ray_aabb(r.origins, r.directions, -half, half)

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import math
 
+import kornia
 import numpy as np
 import pytest
 import torch
+import torch.nn.functional as F
 import trimesh
 
 from objmap.data.render import PointLight, SceneObject, default_intrinsics, render
@@ -277,6 +279,58 @@ class TestHelpers:
         m[0, 1] = m[1, 0] = False  # one valid pixel left: not enough
         (_, _), (d1, m1) = depth_pyramid(d, m, 2)
         assert not bool(m1[0, 0]) and float(d1[0, 0]) == 0.0
+
+
+class TestImageOps:
+    """The tracker's image operations (kornia calls) against the hand-written versions they replaced."""
+
+    @pytest.mark.parametrize("kind", ["uint8", "float32", "float64"])
+    def test_gray_is_bt601_luma(self, kind):
+        from objmap.tracking.camera import _gray
+
+        rgb = torch.randint(0, 256, (13, 17, 3), dtype=torch.uint8) if kind == "uint8" else torch.rand(13, 17, 3)
+        rgb = rgb.to(getattr(torch, kind))
+        x = rgb.float() / 255 if kind == "uint8" else rgb.float()
+        ref = x[..., 0] * 0.299 + x[..., 1] * 0.587 + x[..., 2] * 0.114
+        torch.testing.assert_close(_gray(rgb), ref, rtol=0, atol=1e-6)
+
+    @pytest.mark.parametrize("sigma", [0.4, 1.0, 1.7, 3.0])
+    def test_gaussian_blur_matches_separable_replicate(self, sigma, dtype):
+        from objmap.tracking.camera import _gaussian_blur
+
+        img = torch.rand(23, 31, dtype=dtype)
+        r = max(1, math.ceil(2 * sigma))
+        x = torch.arange(-r, r + 1, dtype=dtype)
+        k = torch.exp(-0.5 * (x / sigma) ** 2)
+        k = k / k.sum()
+        p = F.pad(img[None, None], (r, r, r, r), mode="replicate")
+        ref = F.conv2d(F.conv2d(p, k.view(1, 1, 1, -1)), k.view(1, 1, -1, 1))[0, 0]
+        torch.testing.assert_close(_gaussian_blur(img, sigma), ref)
+        assert _gaussian_blur(img, 0.0) is img
+
+    def test_gradients_are_central_differences(self, dtype):
+        from objmap.tracking.camera import _with_gradients
+
+        img = torch.rand(23, 31, dtype=dtype)
+        p = F.pad(img[None, None], (1, 1, 1, 1), mode="replicate")[0, 0]
+        ref = torch.stack([img, 0.5 * (p[1:-1, 2:] - p[1:-1, :-2]), 0.5 * (p[2:, 1:-1] - p[:-2, 1:-1])])
+        torch.testing.assert_close(_with_gradients(img), ref, rtol=0, atol=0)
+
+    def test_image_pyramid_is_block_means_not_kornia(self):
+        """Level l is the 2^l x 2^l block mean of the blurred image; kornia's build_pyramid blurs each level
+        again (5 x 5 binomial), hence kept (its effect on the demo is in the docstring)."""
+        from objmap.tracking.camera import _gaussian_blur, _image_pyramid
+
+        img = torch.rand(24, 36, dtype=torch.float64)
+        pyr = _image_pyramid(img, 3, 1.0)
+        base = _gaussian_blur(img, 1.0)
+        assert torch.equal(pyr[0], base)
+        for level in (1, 2):
+            s = 2**level
+            ref = base.reshape(24 // s, s, 36 // s, s).mean((1, 3))
+            torch.testing.assert_close(pyr[level], ref)
+        ko = kornia.geometry.transform.build_pyramid(base[None, None], 3, border_type="replicate")
+        assert float((ko[1][0, 0] - pyr[1]).abs().max()) > 0.01
 
 
 class TestJacobians:
