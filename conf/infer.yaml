@@ -37,6 +37,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   static_rotation_deg: 5.0   # degrees (static: 1.2-1.8 median; moving: 10)
   static_solve_every: 5   # pose solves of a static object every N frames; in between its pose is kept (verified) and fused
   static_in_camera: true  # track the camera against the static objects too (false: background only)
+  nocs_restart: true      # a moving object's coarse solve starts from F_n + Umeyama's pose where F0 fits the frame better there
   border_pixels: 2        # a detection this close to the image border is cut by it: a static object so seen keeps its pose
   border_start_frames: 10 # a cut detection no object explains starts one only after this many frames in a row at the same place (0: never)
   static_average: 10      # a static object's pose: the mean of its last N solves within the static thresholds (motion test)

@@ -4,7 +4,7 @@ r"""Object tracking against five baselines at frame gaps 1, 2 and 4 (the paper's
 
     python -m objmap.bench.object_tracking [quick=true] [out=DIR] [seeds=0-9] [sequences=DIR[,DIR...]]
         [gaps=1,2,4] [methods=ours,prior,nocs,icp_point_to_plane,icp_colored,rgbd_odometry] [frames=N]
-        [threads=auto|N] [resume=true] [root=.cache/objmap]
+        [threads=auto|N] [resume=true] [root=.cache/objmap] [mapper.KEY=VALUE ...]
 
 Sequences: the ``tracking`` preset of the synthetic world (:func:`objmap.world.sequence.tracking_preset`: one
 test-split chair moving in front of a static camera, 200 frames, four random lights, Kinect-like depth noise),
@@ -40,7 +40,8 @@ consecutive subsampled frames), R_err [deg], t_err [m], averaged over the chairs
 ``results["per_sequence"]``: one row per chair, gap and method; ``paper``: Table I of the paper (labelled).
 Every trajectory is written as TUM lines to ``<out>/trajectories/<sequence>/<object>/<method>_gap<g>.txt``
 (and ``gt_gap<g>.txt``), so any tool (evo) can re-score it; ``<out>/runs/`` holds the mapper's run folders.
-``resume=true`` keeps the rows already in ``<out>/rows.json`` (written after every one) and runs the rest.
+``mapper.KEY=VALUE`` settings go to the mapper of ``ours`` and ``prior`` (as ``infer.py``'s). ``resume=true``
+keeps the rows already in ``<out>/rows.json`` (written after every one) and runs the rest.
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ __all__ = ["METHODS", "GAPS", "PAPER", "track_open3d", "track_nocs", "track_mapp
 PROG = "objmap.bench.object_tracking"
 _USAGE = (
     "usage: python -m objmap.bench.object_tracking [quick=true] [out=DIR] [seeds=0-9] [sequences=DIR[,DIR...]] "
-    "[gaps=1,2,4] [methods=...] [frames=N] [threads=auto|N] [resume=true] [root=DIR]"
+    "[gaps=1,2,4] [methods=...] [frames=N] [threads=auto|N] [resume=true] [root=DIR] [mapper.KEY=VALUE ...]"
 )
 _ROOT = Path(__file__).resolve().parents[2]
 METHODS = ("ours", "prior", "nocs", "icp_point_to_plane", "icp_colored", "rgbd_odometry")
@@ -394,8 +395,9 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__)
         return 0
     keys = ["quick", "out", "seeds", "sequences", "gaps", "methods", "frames", "threads", "resume", "root"]
+    passthrough = [a for a in argv if a.startswith("mapper.") and "=" in a]
     try:
-        args = parse_args(argv, dict.fromkeys(keys, ""), _USAGE)
+        args = parse_args([a for a in argv if a not in passthrough], dict.fromkeys(keys, ""), _USAGE)
         quick = parse_bool(args.get("quick", "false"), "quick")
         resume = parse_bool(args.get("resume", "false"), "resume")
         gaps = _ints(args.get("gaps", "1,2,4"), "gaps")
@@ -430,6 +432,15 @@ def main(argv: list[str] | None = None) -> int:
                 raise DataError(f"sequences: {p} has no instance masks (expected masks/ with objects/)")
     except DataError as e:
         return fail(PROG, e)
+    if passthrough and {"ours", "prior"} & set(methods):  # a bad setting is named before any work
+        from hydra.errors import HydraException
+
+        from objmap.pipeline.run import mapper_config
+
+        try:
+            mapper_config(_compose(passthrough).mapper)
+        except (HydraException, ValueError, TypeError) as e:
+            return fail(PROG, f"{' '.join(passthrough)}: {str(e).splitlines()[0]}")
     rows_path = out / "rows.json"
     rows = json.loads(rows_path.read_text()) if resume and rows_path.is_file() else []
     done = {(r["sequence"], r["object"], r["gap"], r["method"]) for r in rows}
@@ -451,7 +462,6 @@ def main(argv: list[str] | None = None) -> int:
             gts = {oid: ground_truth(seq, oid, frames) for oid in chair_ids(seq)}
             for oid, (G, _) in gts.items():
                 _write_tum(out / "trajectories" / name / str(oid) / f"gt_gap{g}.txt", stamps, G)
-            mapped: dict[str, dict[int, np.ndarray]] = {}
             for m in methods:
                 todo = [oid for oid in gts if (name, oid, g, m) not in done]
                 if not todo:
@@ -460,9 +470,8 @@ def main(argv: list[str] | None = None) -> int:
                 ests: dict[int, np.ndarray] = {}
                 try:
                     if m in ("ours", "prior"):
-                        extra = ["mapper.estimator.dense_iters=0"] if m == "prior" else []
+                        extra = passthrough + (["mapper.estimator.dense_iters=0"] if m == "prior" else [])
                         ests = track_mapper(seq, folder, frames, out / "runs" / m / f"{name}_gap{g}", threads, extra)
-                        mapped[m] = ests
                     for oid in todo:
                         cams = gts[oid][1]
                         if m == "nocs":

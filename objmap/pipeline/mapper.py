@@ -158,6 +158,10 @@ class MapperConfig:
         partial_containment: a detection that no object matched by IoU but that lies, by at least this
             fraction of its pixels, inside the projection of one unmatched visible object of its class is that
             object seen in part (mostly hidden, or cut) and is associated with it; it starts nothing (1: off).
+        nocs_restart: a moving (not static) object's coarse solve starts from :math:`F_n` + Umeyama's pose of
+            the frame (with the object's scale) instead of the constant-velocity prediction where :math:`F_0`
+            fits the frame's points better there (:meth:`~objmap.tracking.objects.ObjectEstimator.sdf_misfit`):
+            a chair that turned further than the prediction is caught by the single-frame estimate.
         static_in_camera: track the camera against the static objects' pixels too (else: against the
             background only, every detection of a mapped class excluded).
         volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
@@ -192,6 +196,7 @@ class MapperConfig:
     static_rotation_deg: float = 5.0
     static_solve_every: int = 5
     static_in_camera: bool = True
+    nocs_restart: bool = True
     border_pixels: int = 2
     border_start_frames: int = 10
     static_average: int = 10
@@ -577,6 +582,8 @@ class ObjectMapper:
         obs = observe(frame.depth, frame.K, mask, cfg.estimator, P, seed=self.frame_count * 1000 + obj.id)
         if obs is None:
             return False, "too few points with depth"
+        if coarse and solve and cfg.nocs_restart and not obj.static:
+            P, obs = self._restart(obj, P, obs, frame, mask)
         z0, z1, P_d = obj.z0, obj.z1, P
         if coarse and solve:
             with self.timer("coarse"):
@@ -621,6 +628,22 @@ class ObjectMapper:
             obj.features = None
             obj.n_fused += 1
         return True, ""
+
+    def _restart(self, obj, P: torch.Tensor, obs, frame, mask):
+        """``(P, obs)``: the prediction ``P`` or :math:`F_n` + Umeyama's pose of this frame (the object's scale),
+        whichever :math:`F_0` fits the frame's points better at (``nocs_restart``); the observation re-sampled at
+        the start chosen (its free-space rays depend on it)."""
+        with self.timer("init"):
+            P_n = self.estimator.initialise(obs.points, seed=self.frame_count)
+            if not torch.isfinite(P_n).all():
+                return P, obs
+            T_co, _ = sim3_to_pose(P_n)
+            P_n = pose_to_sim3(T_co, obj.scale)
+            if self.estimator.sdf_misfit(P_n, obj.z0, obs.points) >= self.estimator.sdf_misfit(P, obj.z0, obs.points):
+                return P, obs
+        log.debug("frame %d: object %d: the coarse solve starts from F_n's pose", self.frame_count, obj.id)
+        new = observe(frame.depth, frame.K, mask, self.cfg.estimator, P_n, seed=self.frame_count * 1000 + obj.id)
+        return (P_n, new) if new is not None else (P, obs)
 
     def _start_object(self, frame, T_wc, mask, cls) -> tuple[torch.Tensor, float, torch.Tensor] | None:
         """F_n + Umeyama, then coarse estimation with the scale free: ``(T_world_object, scale, z0)``, or

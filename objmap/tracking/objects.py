@@ -319,6 +319,17 @@ class ObjectEstimator(nn.Module):
         params = SolverParams(max_iters=iters or self.cfg.coarse_iters, rel_tol=self.cfg.rel_tol)
         return solve(self.coarse_blocks(P, obs), P, z0.double(), pose_dof=pose_dof, params=params)
 
+    @torch.no_grad()
+    def sdf_misfit(self, P: torch.Tensor, z0: torch.Tensor, points: torch.Tensor, clamp: float = 0.1) -> float:
+        r"""How badly :math:`F_0`'s surface with code ``z0`` fits camera ``points`` :math:`(N, 3)` placed by ``P``:
+        the mean of :math:`\min(|F_0(P x, z_0)|, c)` (canonical units, ``clamp`` :math:`c` so that outliers count
+        once), the SDF term of eq. coarse_loss without its weight; used to choose a coarse solve's start."""
+        net, bf16 = self.deepsdf, self.f0_autocast == "bf16"
+        v = points.to(P.dtype) @ P[:3, :3].T + P[:3, 3]
+        with torch.autocast(v.device.type, dtype=torch.bfloat16, enabled=bf16):
+            sdf = net(v.float()[None], z0.float())
+        return float(sdf[0].float().abs().clamp_max(clamp).mean())
+
     def coarse_blocks(self, P: torch.Tensor, obs: ObjectObservation) -> list[ResidualBlock]:
         """The residual blocks of eq. coarse_loss (``sdf``, ``render``, ``z0_prior``) for the solver; the rays
         are chosen (near / far, free space) at ``P``."""

@@ -519,3 +519,35 @@ def test_a_new_object_is_tentative_until_confirmed(compose_infer, sequence):
     mapper._track_object = fails_for_victim
     r = mapper.step(seq[3])
     assert victim in mapper.objects and victim in r.untracked  # confirmed: a failure does not remove it
+
+
+def test_a_turned_prediction_is_caught_by_the_single_frame_estimate(compose_infer, sequence):
+    """Every object's prediction turned by 40 degrees about its up axis before frame 2: with ``nocs_restart`` the
+    coarse solve starts from F_n + Umeyama's pose of the frame where F0 fits the points better there, and the
+    poses end near those of an undisturbed run; without it the turn stays in the poses."""
+    import numpy as np
+
+    from objmap.geometry.lie import so3_exp
+    from objmap.metrics.trajectory import rotation_angle_deg
+
+    def run(turn: bool, restart: bool):
+        mapper, seq = _mapper(compose_infer, sequence, [f"mapper.nocs_restart={str(restart).lower()}"])
+        for i in range(2):
+            mapper.step(seq[i])
+        if turn:
+            R = torch.eye(4, dtype=torch.float64)
+            R[:3, :3] = so3_exp(torch.tensor([0.0, math.radians(40.0), 0.0], dtype=torch.float64))
+            for o in mapper.objects.values():
+                assert not o.static  # the restart is for moving (not yet static) objects
+                o.T_world_object = o.T_world_object @ R
+        mapper.step(seq[2])
+        return {i: o.T_world_object.clone() for i, o in mapper.objects.items()}
+
+    def error(poses, ref):  # mean rotation angle (degrees) between the objects' poses and the reference's
+        return float(np.mean([rotation_angle_deg((poses[i][:3, :3].T @ ref[i][:3, :3]).numpy()) for i in ref]))
+
+    ref = run(False, True)
+    restarted, held = run(True, True), run(True, False)
+    assert set(restarted) == set(ref) == set(held)
+    assert error(restarted, ref) < 10.0  # degrees, mean over the objects
+    assert error(held, ref) > 2 * error(restarted, ref)
