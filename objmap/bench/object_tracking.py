@@ -190,12 +190,15 @@ def _relative_open3d(method: str, a, b, intrinsic, max_distance: float, voxel: f
     if len(a.points) < 10 or len(b.points) < 10:
         return None
     crit = reg.ICPConvergenceCriteria(max_iteration=50)
-    if method == "icp_point_to_plane":
-        res = reg.registration_icp(a, b, max_distance, np.eye(4), reg.TransformationEstimationPointToPlane(), crit)
-    else:
-        res = reg.registration_colored_icp(
-            a, b, max_distance, np.eye(4), reg.TransformationEstimationForColoredICP(), crit
-        )
+    try:
+        if method == "icp_point_to_plane":
+            estimation = reg.TransformationEstimationPointToPlane()
+            res = reg.registration_icp(a, b, max_distance, np.eye(4), estimation, crit)
+        else:
+            estimation = reg.TransformationEstimationForColoredICP()
+            res = reg.registration_colored_icp(a, b, max_distance, np.eye(4), estimation, crit)
+    except RuntimeError:  # Open3D gives up on a degenerate pair (coloured ICP without enough correspondences)
+        return None
     return np.asarray(res.transformation) if res.fitness > 0 else None
 
 
