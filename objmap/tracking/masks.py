@@ -10,7 +10,7 @@ cube are cast. Occlusions between the objects are resolved with a depth buffer.
 A ray :math:`x(t) = t\,d` of the camera (``d`` with unit z, so ``t`` is the z-depth) becomes
 :math:`A x(t) = o_c + t\,d_c` in the canonical frame (``A`` the camera-to-canonical Sim(3)), with the same
 ``t``; the hit parameter is recomputed in float64 on the hit triangle's plane
-(:func:`objmap.world.render._plane_hit`).
+(:func:`objmap.geometry.mesh_raycast.ray_plane_hit`).
 """
 
 from __future__ import annotations
@@ -21,7 +21,8 @@ import numpy as np
 import torch
 import trimesh
 
-from objmap.world.render import _Caster, _plane_hit
+from objmap.geometry.camera import pixel_directions, pixel_grid
+from objmap.geometry.mesh_raycast import MeshRayCaster, ray_plane_hit
 
 __all__ = ["MaskCaster"]
 
@@ -35,15 +36,15 @@ class MaskCaster:
 
     def __init__(self, half_extent: float = 0.55) -> None:
         self.half_extent = float(half_extent)
-        self._casters: dict[Hashable, tuple[trimesh.Trimesh, _Caster]] = {}
+        self._casters: dict[Hashable, tuple[trimesh.Trimesh, MeshRayCaster]] = {}
 
-    def _caster(self, key: Hashable, mesh: trimesh.Trimesh) -> _Caster:
+    def _caster(self, key: Hashable, mesh: trimesh.Trimesh) -> MeshRayCaster:
         # the entry keeps the mesh itself: compared by identity, never by id(), whose value a new mesh may
         # reuse once the old one is freed (a long run re-meshes its objects hundreds of times)
         entry = self._casters.get(key)
         if entry is None or entry[0] is not mesh:
             V, F = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)
-            entry = (mesh, _Caster(V, F, np.zeros(3)))
+            entry = (mesh, MeshRayCaster(V, F, np.zeros(3)))
             self._casters[key] = entry
         return entry[1]
 
@@ -78,7 +79,7 @@ class MaskCaster:
         """Instance masks :math:`(M, H, W)` bool of ``items``, each ``(key, canonical mesh or None, A)`` with
         ``A`` :math:`(4, 4)` its camera-to-canonical Sim(3); a pixel belongs to the nearest mesh it sees."""
         Kn = np.asarray(K.detach().cpu() if isinstance(K, torch.Tensor) else K, np.float64)
-        Kinv = np.linalg.inv(Kn)
+        K64 = torch.from_numpy(Kn)
         zbuf = np.full((H, W), np.inf)
         label = np.full((H, W), -1, np.int64)
         for i, (key, mesh, A) in enumerate(items):
@@ -89,9 +90,10 @@ class MaskCaster:
             if box is None:
                 continue
             v0, v1, u0, u1 = box
-            vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
-            vv, uu = vv.ravel(), uu.ravel()
-            d = np.stack([uu, vv, np.ones_like(uu)], -1).astype(np.float64) @ Kinv.T  # unit z
+            box_grid = pixel_grid(v1 - v0 + 1, u1 - u0 + 1, dtype=torch.float64)
+            uv = (box_grid + torch.tensor([u0, v0], dtype=torch.float64)).reshape(-1, 2)  # the box's pixels
+            d = pixel_directions(uv, K64).numpy()  # unit z
+            uu, vv = uv.numpy().astype(np.int64).T
             o_c = A[:3, 3]
             d_c = d @ A[:3, :3].T
             caster = self._caster(key, mesh)
@@ -99,7 +101,7 @@ class MaskCaster:
             hit = np.nonzero(tri >= 0)[0]
             if len(hit) == 0:
                 continue
-            t, _ = _plane_hit(caster.V[caster.F[tri[hit]]], np.broadcast_to(o_c, (len(hit), 3)), d_c[hit])
+            t, _ = ray_plane_hit(caster.V[caster.F[tri[hit]]], np.broadcast_to(o_c, (len(hit), 3)), d_c[hit])
             ok = t > 0
             hv, hu, t = vv[hit][ok], uu[hit][ok], t[ok]
             nearer = t < zbuf[hv, hu]

@@ -1,10 +1,10 @@
 r"""A ray-cast RGB-D renderer for synthetic dynamic scenes: a textured room, posed objects, point lights.
 
 Each frame builds one combined triangle mesh (room + every object placed by its Sim(3)), with a per-face
-instance id and part, and casts one ray per pixel through Embree (``embreex``, the library behind
-``trimesh.ray.ray_pyembree``, used directly for its occlusion query; trimesh's numpy intersector where it is
-missing). Embree only picks the triangle; the hit itself is recomputed in float64 as the intersection of the
-pixel ray with that triangle's plane, so depth is exact up to the mesh's own faceting. Building the scene
+instance id and part, and casts one ray per pixel (:func:`objmap.geometry.camera.pixel_rays`) through
+:class:`objmap.geometry.mesh_raycast.MeshRayCaster` (Embree, trimesh's numpy intersector where it is missing).
+Embree only picks the triangle; the hit itself is recomputed in float64 as the intersection of the pixel ray
+with that triangle's plane, so depth is exact up to the mesh's own faceting. Building the scene
 costs about 1 us per face (Embree's mesh construction), so a frame's BVH is rebuilt rather than cached.
 
 Conventions are the project's: OpenCV camera (x right, y down, z forward), ``K`` the :math:`3 \times 3`
@@ -35,7 +35,6 @@ from __future__ import annotations
 import functools
 import math
 import numbers
-import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
@@ -45,7 +44,9 @@ import torch
 import trimesh
 
 from objmap.data.frame import Frame
+from objmap.geometry.camera import pixel_grid, pixel_rays
 from objmap.geometry.checks import check_intrinsics, check_shape, check_transform
+from objmap.geometry.mesh_raycast import MeshRayCaster, ray_plane_hit
 
 __all__ = [
     "PointLight",
@@ -117,6 +118,11 @@ def _rotate(points: np.ndarray, M: np.ndarray) -> np.ndarray:
     (a 76800 x 3 product measured 40 ms that way, against 1 ms like this).
     """
     return points[..., 0, None] * M[:, 0] + points[..., 1, None] * M[:, 1] + points[..., 2, None] * M[:, 2]
+
+
+def _pixel_rays(K: np.ndarray, H: int, W: int) -> np.ndarray:
+    """:func:`objmap.geometry.camera.pixel_rays` in float64 numpy: :math:`(H, W, 3)`, unit camera z."""
+    return pixel_rays(torch.from_numpy(K), H, W, torch.float64).numpy()
 
 
 def _generator(rng: np.random.Generator | int | None) -> np.random.Generator:
@@ -438,9 +444,7 @@ class DepthNoise:
             if K is None:
                 ray = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (H, W, 3))
             else:
-                Kinv = np.linalg.inv(_as_matrix(K, 3, "K"))
-                u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
-                ray = _rotate(np.stack([u, v, np.ones_like(u)], -1), Kinv)
+                ray = _pixel_rays(_as_matrix(K, 3, "K"), H, W)
                 ray /= _norm(ray)[..., None]
             cos = np.abs(_dot(n, ray)) / np.maximum(_norm(n), 1e-12)
             theta = np.arccos(np.clip(cos, 0.0, 1.0))
@@ -471,9 +475,9 @@ class DepthNoise:
             if n_holes:
                 cu, cv = g.uniform(0, W, n_holes), g.uniform(0, H, n_holes)
                 r = g.uniform(*self.hole_radius_px, n_holes)
-                u, v = np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64)
+                uv = pixel_grid(H, W, dtype=torch.float64).numpy()
                 for k in range(n_holes):
-                    d2 = (u[None, :] - cu[k]) ** 2 + (v[:, None] - cv[k]) ** 2
+                    d2 = (uv[..., 0] - cu[k]) ** 2 + (uv[..., 1] - cv[k]) ** 2
                     valid &= d2 > r[k] ** 2
 
         valid &= np.isfinite(z) & (z >= self.min_depth) & (z <= self.max_depth)
@@ -518,66 +522,6 @@ class RenderOutput(NamedTuple):
 
 
 # -------------------------------------------------------------------------------------------- renderer
-class _Caster:
-    """First-hit and occlusion queries against one triangle soup: Embree (via ``embreex``, the library
-    ``trimesh.ray.ray_pyembree`` wraps) where present, else trimesh's numpy ray caster.
-
-    Embree's scene is float32; the vertices are stored relative to ``centre`` (the camera), where float32
-    is most precise for the primary rays. Only the triangle ids (and for shadow rays a yes/no) come from
-    Embree; hit distances are recomputed in float64 by :func:`_plane_hit`.
-    """
-
-    def __init__(self, V: np.ndarray, F: np.ndarray, centre: np.ndarray):
-        self.V, self.F, self.centre = V, F, centre
-        if trimesh.ray.has_embree:
-            from embreex import rtcore_scene
-            from embreex.mesh_construction import TriangleMesh
-
-            self.scene = rtcore_scene.EmbreeScene()
-            TriangleMesh(self.scene, np.ascontiguousarray(V - centre, np.float32), np.ascontiguousarray(F, np.int32))
-            self.fallback = None
-        else:
-            warnings.warn(
-                "embreex not available: falling back to trimesh's (much slower) numpy ray caster", stacklevel=3
-            )
-            from trimesh.ray.ray_triangle import RayMeshIntersector
-
-            self.fallback = RayMeshIntersector(trimesh.Trimesh(V, F, process=False, validate=False))
-
-    def first(self, origins: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-        """Index of the first triangle each ray hits, -1 for none (int64)."""
-        if self.fallback is not None:
-            o = np.ascontiguousarray(np.broadcast_to(origins, dirs.shape))
-            return np.asarray(self.fallback.intersects_first(o, dirs), np.int64)
-        o = np.ascontiguousarray(np.broadcast_to(origins - self.centre, dirs.shape), np.float32)
-        return np.asarray(self.scene.run(o, np.ascontiguousarray(dirs, np.float32)), np.int64)
-
-    def occluded(self, origins: np.ndarray, unit_dirs: np.ndarray, dist: np.ndarray) -> np.ndarray:
-        """Whether anything lies on each ray within ``(0, dist)`` (unit directions)."""
-        if self.fallback is not None:
-            tri = self.first(origins, unit_dirs)
-            hit = np.nonzero(tri >= 0)[0]
-            t, _ = _plane_hit(self.V[self.F[tri[hit]]], origins[hit], unit_dirs[hit])
-            out = np.zeros(len(origins), bool)
-            out[hit] = (t > 0) & (t < dist[hit])
-            return out
-        o = np.ascontiguousarray(origins - self.centre, np.float32)
-        d = np.ascontiguousarray(unit_dirs, np.float32)
-        res = self.scene.run(o, d, dists=np.ascontiguousarray(dist, np.float32), query="OCCLUDED")
-        return np.asarray(res) != -1
-
-
-def _plane_hit(tri_vertices: np.ndarray, origins: np.ndarray, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Ray parameter ``t`` with ``o + t d`` on each triangle's plane, and the unnormalised face normal."""
-    v0 = tri_vertices[:, 0]
-    n = np.cross(tri_vertices[:, 1] - v0, tri_vertices[:, 2] - v0)
-    denom = _dot(n, dirs)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = _dot(v0 - origins, n) / denom
-    t[~np.isfinite(t)] = -1.0
-    return t, n
-
-
 def render(
     room: Any,
     objects: Sequence[SceneObject],
@@ -654,9 +598,7 @@ def render(
     normals_w = np.zeros((H * W, 3), np.float64)
     rgb = np.zeros((H * W, 3), np.float64)
     R, o = T[:3, :3], T[:3, 3]
-    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
-    d_cam = _rotate(np.stack([u.ravel(), v.ravel(), np.ones(H * W)], -1), np.linalg.inv(Kn))
-    d_cam /= d_cam[:, 2:3]  # unit camera z: the ray parameter is the depth
+    d_cam = _pixel_rays(Kn, H, W).reshape(-1, 3)  # unit camera z: the ray parameter is the depth
     d_world = _rotate(d_cam, R)
 
     if faces:
@@ -664,11 +606,11 @@ def render(
         F = np.concatenate(faces)
         face_owner = np.concatenate(owner)
         face_offset = np.concatenate([[0], np.cumsum([len(f) for f in faces])])
-        caster = _Caster(V, F, o)
+        caster = MeshRayCaster(V, F, o)
         tri = caster.first(o[None], d_world)
         pix = np.nonzero(tri >= 0)[0]
         tri = tri[pix]
-        t, n = _plane_hit(V[F[tri]], o[None], d_world[pix])
+        t, n = ray_plane_hit(V[F[tri]], o[None], d_world[pix])
         good = t > 0
         pix, tri, t, n = pix[good], tri[good], t[good], n[good]
         n /= np.maximum(_norm(n), 1e-300)[:, None]

@@ -8,6 +8,7 @@ import pytest
 import torch
 import trimesh
 
+from objmap.geometry.mesh_raycast import MeshRayCaster, ray_plane_hit
 from objmap.tracking.masks import MaskCaster
 from objmap.tracking.objects import pose_to_sim3
 from objmap.world.render import SceneObject, default_intrinsics, render
@@ -52,8 +53,9 @@ def test_two_chairs_one_behind_the_other(chairs):
         # the same pixels up to a few on silhouette edges (the renderer's float32 scene is camera-centred)
         assert int((masks[i] ^ ref).sum()) <= max(3, int(0.005 * ref.sum())), i
     assert not (masks[0] & masks[1]).any()
-    assert (inst == 2).sum() < MaskCaster().masks([(1, chairs[1], pose_to_sim3(torch.as_tensor(poses[1]), 1.2))],
-                                                  K, H, W)[0].sum()  # chair 1 hides part of chair 2
+    assert (inst == 2).sum() < MaskCaster().masks(
+        [(1, chairs[1], pose_to_sim3(torch.as_tensor(poses[1]), 1.2))], K, H, W
+    )[0].sum()  # chair 1 hides part of chair 2
 
 
 def test_camera_inside_the_cube_and_behind(chairs):
@@ -77,3 +79,21 @@ def test_cached_structure_follows_a_new_mesh(chairs):
     again = MaskCaster().masks([(0, box, A)], K, H, W)[0]
     assert torch.equal(second, again)
     assert mc.masks([(7, None, A)], K, H, W).shape == (1, H, W)
+
+
+def test_mask_equals_a_cast_of_the_whole_inverse_intrinsics_grid(chairs):
+    """Casting only the cube's pixel box, with ``geometry.camera`` rays, gives exactly the mask of casting every
+    pixel's ``K^-1 [u, v, 1]`` ray in the canonical frame."""
+    K = default_intrinsics(W, H)
+    A = pose_to_sim3(torch.as_tensor(_T(25, [0.1, -0.05, 2.0])), 1.1)
+    mask = MaskCaster().masks([(0, chairs[0], A)], K, H, W)[0]
+    A = A.numpy()
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    d = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], -1) @ np.linalg.inv(K).T @ A[:3, :3].T
+    V, F = np.asarray(chairs[0].vertices, np.float64), np.asarray(chairs[0].faces, np.int64)
+    tri = MeshRayCaster(V, F, np.zeros(3)).first(A[None, :3, 3], d)
+    ref = np.zeros(H * W, bool)
+    hit = np.nonzero(tri >= 0)[0]
+    ref[hit] = ray_plane_hit(V[F[tri[hit]]], A[None, :3, 3], d[hit])[0] > 0
+    assert ref.sum() > 150
+    assert torch.equal(mask, torch.as_tensor(ref.reshape(H, W)))

@@ -9,6 +9,7 @@ from trimesh.ray.ray_triangle import RayMeshIntersector as NumpyRayCaster
 from objmap.geometry.camera import backproject_depth, look_at
 from objmap.geometry.checks import ShapeError
 from objmap.geometry.lie import invert_transform, so3_exp, transform_points
+from objmap.geometry.mesh_raycast import MeshRayCaster, ray_plane_hit
 from objmap.world.human import HUMAN_PARTS, HumanWalker, human_mesh
 from objmap.world.render import (
     DepthNoise,
@@ -157,6 +158,28 @@ class TestInstanceMask:
 
 
 class TestBackend:
+    def test_depth_equals_a_cast_of_the_inverse_intrinsics_grid(self):
+        """The renderer's pixel rays (``geometry.camera.pixel_rays``) give, bit for bit, the float32 depth of
+        the ``K^-1 [u, v, 1]`` grid cast through the same ``MeshRayCaster``."""
+        K = intrinsics(48, 36, 40.0)
+        T_wc = camera([0.3, 0.2, -0.6], [0.0, 0.0, 1.5])
+        objs = [
+            SceneObject(trimesh.creation.icosphere(2), pose(t=(0.0, 0.0, 1.5)), 0.4, 1),
+            SceneObject(trimesh.creation.box(extents=(0.5, 0.3, 0.4)), pose((0.3, 0.5, 0.1), (0.4, 0.2, 2.2)), 1.0, 2),
+        ]
+        out = render(None, objs, [], K, T_wc, 48, 36)
+        o, d = pixel_rays(K, 48, 36, T_wc)
+        V = np.concatenate([ob.world_vertices() for ob in objs])
+        F = np.concatenate([objs[0].mesh.faces, objs[1].mesh.faces + len(objs[0].mesh.vertices)])
+        caster = MeshRayCaster(V, F, T_wc[:3, 3])
+        tri = caster.first(T_wc[None, :3, 3], d)
+        hit = np.nonzero(tri >= 0)[0]
+        t, _ = ray_plane_hit(V[F[tri[hit]]], o[hit], d[hit])
+        ref = np.zeros(48 * 36)
+        ref[hit] = np.where(t > 0, t, 0.0)
+        assert (ref > 0).sum() > 200
+        np.testing.assert_array_equal(out.depth.ravel(), ref.astype(np.float32))
+
     def test_numpy_fallback_matches_embree(self, monkeypatch):
         room = Room()
         ball = SceneObject(trimesh.creation.icosphere(2), pose(t=(0.0, 0.6, 1.5)), 0.3, 1)
