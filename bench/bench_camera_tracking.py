@@ -59,11 +59,11 @@ def _parse_sets(items: list[str]) -> dict:
 
 def compare_solver(tracker: CameraTracker, depth: torch.Tensor, K: torch.Tensor, exclude: torch.Tensor) -> None:
     """Time one GN step on point-to-plane correspondences: direct normal equations vs objmap.optim.solve."""
+    from objmap.fusion.raycast import raycast_tsdf
     from objmap.geometry.lie import se3_exp
     from objmap.optim import ResidualBlock, SolverParams, solve
     from objmap.optim.residuals import dx_point_to_plane, point_to_plane
     from objmap.optim.robust import Huber
-    from objmap.tracking.raycast import raycast_tsdf
 
     T = tracker.poses[-1]
     H, W = depth.shape

@@ -1,6 +1,8 @@
-"""TSDF volumes: integrate depth (rigid or Sim(3) poses, differentiably), sample trilinearly, extract meshes."""
+"""TSDF volumes: integrate depth (rigid or Sim(3) poses, differentiably), sample trilinearly, ray cast, extract
+meshes."""
 
 from objmap.fusion.integration import TSDFFusion, tsdf_integrate_dense
+from objmap.fusion.raycast import RaycastResult, raycast_rays, raycast_tsdf
 from objmap.fusion.tsdf import (
     TSDFState,
     tsdf_extract_mesh,
@@ -11,9 +13,12 @@ from objmap.fusion.tsdf import (
 from objmap.fusion.volume import TSDFVolume
 
 __all__ = [
+    "RaycastResult",
     "TSDFFusion",
     "TSDFState",
     "TSDFVolume",
+    "raycast_rays",
+    "raycast_tsdf",
     "tsdf_extract_mesh",
     "tsdf_integrate",
     "tsdf_integrate_dense",

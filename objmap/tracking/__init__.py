@@ -1,8 +1,8 @@
 """Tracking: the camera against the static background (frame-to-model ICP + photometric on a raycast TSDF),
 and the objects (see the submodules)."""
 
+from objmap.fusion.raycast import RaycastResult, raycast_rays, raycast_tsdf  # moved to fusion; kept for old imports
 from objmap.tracking.camera import CameraTracker, CameraTrackerConfig, TrackingInfo
-from objmap.tracking.raycast import RaycastResult, raycast_rays, raycast_tsdf
 
 __all__ = [
     "CameraTracker",

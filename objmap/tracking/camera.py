@@ -9,7 +9,7 @@ The paper tracks the camera against the static background with objects and peopl
    at its estimated pose, **without** the pixels of ``exclude`` (objects and people, dilated by
    ``exclude_dilation_px``) and without depth outside ``[min_depth, max_depth]``.
 2. **Prediction.** Constant velocity: :math:`T_{pred} = T_{k-1} (T_{k-2}^{-1} T_{k-1})` (``motion_model``).
-3. **Model view.** The volume is raycast (:func:`objmap.tracking.raycast.raycast_tsdf`) from the pose of the
+3. **Model view.** The volume is raycast (:func:`objmap.fusion.raycast.raycast_tsdf`) from the pose of the
    last fused frame (normally :math:`T_{k-1}`) at ``raycast_scale`` of the image size, each ray starting near
    the depth measured in that frame (``hint_depth``): vertex and normal maps in that camera's frame.
 4. **Alignment.** Coarse to fine over a ``pyramid_levels`` depth pyramid (2 x 2 block means of consistent
@@ -69,11 +69,11 @@ import torch
 import torch.nn.functional as F
 
 from objmap.fusion import TSDFVolume
+from objmap.fusion.raycast import raycast_tsdf
 from objmap.geometry.camera import BackProject, DepthToNormals, pixel_grid
 from objmap.geometry.checks import check_intrinsics, check_shape, check_transform
 from objmap.geometry.lie import se3_exp, so3_log
 from objmap.optim.robust import Cauchy, Huber
-from objmap.tracking.raycast import raycast_tsdf
 
 __all__ = ["CameraTrackerConfig", "CameraTracker", "TrackingInfo", "depth_pyramid", "scale_intrinsics"]
 

@@ -11,6 +11,7 @@ import torch
 import torch.nn.functional as F
 import trimesh
 
+from objmap.fusion.raycast import raycast_tsdf
 from objmap.geometry.lie import se3_exp, so3_log
 from objmap.metrics.trajectory import ate
 from objmap.tracking.camera import (
@@ -19,7 +20,6 @@ from objmap.tracking.camera import (
     depth_pyramid,
     scale_intrinsics,
 )
-from objmap.tracking.raycast import raycast_tsdf
 from objmap.world.render import PointLight, SceneObject, default_intrinsics, render
 from objmap.world.room import Room
 

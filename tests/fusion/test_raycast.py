@@ -9,9 +9,9 @@ import pytest
 import torch
 
 from objmap.fusion import TSDFVolume
+from objmap.fusion.raycast import raycast_rays, raycast_tsdf
 from objmap.geometry.camera import look_at, pixel_rays
 from objmap.geometry.checks import ShapeError
-from objmap.tracking.raycast import raycast_rays, raycast_tsdf
 
 W, H = 96, 72
 K = torch.tensor([[90.0, 0.0, (W - 1) / 2], [0.0, 90.0, (H - 1) / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
