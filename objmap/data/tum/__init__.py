@@ -44,6 +44,7 @@ The package holds one concern a module: :mod:`~objmap.data.tum.sequence` (the re
 from objmap.data.tum.association import associate
 from objmap.data.tum.camera import (
     DEFAULT_DEPTH_FACTOR,
+    PRESET_SIZE,
     TUM_PRESETS,
     CameraIntrinsics,
     infer_preset,
@@ -63,6 +64,7 @@ from objmap.data.tum.textfiles import (
 
 __all__ = [
     "DEFAULT_DEPTH_FACTOR",
+    "PRESET_SIZE",
     "TUM_PRESETS",
     "CameraIntrinsics",
     "ObjectInfo",
