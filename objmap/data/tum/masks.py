@@ -15,7 +15,6 @@ frame's mask with its classes and scores.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -108,12 +107,7 @@ def read_mask_folder(
             )
         return None, mask_paths, frame_instances
     _is_folder(inst_json, '{"<id>": "<class>"}')
-    try:
-        data = json.loads(inst_json.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise DataError(f'{inst_json}: not valid JSON ({e}); expected {{"<id>": "<class>"}}') from None
-    if not isinstance(data, dict):
-        raise DataError(f'{inst_json}: expected a JSON object {{"<id>": "<class>"}}, got {type(data).__name__}')
+    data = _read_json_object(inst_json, (), '{"<id>": "<class>"}')
     classes: dict[int, str] = {}
     for key, cls in data.items():
         classes[_instance_id(inst_json, key)] = cls
