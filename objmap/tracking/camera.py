@@ -52,6 +52,9 @@ excluding every instance, 320 x 240, one thread on a loaded 2-core machine): ``d
 0.29 cm RMSE / 0.45 cm max, ``tracking`` (200 frames, static camera) ATE 0.07 cm; 130-200 ms CPU per frame
 (raycast ~1/3, ICP ~1/2, fusion the rest).
 
+The settings and the per-frame report are in :mod:`objmap.tracking.camera_config`, the depth and intensity
+pyramids and the image sampling in :mod:`objmap.tracking.image_pyramid`; both are re-exported here.
+
 Conventions: depth in metres along the camera z axis, 0 / NaN / inf = no measurement; ``K`` the
 :math:`(3, 3)` pinhole matrix; poses ``T_world_camera`` :math:`(4, 4)` float64 with world = the first camera.
 """
@@ -60,10 +63,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Optional
 
-import kornia
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -74,272 +74,18 @@ from objmap.geometry.camera import BackProject, DepthToNormals, pixel_grid
 from objmap.geometry.checks import check_intrinsics, check_shape, check_transform
 from objmap.geometry.lie import se3_exp, so3_log
 from objmap.optim.robust import Cauchy, Huber
+from objmap.tracking.camera_config import CameraTrackerConfig, TrackingInfo
+from objmap.tracking.image_pyramid import (
+    box_smooth_depth,
+    depth_pyramid,
+    image_pyramid,
+    sample_bilinear,
+    scale_intrinsics,
+    to_gray,
+    with_gradients,
+)
 
 __all__ = ["CameraTrackerConfig", "CameraTracker", "TrackingInfo", "depth_pyramid", "scale_intrinsics"]
-
-
-@dataclass
-class CameraTrackerConfig:
-    """Settings of :class:`CameraTracker` (defaults measured on the ``demo`` sequence at 320 x 240).
-
-    Attributes:
-        volume_resolution: voxels along each axis of the background TSDF.
-        volume_size: side of the background cube in metres (the demo room is 6 x 6 x 3 m, seen from ~2.6 m
-            outside its centre: depths up to ~7 m).
-        volume_center: centre of the cube in world (= first camera) coordinates, metres; ``None`` places it
-            at the middle of the 2nd-98th percentile box of the first frame's background points.
-        truncation_voxels: TSDF truncation in voxels.
-        max_weight: cap of the TSDF weights (the model adapts at rate ``1 / (max_weight + 1)``).
-        min_depth, max_depth: depths outside this range (metres) are not used, neither for tracking nor fusion.
-        exclude_dilation_px: the caller's ``exclude`` mask is dilated by this many pixels (square).
-        raycast_scale: the model view is rendered at this fraction of the image size.
-        raycast_fallback: also march the model rays that have no depth hint (pixels excluded or invalid in the
-            previous frame) over the whole volume; adds background seen behind moving objects, but measured
-            slower and less accurate on the demo (ATE 0.37 vs 0.23 cm).
-        pyramid_levels: levels of the depth pyramid (1 = the input only).
-        iterations: ICP iterations per level, coarsest first (one entry per level).
-        max_distance: association gate in metres per level, coarsest first.
-        max_normal_angle_deg: association gate on the angle between model and data normals.
-        robust: ``"huber"`` or ``"cauchy"`` weight of the noise-normalised residual.
-        robust_k: its threshold, in units of the residual's standard deviation.
-        sigma_a, sigma_b, sigma_z0: the axial depth noise model :math:`\\sigma_z = a + b (z - z_0)^2` (metres).
-        sigma_model: standard deviation of the model surface (metres), added in quadrature.
-        min_normal_depth_pixels: data normals are computed on a copy of the depth smoothed by a box of
-            ``2 * this + 1`` pixels (normalised over valid pixels); 0 for none.
-        photometric_weight: weight of the photometric term relative to the geometric one (both are
-            normalised by their standard deviations); 0 switches it off. It needs ``rgb`` in :meth:`track`.
-        photometric_sigma: standard deviation of the intensity residual (intensities in [0, 1]).
-        photometric_min_gradient: reference pixels with an intensity gradient below this (per pixel of the
-            level) carry no photometric residual.
-        photometric_blur: Gaussian blur (pixels) of the intensity images before their pyramids (the renders
-            are aliased: one ray per pixel).
-        keyframe_translation, keyframe_rotation_deg: the photometric reference is a keyframe (an earlier
-            fused frame, its intensities and its model view), replaced by the newest fused frame once that is
-            this far from it; 0 and 0 make every frame the reference of the next. A fixed reference stops
-            the pose from creeping along the model's own discretisation bias (a static camera otherwise
-            drifts by ~1 mm per frame over the first frames).
-        step_tol: a level stops once the update is below this (metres / radians).
-        motion_model: ``"constant_velocity"`` or ``"static"`` (the prediction and the initial guess).
-        min_inliers: fewer inliers at the finest level -> lost.
-        min_inlier_fraction: fewer inliers than this fraction of the valid background pixels -> lost.
-        max_translation, max_rotation_deg: a correction of the prediction larger than this -> lost.
-        auto_integrate: :meth:`CameraTracker.track` fuses every frame it tracked (not the lost ones) at the
-            estimated pose; ``False`` leaves it to the caller (:meth:`CameraTracker.integrate`).
-        dtype: dtype of the volume and of the ICP data (the normal equations are float64).
-    """
-
-    volume_resolution: int = 128
-    volume_size: float = 7.6
-    volume_center: Optional[list] = None
-    truncation_voxels: float = 6.0
-    max_weight: float = 64.0
-    min_depth: float = 0.3
-    max_depth: float = 8.0
-    exclude_dilation_px: int = 2
-    raycast_scale: float = 0.5
-    raycast_fallback: bool = False
-    pyramid_levels: int = 3
-    iterations: list = field(default_factory=lambda: [6, 4, 2])
-    max_distance: list = field(default_factory=lambda: [0.3, 0.15, 0.08])
-    max_normal_angle_deg: float = 45.0
-    robust: str = "huber"
-    robust_k: float = 2.0
-    sigma_a: float = 0.0012
-    sigma_b: float = 0.0019
-    sigma_z0: float = 0.4
-    sigma_model: float = 0.005
-    min_normal_depth_pixels: int = 1
-    photometric_weight: float = 30.0
-    photometric_sigma: float = 0.02
-    photometric_min_gradient: float = 0.01
-    photometric_blur: float = 1.0
-    keyframe_translation: float = 0.1
-    keyframe_rotation_deg: float = 5.0
-    step_tol: float = 1e-5
-    motion_model: str = "constant_velocity"
-    min_inliers: int = 300
-    min_inlier_fraction: float = 0.2
-    max_translation: float = 0.3
-    max_rotation_deg: float = 20.0
-    auto_integrate: bool = True
-    dtype: str = "float32"
-
-    def __post_init__(self) -> None:
-        def bad(name: str, want: str) -> None:
-            raise ValueError(f"CameraTrackerConfig.{name}: expected {want}, got {getattr(self, name)!r}")
-
-        if not (int(self.volume_resolution) == self.volume_resolution >= 8):
-            bad("volume_resolution", "an int >= 8")
-        if self.photometric_weight < 0 or not self.photometric_sigma > 0 or self.photometric_min_gradient < 0:
-            bad("photometric_weight", ">= 0 (with photometric_sigma > 0, photometric_min_gradient >= 0)")
-        for name in ("volume_size", "truncation_voxels", "max_weight", "raycast_scale", "robust_k", "sigma_a"):
-            if not getattr(self, name) > 0:
-                bad(name, "> 0")
-        if not 0 < self.raycast_scale <= 1:
-            bad("raycast_scale", "in (0, 1]")
-        if not 0 <= self.min_depth < self.max_depth:
-            bad("min_depth", f"0 <= min_depth < max_depth = {self.max_depth}")
-        if self.volume_center is not None and len(self.volume_center) != 3:
-            bad("volume_center", "None or 3 numbers (metres)")
-        if not (int(self.pyramid_levels) == self.pyramid_levels >= 1):
-            bad("pyramid_levels", "an int >= 1")
-        if len(self.iterations) != self.pyramid_levels or min(self.iterations) < 0:
-            bad("iterations", f"{self.pyramid_levels} non-negative ints (one per level, coarsest first)")
-        if len(self.max_distance) != self.pyramid_levels or min(self.max_distance) <= 0:
-            bad("max_distance", f"{self.pyramid_levels} positive distances (one per level, coarsest first)")
-        if self.robust not in ("huber", "cauchy"):
-            bad("robust", "'huber' or 'cauchy'")
-        if self.motion_model not in ("constant_velocity", "static"):
-            bad("motion_model", "'constant_velocity' or 'static'")
-        if self.dtype not in ("float32", "float64"):
-            bad("dtype", "'float32' or 'float64'")
-        if not 0 <= self.min_inlier_fraction < 1:
-            bad("min_inlier_fraction", "in [0, 1)")
-        if self.keyframe_translation < 0 or self.keyframe_rotation_deg < 0:
-            bad("keyframe_translation", ">= 0 (and keyframe_rotation_deg >= 0)")
-        if self.exclude_dilation_px < 0 or self.min_normal_depth_pixels < 0:
-            bad("exclude_dilation_px", "non-negative pixel counts (also min_normal_depth_pixels)")
-
-
-@dataclass
-class TrackingInfo:
-    """What the last :meth:`CameraTracker.track` did.
-
-    Attributes:
-        frame: index of the frame (0 for the first call after construction or :meth:`CameraTracker.reset`).
-        status: ``"first_frame"``, ``"ok"``, ``"few_valid_pixels"``, ``"no_model"``, ``"low_inliers"``,
-            ``"solve_failed"`` or ``"large_motion"``.
-        lost: the estimate was rejected (every status but ``"first_frame"`` and ``"ok"``); the returned pose is
-            then the prediction, named by ``fallback``.
-        fallback: ``None``, ``"constant_velocity"`` or ``"previous_pose"``.
-        iterations: ICP iterations run, per level (coarsest first).
-        residual_rms: RMS of the point-to-plane residual of the inliers at the finest level, metres (0 if none).
-        inlier_fraction: inliers / valid background pixels at the finest level (0 if none).
-        n_inliers: inliers at the finest level.
-        n_valid: valid background pixels at the finest level.
-        integrated: the frame was fused into the background volume.
-        timing_ms: milliseconds per stage (``raycast``, ``icp``, ``integrate``, ``total``).
-    """
-
-    frame: int = 0
-    status: str = "first_frame"
-    lost: bool = False
-    fallback: Optional[str] = None
-    iterations: list = field(default_factory=list)
-    residual_rms: float = 0.0
-    inlier_fraction: float = 0.0
-    n_inliers: int = 0
-    n_valid: int = 0
-    integrated: bool = False
-    timing_ms: dict = field(default_factory=dict)
-
-
-def scale_intrinsics(K: torch.Tensor, sx: float, sy: float | None = None) -> torch.Tensor:
-    r"""Intrinsics of the image resized by ``(sx, sy)`` with pixel centres kept: :math:`c' = (c + 0.5) s - 0.5`."""
-    sy = sx if sy is None else sy
-    K2 = K.clone()
-    K2[0, 0] = K[0, 0] * sx
-    K2[0, 1] = K[0, 1] * sx
-    K2[1, 1] = K[1, 1] * sy
-    K2[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    K2[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return K2
-
-
-def depth_pyramid(depth: torch.Tensor, mask: torch.Tensor, levels: int, rel_tol: float = 0.03) -> list:
-    r"""Depth pyramid by 2 x 2 block means of consistent valid depths, finest level first.
-
-    A coarse pixel is valid when at least two of its four fine pixels are valid (``mask``) and the spread
-    :math:`\max - \min` of the valid ones is at most ``rel_tol`` times their mean (no averaging across depth
-    edges); its depth is their mean. Odd sizes drop the last row / column.
-
-    Args:
-        depth: :math:`(H, W)` depth, finite where ``mask``.
-        mask: :math:`(H, W)` bool, the usable pixels.
-        levels: number of levels (1 = the input).
-        rel_tol: relative depth spread tolerated inside a block.
-
-    Returns:
-        A list of ``(depth, mask)`` pairs, level 0 the input, level ``l`` of size :math:`(H / 2^l, W / 2^l)`.
-    """
-    out = [(torch.where(mask, depth, torch.zeros_like(depth)), mask)]
-    for _ in range(1, levels):
-        d, m = out[-1]
-        H, W = (d.shape[0] // 2) * 2, (d.shape[1] // 2) * 2
-
-        db, mb = _blocks(d, H, W), _blocks(m, H, W)
-        n = mb.sum(-1)
-        mean = db.sum(-1) / n.clamp_min(1)  # invalid pixels hold 0
-        hi = torch.where(mb, db, torch.full_like(db, -math.inf)).amax(-1)
-        lo = torch.where(mb, db, torch.full_like(db, math.inf)).amin(-1)
-        ok = (n >= 2) & (hi - lo <= rel_tol * mean)
-        out.append((torch.where(ok, mean, torch.zeros_like(mean)), ok))
-    return out
-
-
-def _blocks(x: torch.Tensor, H: int, W: int) -> torch.Tensor:
-    """The 2 x 2 blocks of ``x[:H, :W]`` (``H``, ``W`` even) as :math:`(H / 2, W / 2, 4)`."""
-    return x[:H, :W].reshape(H // 2, 2, W // 2, 2).permute(0, 2, 1, 3).reshape(H // 2, W // 2, 4)
-
-
-def _box_smooth(depth: torch.Tensor, mask: torch.Tensor, radius: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Normalised box filter of the valid depths: ``(smoothed, valid)``, holes inside the box filled."""
-    if radius <= 0:
-        return depth, mask
-    k = 2 * radius + 1
-    m = mask.to(depth.dtype)[None, None]
-    num = F.avg_pool2d((depth * mask)[None, None], k, 1, radius, count_include_pad=False)[0, 0]
-    den = F.avg_pool2d(m, k, 1, radius, count_include_pad=False)[0, 0]
-    ok = den > 0.3
-    return torch.where(ok, num / den.clamp_min(1e-6), torch.zeros_like(depth)), ok
-
-
-def _gray(rgb: torch.Tensor) -> torch.Tensor:
-    """Luma in [0, 1] of an :math:`(H, W, 3)` uint8 or [0, 1] float image (kornia, ITU-R BT.601 weights)."""
-    x = rgb.float() / 255.0 if rgb.dtype == torch.uint8 else rgb.float()
-    return kornia.color.rgb_to_grayscale(x.movedim(-1, 0))[0]
-
-
-def _gaussian_blur(img: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Gaussian blur of an :math:`(H, W)` image (kornia; radius ``ceil(2 sigma)``, replicated border)."""
-    if sigma <= 0:
-        return img
-    r = max(1, int(math.ceil(2 * sigma)))
-    return kornia.filters.gaussian_blur2d(img[None, None], 2 * r + 1, (sigma, sigma), border_type="replicate")[0, 0]
-
-
-def _image_pyramid(img: torch.Tensor, levels: int, blur: float = 0.0) -> list[torch.Tensor]:
-    """Blurred by ``blur`` pixels, then 2 x 2 block means, finest first: level ``l`` is :math:`(H/2^l, W/2^l)`.
-
-    Not kornia's ``build_pyramid``: its ``pyrdown`` blurs every level again with a 5 x 5 binomial kernel before
-    halving, so its levels are not these (on the demo's first image, intensities in [0, 1]: up to 0.07 apart
-    at level 1 and 0.14 at level 2, 0.005 and 0.012 on average). The demo's tracking was as good with it
-    (``bench/bench_camera_tracking.py``, 60 frames: ATE 0.29 / 0.45 cm RMSE / max either way), so it is kept
-    for an unchanged behaviour, not for accuracy.
-    """
-    out = [_gaussian_blur(img, blur)]
-    for _ in range(1, levels):
-        out.append(F.avg_pool2d(out[-1][None, None], 2)[0, 0])
-    return out
-
-
-def _with_gradients(img: torch.Tensor) -> torch.Tensor:
-    """:math:`(3, H, W)`: the image and its central-difference gradients along u and v (per pixel).
-
-    kornia's ``spatial_gradient`` in ``"diff"`` mode, normalised: :math:`(I(u + 1) - I(u - 1)) / 2`, the border
-    replicated."""
-    g = kornia.filters.spatial_gradient(img[None, None], mode="diff")[0, 0]
-    return torch.cat([img[None], g])
-
-
-def _bilinear(img: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Sample :math:`(C, H, W)` at pixel coordinates ``u``, ``v`` :math:`(N,)` (border clamped): :math:`(N, C)`."""
-    C, H, W = img.shape
-    gx = (2 * u + 1) / W - 1
-    gy = (2 * v + 1) / H - 1
-    grid = torch.stack([gx, gy], -1).view(1, 1, -1, 2).to(img.dtype)
-    out = F.grid_sample(img[None], grid, mode="bilinear", padding_mode="border", align_corners=False)
-    return out[0, :, 0].T
 
 
 class _Reference:
@@ -463,7 +209,7 @@ class CameraTracker:
             check_shape(rgb, [dims["H"], dims["W"], 3], "rgb")
             if not (rgb.dtype == torch.uint8 or torch.is_floating_point(rgb)):
                 raise TypeError(f"rgb: expected uint8 or float in [0, 1], got {rgb.dtype}")
-            gray = _gray(rgb.to(self.device)).to(self.dtype)
+            gray = to_gray(rgb.to(self.device)).to(self.dtype)
             if not bool(torch.isfinite(gray).all()):
                 raise ValueError("rgb: expected finite values")
         return depth, K.to(self.device, torch.float64), ok, gray
@@ -520,7 +266,7 @@ class CameraTracker:
         c = self.config
         if gray is None or c.photometric_weight <= 0:
             return None
-        return [_with_gradients(g) for g in _image_pyramid(gray, c.pyramid_levels, c.photometric_blur)]
+        return [with_gradients(g) for g in image_pyramid(gray, c.pyramid_levels, c.photometric_blur)]
 
     def _integrate(self, depth, K, T, ok, gray_pyr) -> None:
         c = self.config
@@ -679,7 +425,7 @@ class CameraTracker:
             li = c.pyramid_levels - 1 - level  # index into the coarsest-first config lists
             d_l, ok_l = pyr[level]
             K_l = (scale_intrinsics(K, 0.5**level) if level else K).to(dt)
-            d_s, s_ok = _box_smooth(d_l, ok_l, c.min_normal_depth_pixels)
+            d_s, s_ok = box_smooth_depth(d_l, ok_l, c.min_normal_depth_pixels)
             nrm, n_ok = self.normals(torch.where(s_ok, d_s, torch.zeros_like(d_s)), K_l)
             sel = (ok_l & n_ok).reshape(-1)
             p = self.backproject(d_l, K_l)[0].reshape(-1, 3)[sel]
@@ -761,7 +507,7 @@ class CameraTracker:
         s = 0.5**level
         u_l = ((um.to(K_l.dtype) + 0.5) * sx) * s - 0.5
         v_l = ((vm.to(K_l.dtype) + 0.5) * sy) * s - 0.5
-        ref = _bilinear(ref_pyr[level], u_l, v_l)  # (N, 3): intensity, gradient u, gradient v
+        ref = sample_bilinear(ref_pyr[level], u_l, v_l)  # (N, 3): intensity, gradient u, gradient v
         strong = (ref[:, 1:] * ref[:, 1:]).sum(-1) > c.photometric_min_gradient**2
         if int(strong.sum()) < 6:
             return None
@@ -793,7 +539,7 @@ class CameraTracker:
         vi = v.round().clamp(0, Hl - 1).long()
         d_cur = d_l[vi, ui]
         vis = inside & ok_l[vi, ui] & ((d_cur - p[:, 2]).abs() < gate)
-        s = _bilinear(cur, u.clamp(0, Wl - 1), v.clamp(0, Hl - 1))  # (N, 3)
+        s = sample_bilinear(cur, u.clamp(0, Wl - 1), v.clamp(0, Hl - 1))  # (N, 3)
         r = s[:, 0] - i_ref
         gx, gy = s[:, 1], s[:, 2]
         zi = 1.0 / z

@@ -286,17 +286,17 @@ class TestImageOps:
 
     @pytest.mark.parametrize("kind", ["uint8", "float32", "float64"])
     def test_gray_is_bt601_luma(self, kind):
-        from objmap.tracking.camera import _gray
+        from objmap.tracking.image_pyramid import to_gray
 
         rgb = torch.randint(0, 256, (13, 17, 3), dtype=torch.uint8) if kind == "uint8" else torch.rand(13, 17, 3)
         rgb = rgb.to(getattr(torch, kind))
         x = rgb.float() / 255 if kind == "uint8" else rgb.float()
         ref = x[..., 0] * 0.299 + x[..., 1] * 0.587 + x[..., 2] * 0.114
-        torch.testing.assert_close(_gray(rgb), ref, rtol=0, atol=1e-6)
+        torch.testing.assert_close(to_gray(rgb), ref, rtol=0, atol=1e-6)
 
     @pytest.mark.parametrize("sigma", [0.4, 1.0, 1.7, 3.0])
     def test_gaussian_blur_matches_separable_replicate(self, sigma, dtype):
-        from objmap.tracking.camera import _gaussian_blur
+        from objmap.tracking.image_pyramid import gaussian_blur
 
         img = torch.rand(23, 31, dtype=dtype)
         r = max(1, math.ceil(2 * sigma))
@@ -305,25 +305,25 @@ class TestImageOps:
         k = k / k.sum()
         p = F.pad(img[None, None], (r, r, r, r), mode="replicate")
         ref = F.conv2d(F.conv2d(p, k.view(1, 1, 1, -1)), k.view(1, 1, -1, 1))[0, 0]
-        torch.testing.assert_close(_gaussian_blur(img, sigma), ref)
-        assert _gaussian_blur(img, 0.0) is img
+        torch.testing.assert_close(gaussian_blur(img, sigma), ref)
+        assert gaussian_blur(img, 0.0) is img
 
     def test_gradients_are_central_differences(self, dtype):
-        from objmap.tracking.camera import _with_gradients
+        from objmap.tracking.image_pyramid import with_gradients
 
         img = torch.rand(23, 31, dtype=dtype)
         p = F.pad(img[None, None], (1, 1, 1, 1), mode="replicate")[0, 0]
         ref = torch.stack([img, 0.5 * (p[1:-1, 2:] - p[1:-1, :-2]), 0.5 * (p[2:, 1:-1] - p[:-2, 1:-1])])
-        torch.testing.assert_close(_with_gradients(img), ref, rtol=0, atol=0)
+        torch.testing.assert_close(with_gradients(img), ref, rtol=0, atol=0)
 
     def test_image_pyramid_is_block_means_not_kornia(self):
         """Level l is the 2^l x 2^l block mean of the blurred image; kornia's build_pyramid blurs each level
         again (5 x 5 binomial), hence kept (its effect on the demo is in the docstring)."""
-        from objmap.tracking.camera import _gaussian_blur, _image_pyramid
+        from objmap.tracking.image_pyramid import gaussian_blur, image_pyramid
 
         img = torch.rand(24, 36, dtype=torch.float64)
-        pyr = _image_pyramid(img, 3, 1.0)
-        base = _gaussian_blur(img, 1.0)
+        pyr = image_pyramid(img, 3, 1.0)
+        base = gaussian_blur(img, 1.0)
         assert torch.equal(pyr[0], base)
         for level in (1, 2):
             s = 2**level
@@ -340,11 +340,11 @@ class TestJacobians:
         On an image linear in (u, v) the central-difference gradients are the exact derivatives of its
         bilinear interpolation, so the two must agree to round-off (this checks the chain rule of
         projection and pose)."""
-        from objmap.tracking.camera import _bilinear, _with_gradients
+        from objmap.tracking.image_pyramid import sample_bilinear, with_gradients
 
         K = scene["K"]
         v, u = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
-        cur = _with_gradients(0.3 + 0.002 * u - 0.003 * v)
+        cur = with_gradients(0.3 + 0.002 * u - 0.003 * v)
         d = torch.full((H, W), 3.0, dtype=torch.float64)
         m = (
             torch.stack(
@@ -368,7 +368,7 @@ class TestJacobians:
             p = (m - Tn[:3, 3]) @ Tn[:3, :3]
             u = p[:, 0] / p[:, 2] * K[0, 0] + K[0, 2]
             v = p[:, 1] / p[:, 2] * K[1, 1] + K[1, 2]
-            return _bilinear(cur[:1], u, v)[:, 0] - i_ref
+            return sample_bilinear(cur[:1], u, v)[:, 0] - i_ref
 
         J = torch.autograd.functional.jacobian(residual, torch.zeros(6, dtype=torch.float64))
         r = residual(torch.zeros(6, dtype=torch.float64))
