@@ -33,6 +33,7 @@ __all__ = [
     "invert_transform",
     "transform_points",
     "make_transform",
+    "orthonormalise",
     "split_transform",
 ]
 
@@ -220,3 +221,17 @@ def transform_points(T: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
     r"""Apply :math:`(*, 4, 4)` transforms to points :math:`(*, N, 3)`: :math:`p' = A p + t`."""
     A, t = split_transform(T)
     return points @ A.transpose(-1, -2) + t[..., None, :]
+
+
+def orthonormalise(T: torch.Tensor) -> torch.Tensor:
+    r"""``T`` (4, 4) with its rotation block projected onto SO(3) (the nearest rotation, by SVD), removing the
+    round-off drift that products of poses accumulate (a pose chained over hundreds of frames, a rotation from a
+    float32 solve). For poses outside autograd: the SVD's gradient is undefined at a rotation (equal singular
+    values)."""
+    U, _, Vh = torch.linalg.svd(T[:3, :3])
+    if float(torch.det(U @ Vh)) < 0:
+        U = U.clone()
+        U[:, -1] = -U[:, -1]
+    out = T.clone()
+    out[:3, :3] = U @ Vh
+    return out

@@ -74,7 +74,7 @@ from objmap.data.frame import Frame
 from objmap.fusion import TSDFVolume
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.camera import pixel_rays
-from objmap.geometry.lie import so3_log
+from objmap.geometry.lie import orthonormalise, so3_log
 from objmap.geometry.meshing import occupancy_mesh
 from objmap.networks.io import load_weights
 from objmap.pipeline.outputs import MapState, ObjectRecord
@@ -543,13 +543,9 @@ class ObjectMapper:
         while len(obj.solves) > c.static_average:
             obj.solves.popleft()
         Ts = torch.stack(list(obj.solves))
-        U, _, Vh = torch.linalg.svd(Ts[:, :3, :3].mean(0))
-        R = U @ Vh
-        if torch.linalg.det(R) < 0:
-            R = U @ torch.diag(R.new_tensor([1.0, 1.0, -1.0])) @ Vh
         out = T_wo.clone()
-        out[:3, :3], out[:3, 3] = R, Ts[:, :3, 3].mean(0)
-        return out, False
+        out[:3, :3], out[:3, 3] = Ts[:, :3, :3].mean(0), Ts[:, :3, 3].mean(0)
+        return orthonormalise(out), False
 
     def _miss(self, obj: MappedObject, reason: str) -> str:
         """No usable estimate for ``obj`` this frame: not tracked, lost after ``lost_after`` in a row."""
@@ -599,7 +595,8 @@ class ObjectMapper:
             if bool(info.failed) or not (torch.isfinite(P_d).all() and torch.isfinite(z1).all()):
                 return False, f"dense solve failed ({info.status_names})"
         T_co, _ = sim3_to_pose(P_d)
-        T_wo = T_wc @ T_co if solve else obj.T_world_object  # kept exactly where no solve says otherwise
+        # kept exactly where no solve says otherwise; a solved pose is kept rigid (products of poses drift)
+        T_wo = orthonormalise(T_wc @ T_co) if solve else obj.T_world_object
         # the refined model must still be seen, and overlap the detection
         with self.timer("verify"):
             rendered = self._render_masks([obj], T_wc, frame.K, *frame.depth.shape, poses=[T_wo])[0]
@@ -622,7 +619,7 @@ class ObjectMapper:
             obj.last_solve = self.frame_count
         self._update_static(obj)
         # the motion from the last tracked pose: the velocity the prediction used, times its correction
-        obj.velocity = self._eye() if obj.static else obj.velocity @ torch.linalg.inv(pred) @ T_wo
+        obj.velocity = self._eye() if obj.static else orthonormalise(obj.velocity @ torch.linalg.inv(pred) @ T_wo)
         with self.timer("fusion"):
             obj.volume.integrate(frame.depth, self._f64(frame.K), P_d, mask=mask)
             obj.features = None
@@ -638,7 +635,7 @@ class ObjectMapper:
             if not torch.isfinite(P_n).all():
                 return P, obs
             T_co, _ = sim3_to_pose(P_n)
-            P_n = pose_to_sim3(T_co, obj.scale)
+            P_n = pose_to_sim3(orthonormalise(T_co), obj.scale)  # F_n's float32 rotation made exactly rigid
             if self.estimator.sdf_misfit(P_n, obj.z0, obs.points) >= self.estimator.sdf_misfit(P, obj.z0, obs.points):
                 return P, obs
         log.debug("frame %d: object %d: the coarse solve starts from F_n's pose", self.frame_count, obj.id)

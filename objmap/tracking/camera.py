@@ -72,7 +72,7 @@ from objmap.fusion import TSDFVolume
 from objmap.fusion.raycast import raycast_tsdf
 from objmap.geometry.camera import BackProject, DepthToNormals, pixel_grid
 from objmap.geometry.checks import check_intrinsics, check_shape, check_transform
-from objmap.geometry.lie import se3_exp, so3_log
+from objmap.geometry.lie import orthonormalise, se3_exp, so3_log
 from objmap.optim.robust import Cauchy, Huber
 from objmap.tracking.camera_config import CameraTrackerConfig, TrackingInfo
 from objmap.tracking.image_pyramid import (
@@ -381,7 +381,7 @@ class CameraTracker:
         info.timing_ms["icp"] = 1e3 * (time.perf_counter() - t0)
 
         if info.status == "ok":
-            T = _orthonormalise(ref.pose @ T_rel)
+            T = orthonormalise(ref.pose @ T_rel)
         else:
             info.lost = True
             info.fallback = fallback
@@ -568,13 +568,3 @@ def _associate(p: torch.Tensor, T: torch.Tensor, packed: torch.Tensor, proj: tup
     idx = torch.where(inside, v * Wm + u, torch.full_like(u, n_model)).long()
     mn = packed.index_select(0, idx)
     return q, mn[:, :3], mn[:, 3:6], mn[:, 6] > 0
-
-
-def _orthonormalise(T: torch.Tensor) -> torch.Tensor:
-    """Project the rotation block back onto SO(3) (SVD), removing round-off drift."""
-    U, _, Vh = torch.linalg.svd(T[:3, :3])
-    if float(torch.det(U @ Vh)) < 0:
-        U[:, -1] = -U[:, -1]
-    out = T.clone()
-    out[:3, :3] = U @ Vh
-    return out

@@ -146,3 +146,19 @@ class TestTransforms:
         # one transform, many point sets
         out = transform_points(T[0], p)
         assert out.shape == p.shape
+
+
+def test_orthonormalise_takes_a_drifted_rotation_to_the_nearest_one():
+    """A rotation perturbed off SO(3) (as chained float32 poses drift) comes back rigid, next to where it was;
+    an exact rotation is unchanged; the translation is kept."""
+    from objmap.geometry.lie import orthonormalise
+
+    g = torch.Generator().manual_seed(0)
+    T = se3_exp(torch.randn(6, generator=g, dtype=torch.float64))
+    drifted = T.clone()
+    drifted[:3, :3] += 1e-3 * torch.randn(3, 3, generator=g, dtype=torch.float64)
+    out = orthonormalise(drifted)
+    R = out[:3, :3]
+    assert torch.allclose(R.T @ R, torch.eye(3, dtype=torch.float64), atol=1e-12) and float(torch.det(R)) > 0
+    assert (R - T[:3, :3]).abs().max() < 3e-3 and torch.equal(out[:3, 3], T[:3, 3])
+    assert torch.allclose(orthonormalise(T), T, atol=1e-12)
