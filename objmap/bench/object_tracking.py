@@ -37,7 +37,8 @@ metric), and a sequence where a method has no estimate for more than 10% of the 
 first-frame alignment to the ground-truth canonical frame): ATE [m], RPE_t [m], RPE_R [deg] (between
 consecutive subsampled frames), R_err [deg], t_err [m], averaged over the chairs (sequences);
 ``results["gap_<g>"][method] = {"ate", "rpe_t", "rpe_r", "r_err", "t_err", "n_sequences", "failures"}``,
-``results["per_sequence"]``: one row per chair, gap and method; ``paper``: Table I of the paper (labelled).
+``results["targets"]``: :func:`targets`; ``results["per_sequence"]``: one row per chair, gap and method;
+``paper``: Table I of the paper (labelled).
 Every trajectory is written as TUM lines to ``<out>/trajectories/<sequence>/<object>/<method>_gap<g>.txt``
 (and ``gt_gap<g>.txt``), so any tool (evo) can re-score it; ``<out>/runs/`` holds the mapper's run folders.
 ``mapper.KEY=VALUE`` settings go to the mapper of ``ours`` and ``prior`` (as ``infer.py``'s). ``resume=true``
@@ -330,6 +331,17 @@ def aggregate(rows: list[dict], gaps, methods) -> dict:
     return out
 
 
+def targets(results: dict, gaps, methods) -> dict:
+    """Issue 14's targets on a run: ``ours_best_ate`` (ours has the lowest mean ATE at every gap) and
+    ``ours_ate_3cm`` (ours' mean ATE at most 0.030 m at every gap); ``None`` where ours was not run."""
+    if "ours" not in methods:
+        return {"ours_best_ate": None, "ours_ate_3cm": None}
+    ates = {g: {m: results[f"gap_{g}"][m]["ate"] for m in methods} for g in gaps}
+    ok = lambda x: x is not None and math.isfinite(x)  # noqa: E731
+    best = all(ok(a["ours"]) and all(not ok(v) or a["ours"] <= v for v in a.values()) for a in ates.values())
+    return {"ours_best_ate": best, "ours_ate_3cm": all(ok(a["ours"]) and a["ours"] <= 0.030 for a in ates.values())}
+
+
 def _write_tum(path: Path, stamps: np.ndarray, T: np.ndarray) -> None:
     from objmap.data.tum import write_tum_trajectory
 
@@ -503,6 +515,7 @@ def main(argv: list[str] | None = None) -> int:
                     )  # fmt: skip
                 rows_path.write_text(json.dumps(rows, indent=1, allow_nan=True))
     results = aggregate(rows, gaps, methods)
+    results["targets"] = targets(results, gaps, methods)
     results["per_sequence"] = rows
     n_seq = len({(r["sequence"], r["object"]) for r in rows})
     what = "sequences of " + ",".join(map(str, folders)) if "sequences" in args else "tracking-preset chairs"
@@ -519,6 +532,7 @@ def main(argv: list[str] | None = None) -> int:
         out, "object_tracking", quick, command, nd, results, PAPER, table, _plot(results, gaps, methods)
     )
     print(table)
+    print(f"targets: {results['targets']}")
     print(f"\n{PROG}: {n_seq} chairs x {len(gaps)} gaps -> {path.parent}")
     return 0
 

@@ -136,3 +136,18 @@ def test_bad_arguments_get_one_line(argv, needle, capsys, tmp_path):
     assert main([*argv, f"out={tmp_path}"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and needle in err[0]
+
+
+def test_the_targets_need_ours_best_and_under_3_cm_at_every_gap():
+    from objmap.bench.object_tracking import targets
+
+    def res(ours, icp):
+        return {f"gap_{g}": {"ours": {"ate": o}, "icp": {"ate": i}} for g, o, i in zip((1, 2, 4), ours, icp)}
+
+    assert targets(res([0.02, 0.02, 0.02], [0.03, 0.05, 0.5]), (1, 2, 4), ["ours", "icp"]) == {
+        "ours_best_ate": True,
+        "ours_ate_3cm": True,
+    }
+    t = targets(res([0.02, 0.04, 0.02], [0.01, 0.05, float("nan")]), (1, 2, 4), ["ours", "icp"])
+    assert t == {"ours_best_ate": False, "ours_ate_3cm": False}  # beaten at gap 1, over 3 cm at gap 2
+    assert targets(res([0.02] * 3, [0.03] * 3), (1, 2, 4), ["icp"]) == {"ours_best_ate": None, "ours_ate_3cm": None}
