@@ -39,6 +39,8 @@ import torch
 from objmap.bench.results import default_out, parse_args, parse_bool, write_results
 from objmap.cli import fail, run_main
 from objmap.data.frame import DataError
+from objmap.eval.mapper import parse_seeds
+from objmap.world.sequence import preset_sequence
 
 __all__ = ["METHODS", "track_objmap", "track_rgbd_odometry", "main"]
 
@@ -50,17 +52,8 @@ _USAGE = (
 METHODS = ("objmap", "rgbd_odometry")
 
 
-def demo_sequence(root: str | os.PathLike, seed: int) -> Path:
-    """The ``demo`` preset's sequence of ``seed``, built once into ``<root>/sequences/demo_seed<seed>``."""
-    from objmap.world.sequence import PRESETS, write_sequence
-
-    folder = Path(root) / "sequences" / f"demo_seed{seed}"
-    if not (folder / "sequence.json").is_file():
-        print(f"{PROG}: building {folder} (once)", file=sys.stderr, flush=True)
-        cfg = PRESETS["demo"]()
-        cfg.seed = int(seed)
-        write_sequence(cfg, folder, overwrite=True)
-    return folder
+def _log(message: str) -> None:
+    print(f"{PROG}: {message}", file=sys.stderr, flush=True)
 
 
 def track_objmap(frames) -> np.ndarray:
@@ -150,16 +143,6 @@ def _plot(results: dict, names: list[str]):
     return draw
 
 
-def _seeds(text: str) -> list[int]:
-    out = []
-    for part in text.split(","):
-        lo, _, hi = part.strip().partition("-")
-        if not (lo.isdigit() and (not hi or hi.isdigit())):
-            raise ValueError(f"seeds: expected integers like 0,3 or 0-2, got {text!r}")
-        out += list(range(int(lo), int(hi or lo) + 1))
-    return out
-
-
 def main(argv: list[str] | None = None) -> int:
     """The command line (module docstring); 2 with one line on stderr for a bad argument or sequence."""
     argv = sys.argv[1:] if argv is None else argv
@@ -171,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         args = parse_args(argv, dict.fromkeys(keys, ""), _USAGE)
         quick = parse_bool(args.get("quick", "false"), "quick")
         if "seeds" in args:
-            seeds = [] if args["seeds"] in ("", "none") else _seeds(args["seeds"])
+            seeds = [] if args["seeds"] in ("", "none") else parse_seeds(args["seeds"])
         else:
             seeds = [0] if quick else [0, 1, 2]
         frames_arg = args.get("frames", "20" if quick else "all")
@@ -202,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
             else:
                 skipped.append(real)
                 print(f"{PROG}: {real} not found: the real sequence is skipped", file=sys.stderr)
-        folders = [demo_sequence(root, s) for s in seeds] + folders
+        folders = [preset_sequence(root / "sequences", "demo", s, log=_log) for s in seeds] + folders
         seqs = [TUMSequence(p) for p in folders]
         for p, s in zip(folders, seqs):
             if s.gt_poses is None:

@@ -60,6 +60,8 @@ import torch
 from objmap.bench.results import default_out, parse_args, parse_bool, write_results
 from objmap.cli import fail, run_main
 from objmap.data.frame import DataError
+from objmap.eval.mapper import parse_seeds
+from objmap.world.sequence import preset_sequence
 
 __all__ = ["METHODS", "GAPS", "PAPER", "track_open3d", "track_nocs", "track_mapper", "score", "main"]
 
@@ -105,20 +107,11 @@ PAPER = {
 }
 
 
+def _log(message: str) -> None:
+    print(f"{PROG}: {message}", file=sys.stderr, flush=True)
+
+
 # ------------------------------------------------------------------------------------------------ sequences
-def tracking_sequence(root: str | os.PathLike, seed: int) -> Path:
-    """The ``tracking`` preset's sequence of ``seed``, built once into ``<root>/sequences/tracking_seed<seed>``."""
-    from objmap.world.sequence import PRESETS, write_sequence
-
-    folder = Path(root) / "sequences" / f"tracking_seed{seed}"
-    if not (folder / "sequence.json").is_file():
-        print(f"{PROG}: building {folder} (once)", file=sys.stderr, flush=True)
-        cfg = PRESETS["tracking"]()
-        cfg.seed = int(seed)
-        write_sequence(cfg, folder, overwrite=True)
-    return folder
-
-
 def chair_ids(seq) -> list[int]:
     """The sequence's ground-truth chairs (``objects/`` of class ``chair``)."""
     return sorted(oid for oid, o in seq.objects.items() if o.cls == "chair")
@@ -416,7 +409,7 @@ def main(argv: list[str] | None = None) -> int:
         quick = parse_bool(args.get("quick", "false"), "quick")
         resume = parse_bool(args.get("resume", "false"), "resume")
         gaps = _ints(args.get("gaps", "1,2,4"), "gaps")
-        seeds = _ints(args.get("seeds", "0-1" if quick else "0-9"), "seeds", least=0)
+        seeds = parse_seeds(args.get("seeds", "0-1" if quick else "0-9"))
         n_frames = _ints(args["frames"], "frames", least=2)[0] if "frames" in args else (40 if quick else None)
         methods = [m.strip() for m in args.get("methods", ",".join(METHODS)).split(",") if m.strip()]
         bad = [m for m in methods if m not in METHODS]
@@ -438,7 +431,7 @@ def main(argv: list[str] | None = None) -> int:
                 if not p.is_dir():
                     raise DataError(f"sequences: {p} is not a folder (expected a TUM-layout sequence with objects/)")
         else:
-            folders = [tracking_sequence(root, s) for s in seeds]
+            folders = [preset_sequence(root / "sequences", "tracking", s, log=_log) for s in seeds]
         seqs = [TUMSequence(p) for p in folders]
         for p, s in zip(folders, seqs):
             if not chair_ids(s):

@@ -305,6 +305,7 @@ def main(argv: list[str] | None = None) -> int:
             for m in r
             if _NAMES.get(m, m) in shown
         }
+
     def renamed(cell):
         if not isinstance(cell, dict):
             return cell

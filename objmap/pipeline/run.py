@@ -107,16 +107,13 @@ def open_sequence(data: DictConfig | dict) -> TUMSequence:
     """The sequence ``data.root`` names, or the demo sequence (built into ``data.demo.cache`` once)."""
     root = data.get("root")
     if root is None:
-        from objmap.world.sequence import PRESETS, write_sequence
+        from objmap.world.sequence import preset_sequence
 
         demo = data["demo"]
-        folder = Path(demo["cache"]) / f"{demo['preset']}_seed{demo['seed']}"
-        if not (folder / "sequence.json").is_file():
-            log.info("building the demo sequence (once) in %s", folder)
-            cfg = PRESETS[demo["preset"]]()
-            cfg.seed = int(demo["seed"])
-            write_sequence(cfg, folder, overwrite=True)
-        root = folder
+        try:
+            root = preset_sequence(demo["cache"], demo["preset"], int(demo["seed"]), log=log.info)
+        except ValueError as e:
+            raise ValueError(f"data.demo.{e}") from None
     root = Path(root)
     if not root.is_dir():
         raise DataError(f"data.root: {root} is not a folder (expected a TUM-layout sequence)")

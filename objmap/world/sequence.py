@@ -95,6 +95,7 @@ from objmap.world.shapes.chairs import chair_split, make_chair
 
 __all__ = [
     "SequenceConfig",
+    "preset_sequence",
     "tracking_preset",
     "reconstruction_preset",
     "demo_preset",
@@ -806,3 +807,22 @@ def _write(sim: SimulatedSequence, root: Path, log) -> None:
         (d / "mesh.ply").write_bytes(f.item.mesh.export(file_type="ply"))
     manifest = {"config": asdict(cfg), "human_id": sim.human_id, "frames": len(names)}
     (root / "sequence.json").write_text(json.dumps(manifest, indent=1, sort_keys=True) + "\n")
+
+
+def preset_sequence(cache: str | os.PathLike, preset: str, seed: int, log=None) -> Path:
+    """The sequence of ``preset`` (:data:`PRESETS`) and ``seed``, built once into ``<cache>/<preset>_seed<seed>``
+    (where ``infer.py`` and the benchmarks find it); ``log``: an optional ``callable(str)`` told when it is built.
+
+    Raises:
+        ValueError: an unknown preset (named, with the valid ones).
+    """
+    if preset not in PRESETS:
+        raise ValueError(f"preset: expected one of {', '.join(PRESETS)}, got {preset!r}")
+    folder = Path(cache) / f"{preset}_seed{int(seed)}"
+    if not (folder / "sequence.json").is_file():
+        if log is not None:
+            log(f"building the {preset} sequence of seed {seed} (once) in {folder}")
+        cfg = PRESETS[preset]()
+        cfg.seed = int(seed)
+        write_sequence(cfg, folder, overwrite=True)
+    return folder
