@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from objmap.bench.results import default_out, parse_args, parse_bool, write_results
+from objmap.bench.results import default_out, parse_args, parse_bool, plot_writer, write_results
 from objmap.cli import fail, run_main
 from objmap.data.frame import DataError
 from objmap.eval.mapper import parse_seeds
@@ -123,24 +123,15 @@ def _table(results: dict, names: list[str]) -> str:
 
 
 def _plot(results: dict, names: list[str]):
-    def draw(path: Path) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(6, 3.2))
+    def draw(ax) -> None:
         x = np.arange(len(names))
         for i, m in enumerate(METHODS):
             ax.bar(x + 0.4 * i, [results[s][m]["ate"] for s in names], 0.4, label=m)
         ax.set(xticks=x + 0.2, ylabel="camera ATE [m] (log)", yscale="log")
         ax.set_xticklabels(names, fontsize=7, rotation=15)
         ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(path, format="png", dpi=100)
-        plt.close(fig)
 
-    return draw
+    return plot_writer(draw, (6, 3.2))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -57,7 +57,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from objmap.bench.results import default_out, parse_args, parse_bool, write_results
+from objmap.bench.results import default_out, parse_args, parse_bool, plot_writer, write_results
 from objmap.cli import fail, run_main
 from objmap.data.frame import DataError
 from objmap.eval.mapper import parse_seeds
@@ -361,13 +361,7 @@ def _table(results: dict, gaps, methods, n_seq: int, what: str) -> str:
 
 
 def _plot(results: dict, gaps, methods):
-    def draw(path: Path) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(7, 3.5))
+    def draw(ax) -> None:
         w = 0.8 / max(len(methods), 1)
         for i, m in enumerate(methods):
             ys = [results[f"gap_{g}"][m]["ate"] for g in gaps]
@@ -375,11 +369,8 @@ def _plot(results: dict, gaps, methods):
         ax.set(xticks=np.arange(len(gaps)) + 0.4 - w / 2, xticklabels=[f"gap {g}" for g in gaps])
         ax.set(ylabel="object ATE [m] (log)", yscale="log")
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(path, format="png", dpi=100)
-        plt.close(fig)
 
-    return draw
+    return plot_writer(draw, (7, 3.5))
 
 
 def _ints(text: str, key: str, least: int = 1) -> list[int]:

@@ -50,7 +50,7 @@ from typing import Callable
 
 import torch
 
-from objmap.bench.results import default_out, parse_args, parse_bool, write_results
+from objmap.bench.results import default_out, parse_args, parse_bool, plot_writer, write_results
 from objmap.cli import fail, run_main
 from objmap.data.frame import DataError
 from objmap.networks.io import WeightsError, load_weights
@@ -210,24 +210,15 @@ def _table(results: dict, views: tuple[int, ...], methods: list[str], n_shapes: 
 
 
 def _plot(results: dict, views: tuple[int, ...], methods: list[str]):
-    def draw(path: Path) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    def draw(axes) -> None:
         for m in methods:
             axes[0].plot(views, [results[f"views_{k}"][m]["iou"] for k in views], "o-", label=m)
             axes[1].plot(views, [results[f"views_{k}"][m]["completeness"] for k in views], "o-", label=m)
         axes[0].set(xlabel="views", ylabel="IoU")
         axes[1].set(xlabel="views", ylabel="completeness (lower is better)")
         axes[0].legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(path, format="png", dpi=100)
-        plt.close(fig)
 
-    return draw
+    return plot_writer(draw, (9, 3.5), ncols=2)
 
 
 def _int(text: str, key: str) -> int:

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["default_out", "machine", "parse_args", "parse_bool", "write_results"]
+__all__ = ["default_out", "machine", "parse_args", "parse_bool", "plot_writer", "write_results"]
 
 
 def machine(device: str = "cpu") -> str:
@@ -63,6 +63,27 @@ def parse_bool(text: str, key: str) -> bool:
     if t not in ("true", "false", "1", "0", "yes", "no"):
         raise ValueError(f"{key}: expected true or false, got {text!r}")
     return t in ("true", "1", "yes")
+
+
+def plot_writer(draw: Callable[[Any], None], figsize: tuple[float, float], ncols: int = 1) -> Callable[[Path], None]:
+    """A ``plot(path)`` for :func:`write_results`: a matplotlib figure (the Agg backend) of ``ncols`` axes, drawn by
+    ``draw(ax)`` (``draw(axes)`` for several), tightened and written as a PNG."""
+
+    def write(path: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(1, ncols, figsize=figsize)
+        try:
+            draw(ax)
+            fig.tight_layout()
+            fig.savefig(path, format="png", dpi=100)
+        finally:
+            plt.close(fig)
+
+    return write
 
 
 def _plain(x: Any) -> Any:

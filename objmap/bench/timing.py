@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from objmap.bench.results import default_out, parse_args, parse_bool, write_results
+from objmap.bench.results import default_out, parse_args, parse_bool, plot_writer, write_results
 from objmap.cli import USER_ERROR_EXIT, fail, run_main
 
 __all__ = ["COMPONENTS", "PAPER", "summarise", "main"]
@@ -136,14 +136,8 @@ def _table(results: dict, n_frames: int, runtime: dict) -> str:
 
 
 def _plot(results: dict):
-    def draw(path: Path) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
+    def draw(ax) -> None:
         keys = [k for k in COMPONENTS if k in results]
-        fig, ax = plt.subplots(figsize=(8, 3.5))
         x = range(len(keys))
         ax.bar([i - 0.2 for i in x], [results[k]["median_ms"] for k in keys], 0.4, label="median")
         ax.bar([i + 0.2 for i in x], [results[k]["p90_ms"] for k in keys], 0.4, label="p90")
@@ -151,11 +145,8 @@ def _plot(results: dict):
         ax.set_ylabel("ms (frames it ran in)")
         ax.set_title(f"objmap per component; total a frame median {results['total']['median_ms']:.0f} ms")
         ax.legend()
-        fig.tight_layout()
-        fig.savefig(path, format="png", dpi=100)
-        plt.close(fig)
 
-    return draw
+    return plot_writer(draw, (8, 3.5))
 
 
 def main(argv: list[str] | None = None) -> int:
