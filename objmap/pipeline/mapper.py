@@ -158,10 +158,13 @@ class MapperConfig:
         partial_containment: a detection that no object matched by IoU but that lies, by at least this
             fraction of its pixels, inside the projection of one unmatched visible object of its class is that
             object seen in part (mostly hidden, or cut) and is associated with it; it starts nothing (1: off).
-        nocs_restart: a moving (not static) object's coarse solve starts from :math:`F_n` + Umeyama's pose of
-            the frame (with the object's scale) instead of the constant-velocity prediction where :math:`F_0`
-            fits the frame's points better there (:meth:`~objmap.tracking.objects.ObjectEstimator.sdf_misfit`):
-            a chair that turned further than the prediction is caught by the single-frame estimate.
+        nocs_restart: a moving object's coarse solve starts from :math:`F_n` + Umeyama's pose of the frame
+            (with the object's scale) instead of the constant-velocity prediction where :math:`F_0` fits the
+            frame's points better there (:meth:`~objmap.tracking.objects.ObjectEstimator.sdf_misfit`): a chair
+            that turned further than the prediction is caught by the single-frame estimate. Moving means not
+            static and tracked farther than ``static_translation`` from where it was first seen, so a chair
+            that has not moved is never restarted in the frames before it is judged static (a restart there
+            only adds F_n's noise to its pose and its volume).
         static_in_camera: track the camera against the static objects' pixels too (else: against the
             background only, every detection of a mapped class excluded).
         volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
@@ -578,7 +581,7 @@ class ObjectMapper:
         obs = observe(frame.depth, frame.K, mask, cfg.estimator, P, seed=self.frame_count * 1000 + obj.id)
         if obs is None:
             return False, "too few points with depth"
-        if coarse and solve and cfg.nocs_restart and not obj.static:
+        if coarse and solve and cfg.nocs_restart and not obj.static and obj.travelled > cfg.static_translation:
             P, obs = self._restart(obj, P, obs, frame, mask)
         z0, z1, P_d = obj.z0, obj.z1, P
         if coarse and solve:

@@ -523,14 +523,15 @@ def test_a_new_object_is_tentative_until_confirmed(compose_infer, sequence):
 
 def test_a_turned_prediction_is_caught_by_the_single_frame_estimate(compose_infer, sequence):
     """Every object's prediction turned by 40 degrees about its up axis before frame 2: with ``nocs_restart`` the
-    coarse solve starts from F_n + Umeyama's pose of the frame where F0 fits the points better there, and the
-    poses end near those of an undisturbed run; without it the turn stays in the poses."""
+    coarse solve of an object that has moved starts from F_n + Umeyama's pose of the frame where F0 fits the
+    points better there, and the poses end near those of an undisturbed run; without it, or for objects that
+    have not moved from where they were first seen, the turn stays in the poses."""
     import numpy as np
 
     from objmap.geometry.lie import so3_exp
     from objmap.metrics.trajectory import rotation_angle_deg
 
-    def run(turn: bool, restart: bool):
+    def run(turn: bool, restart: bool, moved: bool = True):
         mapper, seq = _mapper(compose_infer, sequence, [f"mapper.nocs_restart={str(restart).lower()}"])
         for i in range(2):
             mapper.step(seq[i])
@@ -540,6 +541,8 @@ def test_a_turned_prediction_is_caught_by_the_single_frame_estimate(compose_infe
             for o in mapper.objects.values():
                 assert not o.static  # the restart is for moving (not yet static) objects
                 o.T_world_object = o.T_world_object @ R
+                # moved: tracked beyond static_translation from its first pose (else: not moved at all)
+                o.travelled = 2 * mapper.cfg.static_translation if moved else 0.0
         mapper.step(seq[2])
         return {i: o.T_world_object.clone() for i, o in mapper.objects.items()}
 
@@ -547,7 +550,8 @@ def test_a_turned_prediction_is_caught_by_the_single_frame_estimate(compose_infe
         return float(np.mean([rotation_angle_deg((poses[i][:3, :3].T @ ref[i][:3, :3]).numpy()) for i in ref]))
 
     ref = run(False, True)
-    restarted, held = run(True, True), run(True, False)
-    assert set(restarted) == set(ref) == set(held)
+    restarted, held, unmoved = run(True, True), run(True, False), run(True, True, moved=False)
+    assert set(restarted) == set(ref) == set(held) == set(unmoved)
     assert error(restarted, ref) < 10.0  # degrees, mean over the objects
     assert error(held, ref) > 2 * error(restarted, ref)
+    assert error(unmoved, ref) > 2 * error(restarted, ref)  # never restarted: the turn stays
