@@ -5,6 +5,7 @@ r"""Reconstruction against the number of views (the paper's Sec. IV-A): TSDF, De
     python -m objmap.bench.reconstruction [quick=true] [out=DIR] [shapes=DIR[,DIR...]] [shapes_up=auto|y|z]
         [limit=N] [views=1,2,3,5,10] [methods=tsdf,deepsdf,conet,ours] [root=.cache/objmap]
         [completion_weights=PATH] [conet_weights=PATH] [deepsdf_weights=PATH] [deepsdf_iters=300] [n_iou=100000]
+        [resume=true]
 
 Per shape, depth is rendered from a pool of viewpoints spread around the object (known poses; the ``completion``
 cache generator, :func:`objmap.data.prepare.generate_completion_shape`: azimuths around the circle, elevations
@@ -36,6 +37,10 @@ truth to reconstruction), in the unit-diagonal canonical frame. ``results["views
 ``results["per_shape"]``: one entry a shape, ``{"shape", "views_<k>": {method: {"iou", ...}}}``; ``paper``: the
 paper's reconstruction figure is a plot without a table of numbers, so nothing is copied from it.
 
+Every shape's row is written to ``<out>/rows.json`` once the shape is done; ``resume=true`` (with the same
+``out``) keeps the rows already there and evaluates the rest, so a full run stopped part-way continues where it
+stopped (rows written with other settings — weights files, view counts, methods, points — are refused, named).
+
 Cost (measured on a 2-core CPU): see the README's Results section; ``quick=true`` (5 shapes, 10k IoU points and
 surface samples) is the routine run.
 """
@@ -61,7 +66,7 @@ PROG = "objmap.bench.reconstruction"
 _USAGE = (
     "usage: python -m objmap.bench.reconstruction [quick=true] [out=DIR] [shapes=DIR] [limit=N] "
     "[views=1,2,3,5,10] [methods=tsdf,deepsdf,conet,ours] [root=DIR] [completion_weights=PATH] "
-    "[conet_weights=PATH] [deepsdf_weights=PATH] [shapes_up=auto|y|z]"
+    "[conet_weights=PATH] [deepsdf_weights=PATH] [shapes_up=auto|y|z] [n_iou=N] [deepsdf_iters=N] [resume=true]"
 )
 METHODS = ("tsdf", "deepsdf", "conet", "ours")
 VIEWS = (1, 2, 3, 5, 10)
@@ -237,6 +242,17 @@ def _ints(text: str, key: str) -> tuple[int, ...]:
     return vals
 
 
+def _weights_id(path: str | None, name: str) -> str:
+    """What identifies a weights file in the rows' settings: its SHA-256 (the shipped file where ``path`` is
+    not given; a file that does not exist is left to :func:`~objmap.networks.io.load_weights` to name)."""
+    import hashlib
+
+    from objmap.networks.io import default_weights
+
+    p = Path(path) if path else default_weights(name)
+    return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p.is_file() else str(p)
+
+
 def main(argv: list[str] | None = None) -> int:
     """The command line (module docstring); 2 with one line on stderr for a bad argument, data or weights."""
     argv = sys.argv[1:] if argv is None else argv
@@ -244,10 +260,11 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__)
         return 0
     keys = ["quick", "out", "shapes", "shapes_up", "limit", "views", "methods", "root"]
-    keys += ["completion_weights", "conet_weights", "deepsdf_weights", "n_iou", "deepsdf_iters"]
+    keys += ["completion_weights", "conet_weights", "deepsdf_weights", "n_iou", "deepsdf_iters", "resume"]
     try:
         args = parse_args(argv, dict.fromkeys(keys, ""), _USAGE)
         quick = parse_bool(args.get("quick", "false"), "quick")
+        resume = parse_bool(args.get("resume", "false"), "resume")
         views = _ints(args.get("views", ",".join(map(str, VIEWS))), "views")
         limit = _int(args["limit"], "limit") if "limit" in args else (5 if quick else None)
         n_iou = _int(args["n_iou"], "n_iou") if "n_iou" in args else (10_000 if quick else 100_000)
@@ -279,9 +296,13 @@ def main(argv: list[str] | None = None) -> int:
             extra["deepsdf"] = deepsdf_method(load_weights(args.get("deepsdf_weights"), "deepsdf").eval(), iters)
         if "ours" in methods:
             extra["ours"] = ours_method(f1.eval())
+        rows_path = out / "rows.json"
+        if not resume:
+            rows_path.unlink(missing_ok=True)
+        weights = {f"{m}_weights": _weights_id(args.get(f"{m}_weights"), m) for m in ("completion", "conet", "deepsdf")}
         metrics = evaluate_completion(
             f1, conet, croot, views=views, limit=n_shapes, n_iou=n_iou, n_surface=n_iou, extra=extra,
-            progress=True,
+            progress=True, rows_path=rows_path, settings={**weights, "deepsdf_iters": iters},
         )  # fmt: skip
     except (DataError, WeightsError) as e:
         return fail(PROG, e)

@@ -34,9 +34,11 @@ the rest the ground-truth mesh and occupancy. ``n_surface`` trades the Chamfer's
 from __future__ import annotations
 
 import functools
+import json
 import math
 import os
 import time
+from pathlib import Path
 from typing import Callable, Iterable
 
 import numpy as np
@@ -96,6 +98,42 @@ def _paired(rows: dict[str, dict[str, list]], methods: list[str]) -> dict:
     return out
 
 
+class _Checkpoint:
+    """The per-shape rows of one evaluation in a JSON file (``{"settings": ..., "rows": [...]}``), rewritten
+    atomically after every shape (a stopped run loses at most the shape it was on)."""
+
+    def __init__(self, path: str | os.PathLike, settings: dict):
+        self.path, self.settings = Path(path), json.loads(json.dumps(settings))
+        self.rows: dict = {}
+        if self.path.is_file():
+            try:
+                data = json.loads(self.path.read_text())
+                saved, rows = data["settings"], data["rows"]
+            except (OSError, ValueError, KeyError, TypeError) as e:
+                raise ValueError(f"{self.path}: expected the rows of an earlier evaluation ({e}); remove it") from e
+            if saved != self.settings:
+                diff = sorted(k for k in set(saved) | set(self.settings) if saved.get(k) != self.settings.get(k))
+                raise ValueError(
+                    f"{self.path}: written by an evaluation with other settings ({', '.join(diff)}); remove it or "
+                    "write elsewhere"
+                )
+            self.rows = {json.dumps(r["shape"]): r for r in rows}
+
+    def done(self, key, views: tuple[int, ...], methods: list[str]) -> bool:
+        row = self.rows.get(json.dumps(key))
+        return row is not None and all(m in row.get(f"views_{n}", {}) for n in views for m in methods)
+
+    def row(self, key) -> dict:
+        return self.rows[json.dumps(key)]
+
+    def add(self, row: dict) -> None:
+        self.rows[json.dumps(row["shape"])] = row
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps({"settings": self.settings, "rows": list(self.rows.values())}, indent=1))
+        os.replace(tmp, self.path)
+
+
 @torch.no_grad()
 def evaluate_completion(
     completion_net: torch.nn.Module | None,
@@ -111,6 +149,8 @@ def evaluate_completion(
     device: torch.device | str | None = None,
     progress: bool = False,
     extra: dict[str, Callable[[dict], Callable[[torch.Tensor], torch.Tensor]]] | None = None,
+    rows_path: str | os.PathLike | None = None,
+    settings: dict | None = None,
 ) -> dict:
     r"""IoU, Chamfer-L1 and completeness of :math:`F_1`, the ConvONet baseline and the raw TSDF per view count.
 
@@ -132,6 +172,12 @@ def evaluate_completion(
             level 0 on the ``mesh_resolution`` grid). ``observation`` holds one view count's arrays of the
             cache: ``tsdf``, ``weight`` (float32 tensors), ``cloud`` :math:`(C, 3)`, ``cloud_valid``,
             ``n_views``, ``truncation`` and ``volume_size`` (canonical units).
+        rows_path: a JSON file that checkpoints the evaluation shape by shape (a long run stopped and started
+            again continues where it stopped): each shape's ``per_shape`` row is written to it (atomically)
+            once the shape is done, and a shape whose row is already there, with every view count and method
+            asked for, is not evaluated again. The file also holds the evaluation's settings (the
+            arguments above and ``settings``); a file written with other settings is an error.
+        settings: what else decides the results, for ``rows_path`` (e.g. the weights files).
 
     Returns:
         ``{"views_<n>": {method: {"iou", "chamfer_l1", "completeness", "accuracy", "n_empty", "n_shapes"}}}``
@@ -145,7 +191,7 @@ def evaluate_completion(
 
     Raises:
         objmap.data.frame.DataError: a missing or incomplete cache (the message names the command).
-        ValueError: a view count the cache does not hold.
+        ValueError: a view count the cache does not hold, or a ``rows_path`` written with other settings.
     """
     t0 = time.perf_counter()
     directory, manifest = read_manifest(root, "completion", split)
@@ -163,13 +209,19 @@ def evaluate_completion(
     if clash:
         raise ValueError(f"extra: {clash} are built-in methods; give the extra methods other names")
     methods = [m for m in METHODS if m == "tsdf" or nets[m] is not None] + list(extra)
-    rows: dict[int, dict[str, dict[str, list]]] = {
-        n: {m: {"iou": [], "chamfer_l1": [], "completeness": [], "accuracy": []} for m in methods} for n in views
-    }
-    empty = {n: {m: 0 for m in methods} for n in views}
+    keyed = {
+        "root": str(root), "split": split, "views": list(views), "methods": methods, "n_iou": int(n_iou),
+        "n_surface": int(n_surface), "mesh_resolution": int(mesh_resolution), "seed": int(seed),
+        **(settings or {}),
+    }  # fmt: skip
+    checkpoint = _Checkpoint(rows_path, keyed) if rows_path is not None else None
     per_shape: list[dict] = []
     for si, f in enumerate(files):
         ts = time.perf_counter()
+        key = f.get("shape_key", int(f["shape_seed"]))
+        if checkpoint is not None and checkpoint.done(key, views, methods):
+            per_shape.append(checkpoint.row(key))
+            continue
         with np.load(directory / f["file"]) as z:
             a = {k: z[k] for k in ("tsdf", "weight", "n_views", "cloud", "cloud_valid", "shape_seed", "truncation")}
         have = [int(v) for v in a["n_views"]]
@@ -188,8 +240,7 @@ def evaluate_completion(
         q = q.float()
         ref_pts, _ = trimesh.sample.sample_surface(gt_mesh, n_surface, seed=seed + 1)
         ref_tree = cKDTree(ref_pts, **KDTREE)
-        shape_row: dict = {"shape": f.get("shape_key", int(a["shape_seed"]))}
-        per_shape.append(shape_row)
+        shape_row: dict = {"shape": key}
         for n in views:
             j = have.index(n)
             tsdf = torch.from_numpy(a["tsdf"][j].astype(np.float32))
@@ -224,23 +275,37 @@ def evaluate_completion(
                         fn = lambda p, net=net, vol=vol, dev=dev: net.decode(vol, p.to(dev)[None])[0]  # noqa: E731
                     pred = torch.cat([fn(c).cpu() > 0 for c in q.split(65536)])
                     mesh = occupancy_mesh(fn, size, mesh_resolution, device=dev)
-                r = rows[n][m]
-                r["iou"].append(float(occupancy_iou(pred, gt_occ)))
-                cell = shape_row.setdefault(f"views_{n}", {}).setdefault(m, {"iou": r["iou"][-1]})
-                if len(mesh.faces):
+                cell = shape_row.setdefault(f"views_{n}", {}).setdefault(m, {})
+                cell["iou"] = float(occupancy_iou(pred, gt_occ))
+                if len(mesh.faces):  # an empty mesh has no Chamfer distance (counted in n_empty)
                     cd = chamfer_to_reference(mesh, ref_pts, ref_tree, n_surface, seed=seed + 2)
-                    for k in ("chamfer_l1", "completeness", "accuracy"):
-                        r[k].append(cd[k])
-                        cell[k] = cd[k]
-                else:
-                    empty[n][m] += 1
+                    cell.update({k: cd[k] for k in ("chamfer_l1", "completeness", "accuracy")})
+        per_shape.append(shape_row)
+        if checkpoint is not None:
+            checkpoint.add(shape_row)
         if progress:
+            first = shape_row[f"views_{views[0]}"]
             print(
-                f"[completion eval] {si + 1}/{len(files)} shape {f.get('shape_key', int(a['shape_seed']))}: "
-                + ", ".join(f"{m} {rows[views[0]][m]['iou'][-1]:.3f}" for m in methods)
+                f"[completion eval] {si + 1}/{len(files)} shape {key}: "
+                + ", ".join(f"{m} {first[m]['iou']:.3f}" for m in methods)
                 + f" (IoU at {views[0]} view{'s' if views[0] > 1 else ''}) {time.perf_counter() - ts:.1f} s",
                 flush=True,
             )
+    # the means from the shapes' rows (those evaluated now and those read back from rows_path alike)
+    rows: dict[int, dict[str, dict[str, list]]] = {
+        n: {m: {"iou": [], "chamfer_l1": [], "completeness": [], "accuracy": []} for m in methods} for n in views
+    }
+    empty = {n: {m: 0 for m in methods} for n in views}
+    for shape_row in per_shape:
+        for n in views:
+            for m in methods:
+                cell, r = shape_row[f"views_{n}"][m], rows[n][m]
+                r["iou"].append(cell["iou"])
+                if "chamfer_l1" in cell:
+                    for k in ("chamfer_l1", "completeness", "accuracy"):
+                        r[k].append(cell[k])
+                else:
+                    empty[n][m] += 1
     out: dict = {}
     for n in views:
         out[f"views_{n}"] = {

@@ -85,6 +85,35 @@ def test_the_code_fit_lowers_its_cost(run):
     assert none is None and (z0 == 0).all()  # nothing observed: no fit, the prior's code
 
 
+def test_a_stopped_run_resumes_from_its_rows(run, capsys):
+    """Every shape's row is checkpointed: ``resume=true`` keeps the rows already written (a value planted in
+    one is reported unchanged, so that shape was not evaluated again) and evaluates the others as a fresh run
+    does; rows of other settings are refused in one line; without ``resume`` the run starts afresh."""
+    out = run / "resume"
+    argv = [f"root={run / 'cache'}", f"out={out}", "limit=2", "views=1,3", "n_iou=2000", "methods=tsdf"]
+    assert main(argv) == 0
+    fresh = json.loads((out / "results.json").read_text())["results"]["per_shape"]
+    assert len(fresh) == 2
+    doc = json.loads((out / "rows.json").read_text())
+    assert [r["shape"] for r in doc["rows"]] == [r["shape"] for r in fresh]
+    doc["rows"] = doc["rows"][:1]  # stopped after the first shape ...
+    doc["rows"][0]["views_1"]["tsdf"]["iou"] = 0.123456  # ... whose row is marked
+    (out / "rows.json").write_text(json.dumps(doc))
+    assert main(argv + ["resume=true"]) == 0
+    got = json.loads((out / "results.json").read_text())["results"]
+    assert got["per_shape"][0]["views_1"]["tsdf"]["iou"] == 0.123456  # kept, not evaluated again
+    assert got["per_shape"][1] == fresh[1]  # the rest evaluated as before
+    mean = (0.123456 + fresh[1]["views_1"]["tsdf"]["iou"]) / 2
+    assert got["views_1"]["tsdf"]["iou"] == pytest.approx(mean)  # the means over the kept and the new rows
+    capsys.readouterr()
+    assert main([a for a in argv if not a.startswith("n_iou")] + ["n_iou=3000", "resume=true"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "rows.json: written by an evaluation with other settings (n_iou" in err[0]
+    assert main(argv) == 0  # no resume: evaluated afresh
+    again = json.loads((out / "results.json").read_text())["results"]["per_shape"]
+    assert again == fresh
+
+
 @pytest.mark.parametrize(
     "argv, match",
     [
