@@ -8,8 +8,8 @@ for a cache of real models, ``shapes=DIR``, the repaired model, :func:`~objmap.d
 - ``completion``: :math:`F_1` with :math:`z_1 = 0` (the mapper's starting code), occupancy ``logit > 0``;
 - ``conet``: the ConvONet-style baseline from the same views' partial point cloud;
 - ``tsdf``: the fused volume itself, occupied where observed (trilinear weight > 0) and ``tsdf < 0``
-  (trilinear, :func:`~objmap.fusion.tsdf.tsdf_sample`); its mesh is the observed zero level
-  (:func:`~objmap.fusion.tsdf.tsdf_extract_mesh`).
+  (trilinear, :func:`~objmap.fusion.sampling.tsdf_sample`); its mesh is the observed zero level
+  (:func:`~objmap.fusion.meshing.tsdf_extract_mesh`).
 
 Metrics, as the paper defines them (Sec. IV-A):
 
@@ -47,7 +47,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from objmap.data.prepare import entry_seed, entry_shape, read_manifest
-from objmap.fusion.tsdf import tsdf_extract_mesh
+from objmap.fusion.meshing import tsdf_extract_mesh
 from objmap.geometry.meshing import occupancy_grid, occupancy_mesh  # re-export
 from objmap.metrics.surface import KDTREE, chamfer_to_reference, occupancy_iou, tsdf_occupancy  # re-export
 from objmap.world.shapes.chairs import make_chair

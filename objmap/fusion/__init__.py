@@ -2,14 +2,10 @@
 meshes."""
 
 from objmap.fusion.integration import TSDFFusion, tsdf_integrate_dense
+from objmap.fusion.meshing import tsdf_extract_mesh
 from objmap.fusion.raycast import RaycastResult, raycast_rays, raycast_tsdf
-from objmap.fusion.tsdf import (
-    TSDFState,
-    tsdf_extract_mesh,
-    tsdf_integrate,
-    tsdf_sample,
-    voxel_centers,
-)
+from objmap.fusion.sampling import tsdf_sample
+from objmap.fusion.tsdf import TSDFState, tsdf_integrate, voxel_centers
 from objmap.fusion.volume import TSDFVolume
 
 __all__ = [

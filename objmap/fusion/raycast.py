@@ -3,7 +3,7 @@ r"""Raycasting a TSDF volume: depth, normals and validity of its zero level set 
 For each pixel :math:`(u, v)` the ray :math:`x(t) = o + t\,A K^{-1}[u, v, 1]^\top` (camera centre ``o`` and
 :math:`A = sR`, the top-left block of :math:`T_{vol,cam}`) is marched through the volume's cube, where ``t``
 is the camera z-depth of the point (the direction has unit z in the camera frame). The surface is the first
-**+ to -** zero crossing of the trilinearly sampled TSDF (:func:`objmap.fusion.tsdf.tsdf_sample`, conventions in
+**+ to -** zero crossing of the trilinearly sampled TSDF (:func:`objmap.fusion.sampling.tsdf_sample`, conventions in
 :mod:`objmap.fusion.tsdf`):
 
 * **Range.** The ray is clipped to the cube shrunk by half a voxel (where the trilinear stencil lies in the

@@ -1,7 +1,9 @@
-r"""A dense TSDF volume: projective KinectFusion integration, trilinear sampling, marching-cubes meshes.
+r"""A dense TSDF volume: its conventions and the projective KinectFusion integration. Its trilinear sampling
+(:func:`~objmap.fusion.sampling.tsdf_sample`) and marching-cubes meshes
+(:func:`~objmap.fusion.meshing.tsdf_extract_mesh`) live beside it and are re-exported here.
 
-Conventions (used by every function here, by :class:`objmap.fusion.TSDFFusion` and
-:class:`objmap.fusion.TSDFVolume`):
+Conventions (used by every function here, by :mod:`objmap.fusion.sampling`, :mod:`objmap.fusion.meshing`,
+:class:`objmap.fusion.TSDFFusion` and :class:`objmap.fusion.TSDFVolume`):
 
 * **Grid.** A cube of side ``size`` (metres of the volume frame) centred on the origin of the volume frame,
   split into ``R**3`` voxels of side ``voxel_size = size / R``. ``tsdf[i, j, k]`` holds the value at the voxel
@@ -28,13 +30,13 @@ Conventions (used by every function here, by :class:`objmap.fusion.TSDFFusion` a
   outside ``mask``, are no measurement; a voxel behind the camera or projecting outside the image is untouched.
 
 Speed (CPU): voxels are processed in bricks of :math:`B \times B \times L` (4 x 4 x 8 for ``R`` = 64 and 128,
-``L`` along the contiguous k axis). On the host, the brick corners are projected and a brick is skipped when
-it lies behind the camera, outside the image, or behind every depth in its footprint by more than the
-truncation (a max-pyramid of the depth image bounds the depth over the footprint); the test is conservative,
-the result is the unpruned one. The voxels of the other bricks are then projected with one broadcast sum,
-their depths fetched with one nearest-neighbour ``grid_sample`` and their rows of ``L`` voxels gathered,
-updated (float-valued indicators instead of bool masks, which are slow on the CPU) and scattered back, in
-chunks, in reusable scratch buffers. The integration runs on one CPU thread by default (``num_threads``): its
+``L`` along the contiguous k axis; :mod:`objmap.fusion.bricks`). On the host, the brick corners are projected and
+a brick is skipped when it lies behind the camera, outside the image, or behind every depth in its footprint by
+more than the truncation (a max-pyramid of the depth image bounds the depth over the footprint); the test is
+conservative, the result is the unpruned one. The voxels of the other bricks are then projected with one
+broadcast sum, their depths fetched with one nearest-neighbour ``grid_sample`` and their rows of ``L`` voxels
+gathered, updated (float-valued indicators instead of bool masks, which are slow on the CPU) and scattered back,
+in chunks, in reusable scratch buffers. The integration runs on one CPU thread by default (``num_threads``): its
 ops are small, and on shared cores a parallel op can wait a scheduler time slice for its second thread.
 """
 
@@ -43,17 +45,17 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from objmap.fusion.bricks import brick_offsets, brick_shape, visible_bricks
+from objmap.fusion.meshing import tsdf_extract_mesh  # re-export
+from objmap.fusion.sampling import tsdf_sample  # re-export
 from objmap.geometry.camera import pixel_rays
 from objmap.geometry.checks import check_floating, check_shape
-
-if TYPE_CHECKING:
-    import trimesh
 
 __all__ = [
     "TSDFState",
@@ -242,21 +244,6 @@ def _check_frame(
         raise ValueError(f"truncation and size must be positive, got {truncation} and {size}")
 
 
-def _brick_shape(resolution: int) -> tuple[int, int]:
-    """Bricks of ``B x B x L`` voxels (``L`` along k, the contiguous axis): ``B`` the divisor of ``R`` nearest
-    ``max(4, R / 32)``, ``L`` the divisor nearest ``2 B`` (longer rows gather and scatter faster; 4 x 4 x 8 was
-    the fastest at 64^3 and 128^3 here). A resolution without a divisor is one brick."""
-
-    def nearest(target: float) -> int:
-        divisors = [b for b in range(2, resolution // 2 + 1) if resolution % b == 0]
-        if not divisors:
-            return resolution
-        return min(divisors, key=lambda b: (abs(math.log(b / target)), -b))
-
-    B = nearest(max(4.0, resolution / 32))
-    return B, (nearest(2.0 * B) if B < resolution else B)
-
-
 _CHUNK = 1 << 17  # voxels processed per step: bounded scratch memory
 
 
@@ -333,7 +320,7 @@ def _integrate(
         R = tsdf.shape[0]
         H, W = depth.shape
         dt, dev = tsdf.dtype, tsdf.device
-        B, L = _brick_shape(R)
+        B, L = brick_shape(R)
         ni, nk = R // B, R // L  # bricks along i and j, along k
         unchanged = TSDFState(tsdf, weight, color_volume)
         kappa, Gp, gp0, Gq, gq0 = _frame_constants(K, cam_to_vol, truncation, size, R, H, W)
@@ -376,7 +363,7 @@ def _integrate(
 
         # --- bricks that may change (all of them when not pruning, or when R has no divisor: one brick) --------
         if prune and B < R:
-            sel, near = _visible_bricks(dk.detach().to("cpu", torch.float32).numpy(), Gp, gp0, R, B, L)
+            sel, near = visible_bricks(dk.detach().to("cpu", torch.float32).numpy(), Gp, gp0, R, B, L)
             if len(sel) == 0:
                 return unchanged
         else:
@@ -385,7 +372,7 @@ def _integrate(
         bijk = np.stack([bi * B, bj * B, bk * L])  # (3, nsel) first voxel of each brick
         base_q = torch.from_numpy(Gq @ bijk + gq0[:, None]).to(device=dev, dtype=dt)  # (3, nsel)
         base_row = torch.from_numpy((bi * B * R + bj * B) * nk + bk).to(dev)
-        local_q, local_row = _brick_offsets(B, L, R, Gq, dt, dev)
+        local_q, local_row = brick_offsets(B, L, R, Gq, dt, dev)
 
         if not inplace:
             fmt = torch.contiguous_format
@@ -515,201 +502,3 @@ def _frame_constants(K: torch.Tensor, cam_to_vol: torch.Tensor, truncation: floa
     gp0 = Pm[:, :3].sum(1) * (-size / 2 + vs / 2) + Pm[:, 3]
     A = np.array([[2 / (W + 1), 0, 2 / (W + 1) - 1], [0, 2 / (H + 1), 2 / (H + 1) - 1], [0, 0, 1]])
     return kappa, Gp, gp0, A @ Gp, A @ gp0
-
-
-_OFFSETS: dict = {}
-
-
-def _brick_offsets(B: int, L: int, R: int, Gq: np.ndarray, dt: torch.dtype, dev: torch.device):
-    """Offsets of the voxels of a ``B x B x L`` brick, in (i, j, k) order, from its first voxel:
-    :math:`(3, B^2 L)` in ``grid_sample`` space (times z), and the :math:`(B^2,)` offsets of its rows."""
-    key = (B, L, R, str(dev))
-    if key not in _OFFSETS:
-        ijk = np.stack(np.meshgrid(np.arange(B), np.arange(B), np.arange(L), indexing="ij")).reshape(3, -1)
-        li, lj = np.meshgrid(np.arange(B), np.arange(B), indexing="ij")
-        rows = torch.from_numpy(((li * R + lj) * (R // L)).reshape(-1)).to(dev)
-        _OFFSETS[key] = (ijk.astype(np.float64), rows)
-    ijk, local_row = _OFFSETS[key]
-    return torch.from_numpy(Gq @ ijk).to(device=dev, dtype=dt), local_row
-
-
-def _visible_bricks(dk: np.ndarray, Gp: np.ndarray, gp0: np.ndarray, R: int, B: int, L: int) -> tuple[np.ndarray, bool]:
-    """Flat indices of the bricks that may hold a voxel to update, and whether one may lie behind the camera.
-
-    Runs on the host. A brick is kept when it is not wholly behind the camera and its projected bounding box
-    (one pixel wider) holds a valid pixel whose depth exceeds the nearest z of the brick minus the truncation.
-    The maximum depth over the box is read from a max-pyramid of the image (cells of 4, 8, 16, ... pixels) at
-    the level where the box spans at most two cells in each direction.
-
-    Args:
-        dk: :math:`(H, W)` depth in truncation units, 0 where no measurement.
-        Gp, gp0: voxel index -> ``kappa * (z u, z v, z)``, :math:`(3, 3)` and :math:`(3,)`.
-        R, B, L: the grid and its bricks of ``B x B x L`` voxels.
-
-    Returns:
-        The flat indices (in the ``(R / B, R / B, R / L)`` grid of bricks) of the bricks to update, and whether
-        one of them reaches behind the camera (then the voxels need a test of ``z > 0``).
-    """
-    H, W = dk.shape
-    # brick boundaries (voxel index b * B - 1/2 along i and j, b * L - 1/2 along k) bound the voxel centres of
-    # each brick: project that lattice to (u, v, z), then take the min / max over the 8 corners of each brick
-    e_ij, e_k = np.arange(R // B + 1) * B - 0.5, np.arange(R // L + 1) * L - 0.5
-    Ei, Ej, Ek = e_ij[None, :] * Gp[:, 0:1], e_ij[None, :] * Gp[:, 1:2], e_k[None, :] * Gp[:, 2:3] + gp0[:, None]
-    Ei, Ej, Ek = Ei.astype(np.float32), Ej.astype(np.float32), Ek.astype(np.float32)  # margins cover the rounding
-    P = Ei[:, :, None, None] + Ej[:, None, :, None] + Ek[:, None, None, :]  # (u z, v z, z) on the lattice
-    with np.errstate(divide="ignore", invalid="ignore"):
-        P[:2] /= P[2]
-    lo, hi = _brick_reduce(P, np.minimum), _brick_reduce(P, np.maximum)  # (3, bricks): u, v, z
-    zmin, zmax = lo[2], hi[2]
-    in_front = zmin > 1e-9  # else the brick may cross the image plane: take the whole image
-    # pixel range with one pixel of margin against rounding (the voxels take the nearest pixel); numpy
-    # reductions over short axes are slow, hence one array per coordinate
-    u0 = np.where(in_front, np.floor(np.clip(lo[0], -1, W) - 0.5), 0.0)
-    u1 = np.where(in_front, np.floor(np.clip(hi[0], -1, W) + 1.5), W - 1.0)
-    v0 = np.where(in_front, np.floor(np.clip(lo[1], -1, H) - 0.5), 0.0)
-    v1 = np.where(in_front, np.floor(np.clip(hi[1], -1, H) + 1.5), H - 1.0)
-    seen = (zmax > 0) & (u1 >= 0) & (u0 <= W - 1) & (v1 >= 0) & (v0 <= H - 1)
-    u0, u1 = np.clip(u0, 0, W - 1).astype(np.int32), np.clip(u1, 0, W - 1).astype(np.int32)
-    v0, v1 = np.clip(v0, 0, H - 1).astype(np.int32), np.clip(v1, 0, H - 1).astype(np.int32)
-    # max-pyramid of the depth, cells of 4 x 4 pixels at level 0
-    levels = [_max_pool2(_max_pool2(dk))]
-    while levels[-1].size > 1:
-        levels.append(_max_pool2(levels[-1]))
-    offsets = np.cumsum([0] + [lv.size for lv in levels[:-1]]).astype(np.int32)
-    widths = np.array([lv.shape[1] for lv in levels], dtype=np.int32)
-    pyr = np.concatenate([lv.reshape(-1) for lv in levels])
-    span = np.maximum(u1 - u0, v1 - v0)
-    lvl = np.minimum(np.maximum(np.frexp(span.astype(np.float32))[1] - 2, 0), len(levels) - 1)
-    sh = lvl + 2  # cells of 2**sh > span pixels: the box covers at most two in each direction
-    off, wl = offsets[lvl], widths[lvl]
-    r0, r1, x0, x1 = off + (v0 >> sh) * wl, off + (v1 >> sh) * wl, u0 >> sh, u1 >> sh
-    box = np.maximum(np.maximum(pyr[r0 + x0], pyr[r0 + x1]), np.maximum(pyr[r1 + x0], pyr[r1 + x1]))
-    sel = np.flatnonzero(seen & (box > np.maximum(zmin - 1.0 - 1e-3, 0.0)))
-    return sel, bool((zmin[sel] <= 1e-9).any())
-
-
-def _brick_reduce(a: np.ndarray, op) -> np.ndarray:
-    """Reduce a :math:`(C, a + 1, b + 1, c + 1)` lattice over the 8 corners of each of its :math:`abc` cells."""
-    a = op(a[:, :-1], a[:, 1:])
-    a = op(a[:, :, :-1], a[:, :, 1:])
-    return op(a[:, :, :, :-1], a[:, :, :, 1:]).reshape(a.shape[0], -1)
-
-
-def _max_pool2(a: np.ndarray) -> np.ndarray:
-    """2 x 2 max pooling of a non-negative image, the last row / column alone when the size is odd."""
-    if a.shape[0] % 2:
-        a = np.concatenate([a, np.zeros((1, a.shape[1]), a.dtype)], 0)
-    if a.shape[1] % 2:
-        a = np.concatenate([a, np.zeros((a.shape[0], 1), a.dtype)], 1)
-    r = np.maximum(a[0::2], a[1::2])
-    return np.maximum(r[:, 0::2], r[:, 1::2])
-
-
-# ---------------------------------------------------------------------------------------------------------
-# Sampling and meshing
-# ---------------------------------------------------------------------------------------------------------
-
-
-def tsdf_sample(
-    tsdf: torch.Tensor, weight: torch.Tensor, points: torch.Tensor, size: float
-) -> tuple[torch.Tensor, torch.Tensor]:
-    r"""Trilinear lookup of the normalised TSDF and the weight at points of the volume frame.
-
-    Voxel values sit at the voxel centres (``grid_sample`` with ``align_corners=False``). Beyond the outermost
-    centres the grid is continued by ``tsdf = 1, weight = 0`` (unobserved space) and interpolated towards it:
-    points more than half a voxel outside the cube read exactly ``(1, 0)``. Differentiable with respect to
-    ``points`` and to the volume.
-
-    Args:
-        tsdf: :math:`(R, R, R)` normalised TSDF.
-        weight: :math:`(R, R, R)` weights.
-        points: :math:`(*, N, 3)` points in volume units (metres of the volume frame).
-        size: side of the volume cube.
-
-    Returns:
-        ``(tsdf, weight)``, each :math:`(*, N)` in the volume's dtype; multiply ``tsdf`` by the truncation for
-        a distance.
-    """
-    check_shape(points, ["*", "N", "3"], "points")
-    check_floating(points, "points")
-    check_shape(tsdf, ["R", "R", "R"], "tsdf")
-    R = tsdf.shape[0]
-    lead = points.shape[:-1]
-    p = points.to(tsdf.dtype).reshape(-1, 3)
-    grid = (p * (2.0 / size)).flip(-1).view(1, -1, 1, 1, 3)  # grid_sample wants (z, y, x) for (D=x, H=y, W=z)
-    gs = dict(mode="bilinear", padding_mode="zeros", align_corners=False)
-    t = F.grid_sample(tsdf[None, None], grid, **gs).view(-1)
-    w = F.grid_sample(weight.to(tsdf.dtype)[None, None], grid, **gs).view(-1)
-    # mass of the trilinear stencil that falls inside the grid; the rest reads tsdf = 1
-    idx = p / (size / R) + (R / 2 - 0.5)
-    inside = torch.minimum(idx + 1, R - idx).clamp(0, 1).prod(-1)
-    return (t + (1 - inside)).view(lead), w.view(lead)
-
-
-def tsdf_extract_mesh(
-    tsdf: torch.Tensor, weight: torch.Tensor, size: float, color: torch.Tensor | None = None
-) -> trimesh.Trimesh:
-    """Marching cubes of the zero level, over the cubes whose eight corner voxels are all observed.
-
-    Runs :func:`objmap.geometry.meshing.marching_cubes` on the whole grid (in voxel index units), then drops
-    every face that lies in a cube with an unobserved corner (weight 0), as Open3D does: no skirts along the
-    border of the observed region.
-
-    Args:
-        tsdf: :math:`(R, R, R)` normalised TSDF.
-        weight: :math:`(R, R, R)` weights.
-        size: side of the volume cube.
-        color: :math:`(R, R, R, 3)` voxel colours; when given, vertices get them interpolated (uint8 RGBA).
-
-    Returns:
-        A ``trimesh.Trimesh`` in the volume frame (volume units), outward normals (towards positive tsdf).
-        An empty ``Trimesh`` (no vertices, no faces) when no observed cube crosses the zero level.
-    """
-    import trimesh
-
-    from objmap.geometry.meshing import marching_cubes
-
-    check_shape(tsdf, ["R", "R", "R"], "tsdf")
-    R = tsdf.shape[0]
-    vs = size / R
-    t = tsdf.detach().cpu().numpy().astype(np.float32)
-    seen = weight.detach().cpu().numpy() > 0
-    cube_ok = np.ones((R - 1,) * 3, dtype=bool)
-    for a in (0, 1):
-        for b in (0, 1):
-            for c in (0, 1):
-                cube_ok &= seen[a : R - 1 + a, b : R - 1 + b, c : R - 1 + c]
-    vol = np.where(seen, t, np.float32(1.0))
-    if R < 2 or not cube_ok.any():
-        return trimesh.Trimesh()
-    mesh = marching_cubes(vol, level=0.0, gradient_direction="descent")
-    if len(mesh.faces) == 0:  # no zero crossing
-        return mesh
-    # back to float32, skimage's vertex type (exact), so the cube test and the scaling round as they always have
-    verts, faces = mesh.vertices.astype(np.float32), mesh.faces
-    cube = np.floor(verts[faces].mean(1)).astype(np.int64).clip(0, R - 2)
-    faces = faces[cube_ok[cube[:, 0], cube[:, 1], cube[:, 2]]]
-    if len(faces) == 0:
-        return trimesh.Trimesh()
-    used, faces = np.unique(faces, return_inverse=True)
-    faces = faces.reshape(-1, 3)
-    verts = verts[used] * vs + (-size / 2 + vs / 2)
-    colors = None
-    if color is not None:
-        check_shape(color, [R, R, R, 3], "color")
-        pts = torch.as_tensor(verts, dtype=color.dtype, device=color.device)
-        grid = (pts * (2.0 / size)).flip(-1).view(1, -1, 1, 1, 3)
-        rgb = (
-            F.grid_sample(
-                color.detach().permute(3, 0, 1, 2)[None],
-                grid,
-                mode="bilinear",
-                padding_mode="border",
-                align_corners=False,
-            )
-            .view(3, -1)
-            .T
-        )
-        colors = (rgb.clamp(0, 1) * 255).round().to(torch.uint8).cpu().numpy()
-        colors = np.concatenate([colors, np.full((len(colors), 1), 255, np.uint8)], 1)
-    return trimesh.Trimesh(vertices=verts, faces=faces, vertex_colors=colors, process=False)

@@ -8,7 +8,9 @@ import torch
 from torch import nn
 
 from objmap.fusion.integration import TSDFFusion
-from objmap.fusion.tsdf import DEFAULT_MAX_WEIGHT, tsdf_extract_mesh, tsdf_sample
+from objmap.fusion.meshing import tsdf_extract_mesh
+from objmap.fusion.sampling import tsdf_sample
+from objmap.fusion.tsdf import DEFAULT_MAX_WEIGHT
 
 if TYPE_CHECKING:
     import trimesh
@@ -132,7 +134,7 @@ class TSDFVolume(nn.Module):
 
     def sample(self, points: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         r"""Trilinear ``(tsdf, weight)`` at points :math:`(*, N, 3)` of the volume frame; see
-        :func:`~objmap.fusion.tsdf.tsdf_sample`.
+        :func:`~objmap.fusion.sampling.tsdf_sample`.
 
         Returns:
             ``(tsdf, weight)``, each :math:`(*, N)`; ``(1, 0)`` half a voxel or more outside the cube.
@@ -145,7 +147,7 @@ class TSDFVolume(nn.Module):
 
     def extract_mesh(self) -> trimesh.Trimesh:
         """The zero level set as a ``trimesh.Trimesh`` in the volume frame; see
-        :func:`~objmap.fusion.tsdf.tsdf_extract_mesh`.
+        :func:`~objmap.fusion.meshing.tsdf_extract_mesh`.
 
         Vertex colours when the volume fuses colour. An empty ``Trimesh`` when nothing observed crosses zero.
         """

@@ -18,7 +18,7 @@ import torch
 import trimesh
 from scipy.spatial import cKDTree
 
-from objmap.fusion.tsdf import tsdf_sample
+from objmap.fusion.sampling import tsdf_sample
 from objmap.geometry.checks import check_shape
 
 __all__ = ["KDTREE", "chamfer_l1", "chamfer_to_reference", "occupancy_iou", "tsdf_occupancy"]

@@ -20,7 +20,7 @@ local pooling -> per-point features averaged into the voxels of the same grid ->
 Grid layout (both nets): a cube of side ``volume_size`` centred at the canonical origin, ``resolution``
 voxels a side, values at the voxel centres, the first array axis along x, the second along y, the third along z
 (Open3D's layout, as :mod:`objmap.fusion.tsdf`); :func:`sample_volume` reads it like
-:func:`~objmap.fusion.tsdf.tsdf_sample` (``grid_sample`` with ``align_corners=False`` and the coordinates
+:func:`~objmap.fusion.sampling.tsdf_sample` (``grid_sample`` with ``align_corners=False`` and the coordinates
 reversed to ``(z, y, x)``), continuing the grid by its border values outside the cube.
 
 Unobserved voxels of a fused volume hold ``tsdf = 1`` (the value of free space) with ``weight = 0``; the

@@ -55,6 +55,12 @@ completion network was trained on.
 
 Device: ``device`` (``"auto"``: CUDA when present) holds the networks, the objects' volumes and every tensor of
 a frame; ray casting of the masks runs on the CPU (Embree) and its masks are moved to the device.
+
+Where the parts live: the settings in :mod:`objmap.pipeline.config`; an object's state and its static, motion
+and mostly-hidden tests in :mod:`objmap.pipeline.objects`; the rules of step 6 (object permanence, the
+candidates, detections cut by the border) in :mod:`objmap.pipeline.relocalisation`; the association (IoU and
+partial containment) in :mod:`objmap.tracking.association`. This module is the loop and the per-object steps
+that need the mapper's networks, renderer and map.
 """
 
 from __future__ import annotations
@@ -62,10 +68,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
-import math
-from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
 
 import torch
 import trimesh
@@ -74,255 +77,29 @@ from objmap.data.frame import Frame
 from objmap.fusion import TSDFVolume
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.camera import pixel_rays
-from objmap.geometry.lie import orthonormalise, so3_log
+from objmap.geometry.lie import orthonormalise
 from objmap.geometry.meshing import occupancy_mesh
 from objmap.networks.io import load_weights
+from objmap.pipeline.config import MapperConfig  # re-export
+from objmap.pipeline.objects import (
+    MappedObject,  # re-export
+    mostly_hidden,
+    static_motion_test,
+    update_static,
+)
 from objmap.pipeline.outputs import MapState, ObjectRecord
+from objmap.pipeline.relocalisation import at_border, border_persists, relocalisation_candidates, seen_empty
 from objmap.pipeline.timing import Timer
 from objmap.runtime import resolve_device
 from objmap.segmentation.base import Detections, Segmenter, canonical_class
-from objmap.tracking.association import associate_iou, mask_iou
-from objmap.tracking.camera import CameraTracker, CameraTrackerConfig
+from objmap.tracking.association import associate_iou, associate_partial, mask_iou
+from objmap.tracking.camera import CameraTracker
 from objmap.tracking.masks import MaskCaster
-from objmap.tracking.objects import (
-    CANONICAL_HALF,
-    ObjectEstimator,
-    ObjectEstimatorConfig,
-    observe,
-    pose_to_sim3,
-    sim3_to_pose,
-)
+from objmap.tracking.objects import CANONICAL_HALF, ObjectEstimator, observe, pose_to_sim3, sim3_to_pose
 
 __all__ = ["MapperConfig", "MappedObject", "ObjectMapper", "StepResult"]
 
 log = logging.getLogger("objmap.mapper")
-
-
-@dataclass
-class MapperConfig:
-    """Settings of :class:`ObjectMapper` (``conf/mapper/default.yaml`` mirrors them).
-
-    Attributes:
-        mapped_classes: detection classes that become objects.
-        ignored_classes: classes excluded from tracking and fusion (people).
-        iou_threshold: least mask IoU of an association. The rendered masks come from completed meshes of
-            partly seen chairs, so even a well-tracked chair overlaps its detection by only 0.2-0.6 on the demo;
-            at 0.3 a chair failed association in 27 of 60 frames (and was relocalised each time), at 0.15 in
-            12, with lower object ATEs (1.52 / 1.06 / 0.98 cm against 1.94 / 1.45 / 1.39) and 6% less time.
-        lost_iou: a matched object whose refined model overlaps its detection less than this is not tracked
-            in that frame.
-        lost_after: frames in a row without a usable estimate (too few points, a failed solve, an empty or
-            non-overlapping re-rendered model) after which an object is lost.
-        min_pixels: fewest mask pixels (with depth) to start or update an object.
-        confirm_frames: a new object is tentative until it has been tracked in this many frames (the frame that
-            started it included); a tentative object in view and not tracked in a frame with usable detections is
-            removed from the map and from the outputs (a frame without usable detections, e.g. no valid depth,
-            decides nothing). A one-frame object (on the
-            600-frame ``long`` run, the detection of a badly tracked moving chair that started a fourth object
-            at frame 320, never seen again) does not stay in the map. 1: every object is kept.
-        reloc_iou: least IoU between an unmatched detection and a lost object's model placed at the
-            detection's estimated pose (at the object's own scale) for the object to be fitted to the detection
-            (and relocalised if the fit verifies) rather than a new object started. Low, because a completed
-            model of a partly seen chair overlaps its own detection by only 0.1-0.6 and the fit decides; at 0.3
-            the 600-frame ``long`` sequence mapped its three chairs as seven objects.
-        reloc_scale_ratio: the detection's estimated scale must agree with the candidate's within this factor.
-        duplicate_distance: an unmatched detection whose estimated centre lies within this many object scales of
-            an object not tracked this frame (its detection failed association, e.g. half hidden by a person, or
-            it was lost where it stands) is fitted to that object first; farther objects are matched by shape
-            (``reloc_iou``).
-        reloc_max_candidates: most objects fitted to one unmatched detection in a frame (each fit is a coarse
-            and a dense solve).
-        static_frames, static_translation, static_rotation_deg: an object is static once its world pose has
-            moved by at most ``static_translation`` metres and ``static_rotation_deg`` degrees over its last
-            ``static_frames`` tracked frames. Static objects join the camera tracker's background and are
-            predicted not to move.
-        static_solve_every: frames between the pose solves (coarse and dense) of a static object; in between it
-            keeps its pose, verified against its detection, and is fused there; 1: solved every frame.
-        static_average: a static object's pose is the mean of its last this many solves that stayed within the
-            static thresholds of it (the motion test: such a solve is noise, not motion); 1: each solve as is.
-        motion_confirm: solves in a row beyond the static thresholds of a static object's pose, each within the
-            thresholds of the one before, that it takes to move it (the motion test); the first ones are held
-            as suspect (its pose kept, fused there) and it is solved again at the next frame, so one bad solve
-            (a far chair's noisy view, a partial one) does not move it. 1: a single solve moves it.
-        border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
-            so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
-            towards the visible part (0: no such rule).
-        border_start_frames: a detection cut by the border that no object explains starts an object only after
-            cut detections of its class, estimated at the same place, have stayed unexplained this many frames
-            in a row (persistent evidence of an object that is never seen whole); 0: never.
-        min_visible: a static object whose detection covers less than this fraction of what its detections
-            usually cover of its model's projection (with depth; the other mapped objects' occlusion resolved)
-            is mostly hidden — by a person passing, clutter — and is not re-solved on the few points it shows:
-            its pose is kept, verified and fused (0: no such rule). Relative to its own recent views, so a chair
-            always seen in part (behind a table) is still solved.
-        partial_containment: a detection that no object matched by IoU but that lies, by at least this
-            fraction of its pixels, inside the projection of one unmatched visible object of its class is that
-            object seen in part (mostly hidden, or cut) and is associated with it; it starts nothing (1: off).
-        nocs_restart: a moving object's coarse solve starts from :math:`F_n` + Umeyama's pose of the frame
-            (with the object's scale) instead of the constant-velocity prediction where :math:`F_0` fits the
-            frame's points better there (:meth:`~objmap.tracking.objects.ObjectEstimator.sdf_misfit`): a chair
-            that turned further than the prediction is caught by the single-frame estimate. Moving means not
-            static and tracked farther than ``static_translation`` from where it was first seen, so a chair
-            that has not moved is never restarted in the frames before it is judged static (a restart there
-            only adds F_n's noise to its pose and its volume).
-        static_in_camera: track the camera against the static objects' pixels too (else: against the
-            background only, every detection of a mapped class excluded).
-        volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
-            completion network's training volume).
-        fusion_interpolation: how the objects' fusion (:class:`~objmap.fusion.TSDFFusion`) reads the depth at
-            a voxel's projection: ``nearest`` (Open3D's) or ``bilinear`` (what ``train.py task=pipeline`` trains
-            through).
-        visibility_stride: pixels between the rays of the visibility test (ray against the object's box).
-        mesh_every: frames between updates of an object's meshes (also done at the end); an object that fused
-            nothing since its last meshes (out of view, lost) keeps them.
-        mesh_resolution: marching-cubes grid of the completed mesh.
-        coarse_every: frames between coarse re-estimations of a tracked object (1: every frame, the paper's).
-        weights: network weights files (``None``: the shipped ones).
-        device: where the networks, the volumes and the frames' tensors live: ``"auto"`` (CUDA when present),
-            ``"cpu"``, ``"cuda"``, ``"cuda:N"``.
-        estimator, camera: settings of the object estimator and the camera tracker.
-    """
-
-    mapped_classes: list = field(default_factory=lambda: ["chair"])
-    ignored_classes: list = field(default_factory=lambda: ["person"])
-    iou_threshold: float = 0.15
-    lost_iou: float = 0.2
-    lost_after: int = 3
-    min_pixels: int = 300
-    confirm_frames: int = 3
-    reloc_iou: float = 0.1
-    reloc_scale_ratio: float = 1.3
-    duplicate_distance: float = 0.5
-    reloc_max_candidates: int = 3
-    static_frames: int = 5
-    static_translation: float = 0.03
-    static_rotation_deg: float = 5.0
-    static_solve_every: int = 5
-    static_in_camera: bool = True
-    nocs_restart: bool = True
-    border_pixels: int = 2
-    border_start_frames: int = 10
-    static_average: int = 10
-    motion_confirm: int = 2
-    min_visible: float = 0.5
-    partial_containment: float = 0.8
-    volume_resolution: int = 32
-    volume_size: float = 1.1
-    truncation_voxels: float = 1.5
-    fusion_interpolation: str = "nearest"
-    visibility_stride: int = 8
-    mesh_every: int = 10
-    mesh_resolution: int = 48
-    coarse_every: int = 1
-    weights: dict = field(default_factory=lambda: {"nocs": None, "deepsdf": None, "completion": None})
-    device: str = "auto"
-    estimator: ObjectEstimatorConfig = field(default_factory=ObjectEstimatorConfig)
-    camera: CameraTrackerConfig = field(default_factory=CameraTrackerConfig)
-
-    def __post_init__(self) -> None:
-        for name in (
-            "lost_after",
-            "static_solve_every",
-            "static_average",
-            "motion_confirm",
-            "reloc_max_candidates",
-            "mesh_every",
-            "coarse_every",
-            "min_pixels",
-            "confirm_frames",
-        ):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"mapper.{name}: expected an integer >= 1, got {v!r}")
-        for name in ("border_pixels", "border_start_frames"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                raise ValueError(f"mapper.{name}: expected an integer >= 0, got {v!r}")
-        v = self.static_frames
-        if isinstance(v, bool) or not isinstance(v, int) or v < 2:
-            raise ValueError(f"mapper.static_frames: expected an integer >= 2 (poses compared), got {v!r}")
-        for name in ("iou_threshold", "lost_iou", "reloc_iou", "min_visible", "partial_containment"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
-                raise ValueError(f"mapper.{name}: expected a mask IoU in [0, 1], got {v!r}")
-        if not (isinstance(self.reloc_scale_ratio, (int, float)) and self.reloc_scale_ratio >= 1.0):
-            raise ValueError(f"mapper.reloc_scale_ratio: expected a factor >= 1, got {self.reloc_scale_ratio!r}")
-        if self.fusion_interpolation not in ("nearest", "bilinear"):
-            got = self.fusion_interpolation
-            raise ValueError(f"mapper.fusion_interpolation: expected nearest or bilinear, got {got!r}")
-        for name in ("static_translation", "static_rotation_deg"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and v >= 0):
-                raise ValueError(f"mapper.{name}: expected a number >= 0, got {v!r}")
-
-
-@dataclass
-class MappedObject:
-    """One object of the map.
-
-    Attributes:
-        id, cls: the mapper's id (from 1) and the class.
-        scale: metric size (bounding-box diagonal), fixed after the object is started.
-        T_world_object: rigid pose at the last frame it was tracked.
-        velocity: ``T_world_object`` of the last frame relative to the one before (constant-velocity prediction).
-        z0, z1: latent codes of the prior and the posterior node.
-        volume: the canonical TSDF.
-        status: ``"tracked"``, ``"relocalised"``, ``"untracked"`` (no usable estimate in the last frame it
-            was matched) or ``"lost"``.
-        first_frame, last_frame: frames the object was first and last tracked.
-        missed: frames in a row without a usable estimate (``lost_after`` of them: lost).
-        history: world poses of its last tracked frames (the static test).
-        static: its pose held still over the last ``static_frames`` tracked frames.
-        solves: its last solved poses while static (the motion test's mean).
-        suspect: the solves in a row beyond the static thresholds of its pose while static, not yet taken as
-            motion (``motion_confirm``).
-        seen: the fraction of its model's projection its detection covered in its last frames not mostly hidden
-            (the reference of :meth:`ObjectMapper._mostly_hidden`).
-        anchor, travelled: where it was first seen (world) and the farthest it has been tracked from there.
-        vanished: its place was seen empty (:meth:`ObjectMapper._seen_empty`; until tracked again).
-        last_solve: the mapper's frame count at its last pose solve.
-        tracked_frames: frames it was tracked in (the frame that started it included): tentative while fewer than
-            ``confirm_frames`` (see :class:`MapperConfig`).
-        mesh_completed, mesh_tsdf: the latest meshes (canonical frame); mesh_frame, mesh_fused: the frame count
-            and ``n_fused`` when they were made.
-    """
-
-    id: int
-    cls: str
-    scale: float
-    T_world_object: torch.Tensor
-    z0: torch.Tensor
-    z1: torch.Tensor
-    volume: TSDFVolume
-    velocity: torch.Tensor = field(default_factory=lambda: torch.eye(4, dtype=torch.float64))
-    status: str = "tracked"
-    first_frame: int = 0
-    last_frame: int = 0
-    n_fused: int = 0
-    mesh_completed: trimesh.Trimesh | None = None
-    mesh_tsdf: trimesh.Trimesh | None = None
-    mesh_frame: int = -1
-    mesh_fused: int = -1
-    features: Any = None
-    missed: int = 0
-    history: deque = field(default_factory=deque)
-    solves: deque = field(default_factory=deque)
-    suspect: list = field(default_factory=list)
-    seen: deque = field(default_factory=lambda: deque(maxlen=10))
-    anchor: torch.Tensor | None = None
-    travelled: float = 0.0
-    vanished: bool = False
-
-    static: bool = False
-    last_solve: int = -(10**9)
-    tracked_frames: int = 1
-
-    def __post_init__(self) -> None:
-        if self.anchor is None:
-            self.anchor = self.T_world_object[:3, 3].clone()
-
-    def centre_world(self) -> torch.Tensor:
-        return self.T_world_object[:3, 3]
 
 
 @dataclass
@@ -450,14 +227,6 @@ class ObjectMapper:
             obj.mesh_frame = self.frame_count
             obj.mesh_fused = obj.n_fused
 
-    def _render_mesh(self, obj: MappedObject) -> trimesh.Trimesh | None:
-        m = obj.mesh_completed
-        if m is None or len(m.faces) == 0:
-            m = obj.mesh_tsdf
-        if m is None or len(m.faces) == 0:
-            return None
-        return m
-
     def _visible(self, obj: MappedObject, T_wc: torch.Tensor, K: torch.Tensor, H: int, W: int) -> bool:
         """The paper's visibility test: a ray of the image hits the object's axis-aligned canonical box
         (:func:`~objmap.geometry.aabb.ray_aabb`), the rays taken into the canonical frame; rays every
@@ -481,74 +250,16 @@ class ObjectMapper:
         ``poses``, world poses one per object) (:class:`~objmap.tracking.masks.MaskCaster`: one acceleration
         structure per mesh, kept while the mesh is unchanged; occlusions between the objects resolved)."""
         poses = poses or [None] * len(objs)
-        items = [(obj.id, self._render_mesh(obj), self._P(obj, T_wc, T)) for obj, T in zip(objs, poses)]
+        items = [(obj.id, obj.render_mesh(), self._P(obj, T_wc, T)) for obj, T in zip(objs, poses)]
         return self.mask_caster.masks(items, K, H, W).to(self.device)
 
-    def _pose_change(self, A: torch.Tensor, B: torch.Tensor) -> tuple[float, float]:
-        """Translation (metres) and rotation (degrees) between two rigid poses."""
-        dT = torch.linalg.inv(A) @ B
-        return float(dT[:3, 3].norm()), math.degrees(float(so3_log(dT[:3, :3].cpu()).norm()))
-
     def _update_static(self, obj: MappedObject) -> None:
-        """Push the object's pose to its history; it is static when the last ``static_frames`` poses stay within
-        ``static_translation`` / ``static_rotation_deg`` of the newest."""
-        c = self.cfg
-        obj.history.append(obj.T_world_object.clone())
-        while len(obj.history) > c.static_frames:
-            obj.history.popleft()
-        if len(obj.history) < c.static_frames:
-            obj.static = False
-            return
-        last = obj.history[-1]
-        still = True
-        for T in obj.history:
-            dt, dr = self._pose_change(T, last)
-            if dt > c.static_translation or dr > c.static_rotation_deg:
-                still = False
-                break
-        obj.static = still
+        """The static test (:func:`~objmap.pipeline.objects.update_static`) with this mapper's settings."""
+        update_static(obj, self.cfg)
 
     def _static_motion_test(self, obj: MappedObject, T_wo: torch.Tensor) -> tuple[torch.Tensor, bool]:
-        """The pose a solve of ``obj`` gives it, and whether the solve was held as suspect. A static object's
-        solve within ``static_translation`` / ``static_rotation_deg`` of its held pose is not evidence of
-        motion: the pose becomes the mean of its last ``static_average`` such solves (translations averaged,
-        rotations by the chordal mean), so a static object's pose does not jump with each solve's noise. A
-        solve beyond the thresholds is motion once ``motion_confirm`` such solves in a row agree (each within
-        the thresholds of the one before): then it is taken as it is (its static test then fails and the
-        averaging restarts); before that it is suspect and the held pose stays."""
-        c = self.cfg
-        if not obj.static:
-            obj.solves.clear()
-            obj.suspect.clear()
-            return T_wo, False
-        dt, dr = self._pose_change(obj.T_world_object, T_wo)
-        if dt > c.static_translation or dr > c.static_rotation_deg:
-            if obj.suspect:
-                dt, dr = self._pose_change(obj.suspect[-1], T_wo)
-                if dt > c.static_translation or dr > c.static_rotation_deg:
-                    obj.suspect.clear()  # not the motion the last suspect solve showed: a new run starts
-            obj.suspect.append(T_wo.clone())
-            if len(obj.suspect) < c.motion_confirm:
-                return obj.T_world_object, True
-            obj.suspect.clear()
-            obj.solves.clear()
-            return T_wo, False
-        obj.suspect.clear()
-        if c.static_average <= 1:
-            obj.solves.clear()
-            return T_wo, False
-        kept = []  # only the earlier solves that agree with this one (e.g. not those of before a relocalisation)
-        for T in obj.solves:
-            dt, dr = self._pose_change(T, T_wo)
-            if dt <= c.static_translation and dr <= c.static_rotation_deg:
-                kept.append(T)
-        obj.solves = deque(kept + [T_wo.clone()])
-        while len(obj.solves) > c.static_average:
-            obj.solves.popleft()
-        Ts = torch.stack(list(obj.solves))
-        out = T_wo.clone()
-        out[:3, :3], out[:3, 3] = Ts[:, :3, :3].mean(0), Ts[:, :3, 3].mean(0)
-        return orthonormalise(out), False
+        """The motion test (:func:`~objmap.pipeline.objects.static_motion_test`) with this mapper's settings."""
+        return static_motion_test(obj, T_wo, self.cfg)
 
     def _miss(self, obj: MappedObject, reason: str) -> str:
         """No usable estimate for ``obj`` this frame: not tracked, lost after ``lost_after`` in a row."""
@@ -684,144 +395,50 @@ class ObjectMapper:
         return T_wc @ T_co, float(s), z0
 
     def _at_border(self, mask: torch.Tensor) -> bool:
-        """Whether a detection touches the image border (within ``border_pixels``): the object is cut by it."""
-        b = self.cfg.border_pixels
-        if b <= 0:
-            return False
-        return bool(mask[:b].any() or mask[-b:].any() or mask[:, :b].any() or mask[:, -b:].any())
+        """:func:`~objmap.pipeline.relocalisation.at_border` with this mapper's ``border_pixels``."""
+        return at_border(mask, self.cfg)
 
     def _border_persists(self, cls: str, T_wo: torch.Tensor, s: float) -> bool:
-        """Count an unexplained detection of ``cls`` cut by the border, estimated at ``T_wo`` (scale ``s``): it
-        continues the run of the last frame's such detection of its class within ``duplicate_distance`` scales
-        (else a new run starts; runs not continued are dropped). Whether its run has reached
-        ``border_start_frames`` frames (then the run ends: the object is started)."""
-        n = self.cfg.border_start_frames
-        if n <= 0:
-            return False
-        c, now = T_wo[:3, 3], self.frame_count
-        runs = [r for r in self._border_pending if r["frame"] >= now - 1]
-        run = None
-        for r in runs:
-            near = float((r["centre"] - c).norm()) < self.cfg.duplicate_distance * max(s, r["scale"])
-            if r["frame"] == now - 1 and r["cls"] == cls and near:
-                run = r
-                break
-        if run is None:
-            run = {"cls": cls, "count": 0}
-            runs.append(run)
-        run.update(count=run["count"] + 1, frame=now, centre=c.clone(), scale=s)
-        if run["count"] >= n:
-            runs.remove(run)
-            self._border_pending = runs
-            return True
-        self._border_pending = runs
-        return False
+        """:func:`~objmap.pipeline.relocalisation.border_persists` in this frame, on this mapper's pending runs."""
+        persists, self._border_pending = border_persists(self._border_pending, cls, T_wo, s, self.frame_count, self.cfg)
+        return persists
 
     def _mostly_hidden(self, obj: MappedObject, det_mask: torch.Tensor, model_mask: torch.Tensor) -> bool:
-        """Whether a detection shows less than ``min_visible`` of what the object's detections usually show:
-        the fraction of its model's projection (``model_mask``, the pixels with depth) that the detection covers,
-        against the largest such fraction of its last frames that were not mostly hidden (``obj.seen``). The
-        rest is hidden by something in front that is not mapped (a person passing, clutter). Relative, so an
-        object always seen in part (behind a table) is still solved, and its pose improves with each view; the
-        fraction is recorded when not hidden."""
-        n = int(model_mask.sum())
-        if n == 0 or self.cfg.min_visible <= 0:
-            return False
-        frac = float((det_mask & model_mask).sum()) / n
-        hidden = bool(obj.seen) and frac < self.cfg.min_visible * max(obj.seen)
-        if not hidden:
-            obj.seen.append(frac)
-        return hidden
+        """:func:`~objmap.pipeline.objects.mostly_hidden` with this mapper's ``min_visible``."""
+        return mostly_hidden(obj, det_mask, model_mask, self.cfg)
 
     def _associate_partial(self, assoc, det_masks, det_classes, model_masks, visible):
-        """Add to ``assoc`` the detections that IoU left unmatched but that lie by ``partial_containment`` of
-        their pixels inside one unmatched visible object's projection (same class): the object seen in part.
-        Each such object takes the detection most inside it."""
-        c = self.cfg.partial_containment
-        if c >= 1.0 or not assoc.unmatched_dets or not len(visible):
-            return assoc
-        free = [mi for mi in range(len(visible)) if mi not in {m for _, m in assoc.matches}]
-        pairs = []
-        for di in assoc.unmatched_dets:
-            n = float(det_masks[di].sum())
-            for mi in free:
-                if visible[mi].cls != det_classes[di] or n == 0:
-                    continue
-                inside = float((det_masks[di] & model_masks[mi]).sum()) / n
-                if inside >= c:
-                    pairs.append((inside, di, mi))
-        new, used_d, used_m = [], set(), set()
-        for inside, di, mi in sorted(pairs, reverse=True):
-            if di not in used_d and mi not in used_m:
-                new.append((di, mi))
-                used_d.add(di)
-                used_m.add(mi)
-                log.info(
-                    "frame %d: a %s detection %.0f%% inside object %d's model is that object seen in part",
-                    self.frame_count,
-                    det_classes[di],
-                    100 * inside,
-                    visible[mi].id,
-                )
-        if not new:
-            return assoc
-        return assoc._replace(
-            matches=sorted(list(assoc.matches) + new),
-            unmatched_dets=[d for d in assoc.unmatched_dets if d not in used_d],
-            unmatched_models=[m for m in assoc.unmatched_models if m not in used_m],
-        )
-
-    def _displaced(self, o: MappedObject) -> bool:
-        """Whether ``o`` may no longer be where it was last tracked: it has *vanished* from there (its place
-        seen empty: :meth:`_seen_empty`), or it is *mobile* —
-        tracked more than ``duplicate_distance`` scales from where it was first seen. An object never seen to
-        move that far is where it was while out of view (object permanence), even if its last frames failed
-        (it typically fails while the border cuts it on the way out): no detection elsewhere takes its id.
-        A lost object is not displaced by being lost: its model overlaps its own detection by only 0.1-0.3, so
-        a chair standing still is lost now and then. (Counting lost, untracked, not-static or merely in-view
-        objects as displaced let the 600-frame ``long`` run swap its static chairs' ids.)"""
-        return o.vanished or o.travelled > self.cfg.duplicate_distance * o.scale
+        """``assoc`` with the detections seen in part inside a visible object's projection
+        (:func:`~objmap.tracking.association.associate_partial`, ``partial_containment``), each pair logged."""
+        classes, c = [o.cls for o in visible], self.cfg.partial_containment
+        assoc, added = associate_partial(assoc, det_masks, det_classes, model_masks, classes, c)
+        for inside, di, mi in added:
+            log.info(
+                "frame %d: a %s detection %.0f%% inside object %d's model is that object seen in part",
+                self.frame_count,
+                det_classes[di],
+                100 * inside,
+                visible[mi].id,
+            )
+        return assoc
 
     def _seen_empty(self, rendered: torch.Tensor, dets: torch.Tensor, others: torch.Tensor) -> bool:
-        """Whether the place of an unmatched object is seen empty: its model, rendered there (``rendered``,
-        occlusions by the other objects resolved), covers at least ``min_pixels`` pixels with depth, under
-        10% of them covered by a detection of a mapped class (``dets``, their union) and under half by any
-        other detection (``others``: a person or a table in front of it)."""
-        n = int(rendered.sum())
-        if n < self.cfg.min_pixels:
-            return False
-        return float((rendered & dets).sum()) < 0.1 * n and float((rendered & others).sum()) < 0.5 * n
+        """:func:`~objmap.pipeline.relocalisation.seen_empty` with this mapper's ``min_pixels``."""
+        return seen_empty(rendered, dets, others, self.cfg)
 
     def _relocalisation_candidates(self, frame, T_wc, mask, cls, T_wo, s, taken) -> list[MappedObject]:
-        """The objects of the map that an unmatched detection may show again (module docstring, step 6), best
-        first, at most ``reloc_max_candidates``: objects of ``cls`` not tracked in this frame that either lie
-        within ``duplicate_distance`` of their own scale from the estimate (nearest first: a detection that
-        failed association, an object lost where it stands), or are *displaced* (:meth:`_displaced`), their
-        scale agrees with ``s`` within ``reloc_scale_ratio`` and their model placed alone at ``T_wo`` overlaps
-        ``mask`` by at least ``reloc_iou`` (by shape: objects wherever they were, e.g. carried away while
-        unseen)."""
-        cfg = self.cfg
+        """The objects of the map that an unmatched detection may show again, best first
+        (:func:`~objmap.pipeline.relocalisation.relocalisation_candidates`); a model placed at ``T_wo`` is
+        rendered alone (nothing occludes it) and compared with ``mask``."""
         H, W = frame.depth.shape
-        near, scored = [], []
-        for o in self.objects.values():
-            if o.id in taken or o.cls != cls or self._render_mesh(o) is None:
-                continue
-            dist = float((o.centre_world() - T_wo[:3, 3]).norm())
-            if dist < cfg.duplicate_distance * o.scale:
-                near.append((dist, o))  # (a partial view's scale is unreliable: not compared here)
-                continue
-            if not self._displaced(o):
-                continue  # object permanence: it is where it was, not here
-            if max(o.scale, s) / max(min(o.scale, s), 1e-9) > cfg.reloc_scale_ratio:
-                continue
-            r = self._render_masks([o], T_wc, frame.K, H, W, poses=[T_wo])[0]  # alone: nothing occludes it
+
+        def overlap(o: MappedObject) -> float:
+            r = self._render_masks([o], T_wc, frame.K, H, W, poses=[T_wo])[0]
             iou = float(mask_iou(mask[None], r[None])[0, 0]) if bool(r.any()) else 0.0
             log.debug("frame %d: relocalisation candidate %d overlaps %.2f", self.frame_count, o.id, iou)
-            if iou >= cfg.reloc_iou:
-                scored.append((iou, o))
-        near.sort(key=lambda x: x[0])
-        scored.sort(key=lambda x: -x[0])
-        return ([o for _, o in near] + [o for _, o in scored])[: cfg.reloc_max_candidates]
+            return iou
+
+        return relocalisation_candidates(self.objects.values(), cls, T_wo, s, taken, self.cfg, overlap)
 
     def _record(self, obj: MappedObject, frame: Frame) -> None:
         rec = self.state.objects.get(obj.id)

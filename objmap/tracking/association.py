@@ -4,8 +4,10 @@ Each visible object's model is rendered into the current view as a mask; the det
 are compared by intersection over union, and the pairing that maximises the total IoU is found by Hungarian
 assignment (``scipy.optimize.linear_sum_assignment``) under two gates: a pair may only match if both have the
 same class and its IoU is at least ``iou_threshold`` (and above zero). Among the pairings that respect the
-gates the result has the largest total IoU, so a gate never costs another pair its match. Unmatched
-detections of a mapped class start new objects; unmatched models were not seen (occluded, or lost).
+gates the result has the largest total IoU, so a gate never costs another pair its match. A detection left
+unmatched that lies mostly inside an unmatched model's projection is that object seen in part
+(:func:`associate_partial`). Unmatched detections of a mapped class start new objects; unmatched models were
+not seen (occluded, or lost).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 import torch
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["Association", "associate", "associate_iou", "mask_iou"]
+__all__ = ["Association", "associate", "associate_iou", "associate_partial", "mask_iou"]
 
 
 class Association(NamedTuple):
@@ -140,3 +142,54 @@ def associate(
             f"got {list(model_masks.shape[1:])}"
         )
     return associate_iou(mask_iou(det_masks, model_masks), det_classes, model_classes, iou_threshold)
+
+
+def associate_partial(
+    assoc: Association,
+    det_masks: torch.Tensor,
+    det_classes: Sequence[str],
+    model_masks: torch.Tensor,
+    model_classes: Sequence[str],
+    containment: float,
+) -> tuple[Association, list[tuple[float, int, int]]]:
+    r"""Add to ``assoc`` the detections that IoU left unmatched but that lie by ``containment`` of their pixels
+    inside one unmatched model's projection (same class): the object seen in part (hidden or cut). Each such
+    model takes the detection most inside it.
+
+    Args:
+        assoc: the IoU association of ``det_masks`` with ``model_masks``.
+        det_masks: :math:`(K, H, W)` bool; det_classes: ``K`` class names.
+        model_masks: :math:`(M, H, W)` bool; model_classes: ``M`` class names.
+        containment: the least fraction of a detection's pixels inside the model's projection; 1 or more: off.
+
+    Returns:
+        The association with those pairs added (``assoc`` itself when none is), and the pairs added as
+        ``(fraction inside, det_idx, model_idx)``, most inside first.
+    """
+    c = containment
+    if c >= 1.0 or not assoc.unmatched_dets or not len(model_classes):
+        return assoc, []
+    free = [mi for mi in range(len(model_classes)) if mi not in {m for _, m in assoc.matches}]
+    pairs = []
+    for di in assoc.unmatched_dets:
+        n = float(det_masks[di].sum())
+        for mi in free:
+            if model_classes[mi] != det_classes[di] or n == 0:
+                continue
+            inside = float((det_masks[di] & model_masks[mi]).sum()) / n
+            if inside >= c:
+                pairs.append((inside, di, mi))
+    added, used_d, used_m = [], set(), set()
+    for inside, di, mi in sorted(pairs, reverse=True):
+        if di not in used_d and mi not in used_m:
+            added.append((inside, di, mi))
+            used_d.add(di)
+            used_m.add(mi)
+    if not added:
+        return assoc, []
+    new = assoc._replace(
+        matches=sorted(list(assoc.matches) + [(di, mi) for _, di, mi in added]),
+        unmatched_dets=[d for d in assoc.unmatched_dets if d not in used_d],
+        unmatched_models=[m for m in assoc.unmatched_models if m not in used_m],
+    )
+    return new, added

@@ -41,7 +41,7 @@ from torch import nn
 from torch.utils.data import ConcatDataset, DataLoader
 
 from objmap.data.training_sets import CompletionDataset
-from objmap.fusion.tsdf import tsdf_sample
+from objmap.fusion.sampling import tsdf_sample
 from objmap.geometry.meshing import occupancy_mesh
 from objmap.metrics.surface import occupancy_iou
 from objmap.training.base import LatentTable, NetModule, make_grid_image

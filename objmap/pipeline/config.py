@@ -1,0 +1,168 @@
+"""The object mapper's settings: :class:`MapperConfig`, documented field by field and checked when it is made."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from objmap.tracking.camera_config import CameraTrackerConfig
+from objmap.tracking.objects import ObjectEstimatorConfig
+
+__all__ = ["MapperConfig"]
+
+
+@dataclass
+class MapperConfig:
+    """Settings of :class:`~objmap.pipeline.mapper.ObjectMapper` (``conf/mapper/default.yaml`` mirrors them).
+
+    Attributes:
+        mapped_classes: detection classes that become objects.
+        ignored_classes: classes excluded from tracking and fusion (people).
+        iou_threshold: least mask IoU of an association. The rendered masks come from completed meshes of
+            partly seen chairs, so even a well-tracked chair overlaps its detection by only 0.2-0.6 on the demo;
+            at 0.3 a chair failed association in 27 of 60 frames (and was relocalised each time), at 0.15 in
+            12, with lower object ATEs (1.52 / 1.06 / 0.98 cm against 1.94 / 1.45 / 1.39) and 6% less time.
+        lost_iou: a matched object whose refined model overlaps its detection less than this is not tracked
+            in that frame.
+        lost_after: frames in a row without a usable estimate (too few points, a failed solve, an empty or
+            non-overlapping re-rendered model) after which an object is lost.
+        min_pixels: fewest mask pixels (with depth) to start or update an object.
+        confirm_frames: a new object is tentative until it has been tracked in this many frames (the frame that
+            started it included); a tentative object in view and not tracked in a frame with usable detections is
+            removed from the map and from the outputs (a frame without usable detections, e.g. no valid depth,
+            decides nothing). A one-frame object (on the
+            600-frame ``long`` run, the detection of a badly tracked moving chair that started a fourth object
+            at frame 320, never seen again) does not stay in the map. 1: every object is kept.
+        reloc_iou: least IoU between an unmatched detection and a lost object's model placed at the
+            detection's estimated pose (at the object's own scale) for the object to be fitted to the detection
+            (and relocalised if the fit verifies) rather than a new object started. Low, because a completed
+            model of a partly seen chair overlaps its own detection by only 0.1-0.6 and the fit decides; at 0.3
+            the 600-frame ``long`` sequence mapped its three chairs as seven objects.
+        reloc_scale_ratio: the detection's estimated scale must agree with the candidate's within this factor.
+        duplicate_distance: an unmatched detection whose estimated centre lies within this many object scales of
+            an object not tracked this frame (its detection failed association, e.g. half hidden by a person, or
+            it was lost where it stands) is fitted to that object first; farther objects are matched by shape
+            (``reloc_iou``).
+        reloc_max_candidates: most objects fitted to one unmatched detection in a frame (each fit is a coarse
+            and a dense solve).
+        static_frames, static_translation, static_rotation_deg: an object is static once its world pose has
+            moved by at most ``static_translation`` metres and ``static_rotation_deg`` degrees over its last
+            ``static_frames`` tracked frames. Static objects join the camera tracker's background and are
+            predicted not to move.
+        static_solve_every: frames between the pose solves (coarse and dense) of a static object; in between it
+            keeps its pose, verified against its detection, and is fused there; 1: solved every frame.
+        static_average: a static object's pose is the mean of its last this many solves that stayed within the
+            static thresholds of it (the motion test: such a solve is noise, not motion); 1: each solve as is.
+        motion_confirm: solves in a row beyond the static thresholds of a static object's pose, each within the
+            thresholds of the one before, that it takes to move it (the motion test); the first ones are held
+            as suspect (its pose kept, fused there) and it is solved again at the next frame, so one bad solve
+            (a far chair's noisy view, a partial one) does not move it. 1: a single solve moves it.
+        border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
+            so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
+            towards the visible part (0: no such rule).
+        border_start_frames: a detection cut by the border that no object explains starts an object only after
+            cut detections of its class, estimated at the same place, have stayed unexplained this many frames
+            in a row (persistent evidence of an object that is never seen whole); 0: never.
+        min_visible: a static object whose detection covers less than this fraction of what its detections
+            usually cover of its model's projection (with depth; the other mapped objects' occlusion resolved)
+            is mostly hidden — by a person passing, clutter — and is not re-solved on the few points it shows:
+            its pose is kept, verified and fused (0: no such rule). Relative to its own recent views, so a chair
+            always seen in part (behind a table) is still solved.
+        partial_containment: a detection that no object matched by IoU but that lies, by at least this
+            fraction of its pixels, inside the projection of one unmatched visible object of its class is that
+            object seen in part (mostly hidden, or cut) and is associated with it; it starts nothing (1: off).
+        nocs_restart: a moving object's coarse solve starts from :math:`F_n` + Umeyama's pose of the frame
+            (with the object's scale) instead of the constant-velocity prediction where :math:`F_0` fits the
+            frame's points better there (:meth:`~objmap.tracking.objects.ObjectEstimator.sdf_misfit`): a chair
+            that turned further than the prediction is caught by the single-frame estimate. Moving means not
+            static and tracked farther than ``static_translation`` from where it was first seen, so a chair
+            that has not moved is never restarted in the frames before it is judged static (a restart there
+            only adds F_n's noise to its pose and its volume).
+        static_in_camera: track the camera against the static objects' pixels too (else: against the
+            background only, every detection of a mapped class excluded).
+        volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
+            completion network's training volume).
+        fusion_interpolation: how the objects' fusion (:class:`~objmap.fusion.TSDFFusion`) reads the depth at
+            a voxel's projection: ``nearest`` (Open3D's) or ``bilinear`` (what ``train.py task=pipeline`` trains
+            through).
+        visibility_stride: pixels between the rays of the visibility test (ray against the object's box).
+        mesh_every: frames between updates of an object's meshes (also done at the end); an object that fused
+            nothing since its last meshes (out of view, lost) keeps them.
+        mesh_resolution: marching-cubes grid of the completed mesh.
+        coarse_every: frames between coarse re-estimations of a tracked object (1: every frame, the paper's).
+        weights: network weights files (``None``: the shipped ones).
+        device: where the networks, the volumes and the frames' tensors live: ``"auto"`` (CUDA when present),
+            ``"cpu"``, ``"cuda"``, ``"cuda:N"``.
+        estimator, camera: settings of the object estimator and the camera tracker.
+    """
+
+    mapped_classes: list = field(default_factory=lambda: ["chair"])
+    ignored_classes: list = field(default_factory=lambda: ["person"])
+    iou_threshold: float = 0.15
+    lost_iou: float = 0.2
+    lost_after: int = 3
+    min_pixels: int = 300
+    confirm_frames: int = 3
+    reloc_iou: float = 0.1
+    reloc_scale_ratio: float = 1.3
+    duplicate_distance: float = 0.5
+    reloc_max_candidates: int = 3
+    static_frames: int = 5
+    static_translation: float = 0.03
+    static_rotation_deg: float = 5.0
+    static_solve_every: int = 5
+    static_in_camera: bool = True
+    nocs_restart: bool = True
+    border_pixels: int = 2
+    border_start_frames: int = 10
+    static_average: int = 10
+    motion_confirm: int = 2
+    min_visible: float = 0.5
+    partial_containment: float = 0.8
+    volume_resolution: int = 32
+    volume_size: float = 1.1
+    truncation_voxels: float = 1.5
+    fusion_interpolation: str = "nearest"
+    visibility_stride: int = 8
+    mesh_every: int = 10
+    mesh_resolution: int = 48
+    coarse_every: int = 1
+    weights: dict = field(default_factory=lambda: {"nocs": None, "deepsdf": None, "completion": None})
+    device: str = "auto"
+    estimator: ObjectEstimatorConfig = field(default_factory=ObjectEstimatorConfig)
+    camera: CameraTrackerConfig = field(default_factory=CameraTrackerConfig)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "lost_after",
+            "static_solve_every",
+            "static_average",
+            "motion_confirm",
+            "reloc_max_candidates",
+            "mesh_every",
+            "coarse_every",
+            "min_pixels",
+            "confirm_frames",
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"mapper.{name}: expected an integer >= 1, got {v!r}")
+        for name in ("border_pixels", "border_start_frames"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                raise ValueError(f"mapper.{name}: expected an integer >= 0, got {v!r}")
+        v = self.static_frames
+        if isinstance(v, bool) or not isinstance(v, int) or v < 2:
+            raise ValueError(f"mapper.static_frames: expected an integer >= 2 (poses compared), got {v!r}")
+        for name in ("iou_threshold", "lost_iou", "reloc_iou", "min_visible", "partial_containment"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
+                raise ValueError(f"mapper.{name}: expected a mask IoU in [0, 1], got {v!r}")
+        if not (isinstance(self.reloc_scale_ratio, (int, float)) and self.reloc_scale_ratio >= 1.0):
+            raise ValueError(f"mapper.reloc_scale_ratio: expected a factor >= 1, got {self.reloc_scale_ratio!r}")
+        if self.fusion_interpolation not in ("nearest", "bilinear"):
+            got = self.fusion_interpolation
+            raise ValueError(f"mapper.fusion_interpolation: expected nearest or bilinear, got {got!r}")
+        for name in ("static_translation", "static_rotation_deg"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v >= 0):
+                raise ValueError(f"mapper.{name}: expected a number >= 0, got {v!r}")

@@ -1,0 +1,184 @@
+r"""The objects of the map: :class:`MappedObject`, one object's state, and the tests the mapper
+(:class:`~objmap.pipeline.mapper.ObjectMapper`) runs on it with its :class:`~objmap.pipeline.config.MapperConfig`:
+on its pose history, the static test (:func:`update_static`) and the motion test (:func:`static_motion_test`);
+on its views, whether a detection shows it mostly hidden (:func:`mostly_hidden`)."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+import trimesh
+
+from objmap.fusion import TSDFVolume
+from objmap.geometry.lie import orthonormalise, so3_log
+from objmap.pipeline.config import MapperConfig
+
+__all__ = ["MappedObject", "mostly_hidden", "pose_change", "static_motion_test", "update_static"]
+
+
+@dataclass
+class MappedObject:
+    """One object of the map.
+
+    Attributes:
+        id, cls: the mapper's id (from 1) and the class.
+        scale: metric size (bounding-box diagonal), fixed after the object is started.
+        T_world_object: rigid pose at the last frame it was tracked.
+        velocity: ``T_world_object`` of the last frame relative to the one before (constant-velocity prediction).
+        z0, z1: latent codes of the prior and the posterior node.
+        volume: the canonical TSDF.
+        status: ``"tracked"``, ``"relocalised"``, ``"untracked"`` (no usable estimate in the last frame it
+            was matched) or ``"lost"``.
+        first_frame, last_frame: frames the object was first and last tracked.
+        missed: frames in a row without a usable estimate (``lost_after`` of them: lost).
+        history: world poses of its last tracked frames (the static test).
+        static: its pose held still over the last ``static_frames`` tracked frames.
+        solves: its last solved poses while static (the motion test's mean).
+        suspect: the solves in a row beyond the static thresholds of its pose while static, not yet taken as
+            motion (``motion_confirm``).
+        seen: the fraction of its model's projection its detection covered in its last frames not mostly hidden
+            (the reference of :func:`mostly_hidden`).
+        anchor, travelled: where it was first seen (world) and the farthest it has been tracked from there.
+        vanished: its place was seen empty (:func:`~objmap.pipeline.relocalisation.seen_empty`; until tracked
+            again).
+        last_solve: the mapper's frame count at its last pose solve.
+        tracked_frames: frames it was tracked in (the frame that started it included): tentative while fewer than
+            ``confirm_frames`` (see :class:`~objmap.pipeline.config.MapperConfig`).
+        mesh_completed, mesh_tsdf: the latest meshes (canonical frame); mesh_frame, mesh_fused: the frame count
+            and ``n_fused`` when they were made.
+    """
+
+    id: int
+    cls: str
+    scale: float
+    T_world_object: torch.Tensor
+    z0: torch.Tensor
+    z1: torch.Tensor
+    volume: TSDFVolume
+    velocity: torch.Tensor = field(default_factory=lambda: torch.eye(4, dtype=torch.float64))
+    status: str = "tracked"
+    first_frame: int = 0
+    last_frame: int = 0
+    n_fused: int = 0
+    mesh_completed: trimesh.Trimesh | None = None
+    mesh_tsdf: trimesh.Trimesh | None = None
+    mesh_frame: int = -1
+    mesh_fused: int = -1
+    features: Any = None
+    missed: int = 0
+    history: deque = field(default_factory=deque)
+    solves: deque = field(default_factory=deque)
+    suspect: list = field(default_factory=list)
+    seen: deque = field(default_factory=lambda: deque(maxlen=10))
+    anchor: torch.Tensor | None = None
+    travelled: float = 0.0
+    vanished: bool = False
+
+    static: bool = False
+    last_solve: int = -(10**9)
+    tracked_frames: int = 1
+
+    def __post_init__(self) -> None:
+        if self.anchor is None:
+            self.anchor = self.T_world_object[:3, 3].clone()
+
+    def centre_world(self) -> torch.Tensor:
+        return self.T_world_object[:3, 3]
+
+    def render_mesh(self) -> trimesh.Trimesh | None:
+        """The mesh its masks are rendered from: the completed mesh, else the TSDF mesh (``None``: neither has a
+        face yet)."""
+        m = self.mesh_completed
+        if m is None or len(m.faces) == 0:
+            m = self.mesh_tsdf
+        if m is None or len(m.faces) == 0:
+            return None
+        return m
+
+
+def pose_change(A: torch.Tensor, B: torch.Tensor) -> tuple[float, float]:
+    """Translation (metres) and rotation (degrees) between two rigid poses."""
+    dT = torch.linalg.inv(A) @ B
+    return float(dT[:3, 3].norm()), math.degrees(float(so3_log(dT[:3, :3].cpu()).norm()))
+
+
+def update_static(obj: MappedObject, cfg: MapperConfig) -> None:
+    """Push the object's pose to its history; it is static when the last ``static_frames`` poses stay within
+    ``static_translation`` / ``static_rotation_deg`` of the newest."""
+    obj.history.append(obj.T_world_object.clone())
+    while len(obj.history) > cfg.static_frames:
+        obj.history.popleft()
+    if len(obj.history) < cfg.static_frames:
+        obj.static = False
+        return
+    last = obj.history[-1]
+    still = True
+    for T in obj.history:
+        dt, dr = pose_change(T, last)
+        if dt > cfg.static_translation or dr > cfg.static_rotation_deg:
+            still = False
+            break
+    obj.static = still
+
+
+def static_motion_test(obj: MappedObject, T_wo: torch.Tensor, cfg: MapperConfig) -> tuple[torch.Tensor, bool]:
+    """The pose a solve of ``obj`` gives it, and whether the solve was held as suspect. A static object's
+    solve within ``static_translation`` / ``static_rotation_deg`` of its held pose is not evidence of
+    motion: the pose becomes the mean of its last ``static_average`` such solves (translations averaged,
+    rotations by the chordal mean), so a static object's pose does not jump with each solve's noise. A
+    solve beyond the thresholds is motion once ``motion_confirm`` such solves in a row agree (each within
+    the thresholds of the one before): then it is taken as it is (its static test then fails and the
+    averaging restarts); before that it is suspect and the held pose stays."""
+    if not obj.static:
+        obj.solves.clear()
+        obj.suspect.clear()
+        return T_wo, False
+    dt, dr = pose_change(obj.T_world_object, T_wo)
+    if dt > cfg.static_translation or dr > cfg.static_rotation_deg:
+        if obj.suspect:
+            dt, dr = pose_change(obj.suspect[-1], T_wo)
+            if dt > cfg.static_translation or dr > cfg.static_rotation_deg:
+                obj.suspect.clear()  # not the motion the last suspect solve showed: a new run starts
+        obj.suspect.append(T_wo.clone())
+        if len(obj.suspect) < cfg.motion_confirm:
+            return obj.T_world_object, True
+        obj.suspect.clear()
+        obj.solves.clear()
+        return T_wo, False
+    obj.suspect.clear()
+    if cfg.static_average <= 1:
+        obj.solves.clear()
+        return T_wo, False
+    kept = []  # only the earlier solves that agree with this one (e.g. not those of before a relocalisation)
+    for T in obj.solves:
+        dt, dr = pose_change(T, T_wo)
+        if dt <= cfg.static_translation and dr <= cfg.static_rotation_deg:
+            kept.append(T)
+    obj.solves = deque(kept + [T_wo.clone()])
+    while len(obj.solves) > cfg.static_average:
+        obj.solves.popleft()
+    Ts = torch.stack(list(obj.solves))
+    out = T_wo.clone()
+    out[:3, :3], out[:3, 3] = Ts[:, :3, :3].mean(0), Ts[:, :3, 3].mean(0)
+    return orthonormalise(out), False
+
+
+def mostly_hidden(obj: MappedObject, det_mask: torch.Tensor, model_mask: torch.Tensor, cfg: MapperConfig) -> bool:
+    """Whether a detection shows less than ``min_visible`` of what the object's detections usually show:
+    the fraction of its model's projection (``model_mask``, the pixels with depth) that the detection covers,
+    against the largest such fraction of its last frames that were not mostly hidden (``obj.seen``). The
+    rest is hidden by something in front that is not mapped (a person passing, clutter). Relative, so an
+    object always seen in part (behind a table) is still solved, and its pose improves with each view; the
+    fraction is recorded when not hidden."""
+    n = int(model_mask.sum())
+    if n == 0 or cfg.min_visible <= 0:
+        return False
+    frac = float((det_mask & model_mask).sum()) / n
+    hidden = bool(obj.seen) and frac < cfg.min_visible * max(obj.seen)
+    if not hidden:
+        obj.seen.append(frac)
+    return hidden
