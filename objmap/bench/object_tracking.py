@@ -6,7 +6,7 @@ r"""Object tracking against five baselines at frame gaps 1, 2 and 4 (the paper's
         [gaps=1,2,4] [methods=ours,prior,nocs,icp_point_to_plane,icp_colored,rgbd_odometry] [frames=N]
         [threads=auto|N] [resume=true] [root=.cache/objmap] [mapper.KEY=VALUE ...]
 
-Sequences: the ``tracking`` preset of the synthetic world (:func:`objmap.world.sequence.tracking_preset`: one
+Sequences: the ``tracking`` preset of the synthetic world (:func:`objmap.world.presets.tracking_preset`: one
 test-split chair moving in front of a static camera, 200 frames, four random lights, Kinect-like depth noise),
 one per seed of ``seeds`` (``0-9``: ten chairs; ``quick=true``: seeds 0 and 1, the first 40 frames), built once
 into ``<root>/sequences/tracking_seed<k>`` (where ``infer.py data.demo.preset=tracking`` finds them too); or

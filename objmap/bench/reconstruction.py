@@ -150,7 +150,8 @@ def fit_code(net: torch.nn.Module, feats, obs: dict, estimator_cfg=None):
         ``(z1 (L,) float32, info)``: zeros and ``None`` when nothing was observed; the solver's
         :class:`~objmap.optim.solver.SolverInfo` otherwise (a failed or non-finite solve keeps zeros).
     """
-    from objmap.optim.solver import ResidualBlock, SolverParams, solve
+    from objmap.optim.problem import ResidualBlock
+    from objmap.optim.solver import SolverParams, solve
     from objmap.tracking.objects import ObjectEstimatorConfig
 
     cfg = estimator_cfg or ObjectEstimatorConfig()

@@ -222,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
         return fail(
             PROG, f"unknown key(s) {', '.join(bad)}; valid keys: {', '.join(sorted(allowed))}, mapper.*; {_USAGE}"
         )
-    from objmap.world.sequence import PRESETS
+    from objmap.world.presets import PRESETS
 
     preset = args.get("preset", "cluttered")
     if preset not in PRESETS:

@@ -1,17 +1,10 @@
 """Optimisation: residual functions, robust losses and a batched Gauss–Newton / LM solver."""
 
+from objmap.optim.linearization import Linearization, retract
+from objmap.optim.problem import ResidualBlock
 from objmap.optim.residuals import dx_point_to_plane, point_to_plane
 from objmap.optim.robust import L2, Cauchy, Huber, RobustLoss, huber_cost, huber_weight
-from objmap.optim.solver import (
-    Linearization,
-    ResidualBlock,
-    SolverInfo,
-    SolverParams,
-    SolverStatus,
-    linearize,
-    retract,
-    solve,
-)
+from objmap.optim.solver import SolverInfo, SolverParams, SolverStatus, linearize, solve
 
 __all__ = [
     "Cauchy",

@@ -40,7 +40,8 @@ from torch import nn
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.camera import backproject_depth
 from objmap.networks.nocs import NocsInit
-from objmap.optim.solver import ResidualBlock, SolverInfo, SolverParams, solve
+from objmap.optim.problem import ResidualBlock
+from objmap.optim.solver import SolverInfo, SolverParams, solve
 from objmap.rendering.loss import RenderLoss
 from objmap.rendering.occupancy import SdfToOccupancy
 from objmap.rendering.raymarch import RayMarcher

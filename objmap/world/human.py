@@ -24,7 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from objmap.world.render import SceneObject, _vec3
+from objmap.world.arrays import _vec3
+from objmap.world.render import SceneObject
 
 __all__ = ["HUMAN_PARTS", "HUMAN_PART_COLORS", "gait_angles", "human_mesh", "HumanWalker"]
 

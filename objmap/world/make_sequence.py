@@ -5,7 +5,7 @@ Usage::
     python -m objmap.world.make_sequence out=DIR preset=tracking|reconstruction|demo|long|cluttered [seed=S]
         [key=value ...]
 
-Every field of :class:`objmap.world.sequence.SequenceConfig` can be set as ``key=value`` (OmegaConf dotlist
+Every field of :class:`objmap.world.sequence_config.SequenceConfig` can be set as ``key=value`` (OmegaConf dotlist
 syntax: ``frames=8``, ``noise=false``, ``scale_range=[1.0,1.2]``, ``azimuth_deg=null``); the values are
 merged onto the preset's dataclass, so a misspelt key or a value of the wrong type is refused with the list
 of valid keys, before anything is written. ``overwrite=true`` replaces an existing ``out``.
@@ -21,7 +21,9 @@ from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
 from objmap.cli import fail, run_main
-from objmap.world.sequence import PRESETS, SequenceConfig, write_sequence
+from objmap.world.presets import PRESETS
+from objmap.world.sequence import write_sequence
+from objmap.world.sequence_config import SequenceConfig
 
 PROG = "objmap.world.make_sequence"
 

@@ -26,17 +26,20 @@ to ``[0, 1]`` and rounded to ``uint8``. The albedo :math:`\rho` of an object is 
 with the object (which the photometric and colour-ICP baselines need); the room's is a function of the world
 point (see :mod:`objmap.world.room`).
 
-Depth noise (:class:`DepthNoise`, off by default) follows a Kinect v1: axial noise of Nguyen et al. (2012),
-disparity quantisation, dropouts at grazing angles and at depth edges, random holes and a working range.
+Depth noise (:class:`~objmap.world.depth_noise.DepthNoise`, off by default) follows a Kinect v1: axial noise of
+Nguyen et al. (2012), disparity quantisation, dropouts at grazing angles and at depth edges, random holes and a
+working range.
+
+The lights are in :mod:`objmap.world.lights`, the textures in :mod:`objmap.world.textures`, the depth noise in
+:mod:`objmap.world.depth_noise`; their names are importable from here too.
 """
 
 from __future__ import annotations
 
-import functools
 import math
 import numbers
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -44,9 +47,11 @@ import torch
 import trimesh
 
 from objmap.data.frame import Frame
-from objmap.geometry.camera import pixel_grid, pixel_rays
-from objmap.geometry.checks import check_intrinsics, check_shape, check_transform
 from objmap.geometry.mesh_raycast import MeshRayCaster, ray_plane_hit
+from objmap.world.arrays import _as_matrix, _dot, _generator, _norm, _pixel_rays, _rotate
+from objmap.world.depth_noise import DepthNoise  # re-export
+from objmap.world.lights import PointLight, random_lights  # re-export
+from objmap.world.textures import default_part_colors, object_albedo, value_noise  # re-export
 
 __all__ = [
     "PointLight",
@@ -61,27 +66,11 @@ __all__ = [
     "default_intrinsics",
 ]
 
-_NO_RETURN = 0.0
 _MIN_LIGHT_DISTANCE = 0.1  # metres; caps the inverse-square term for a light touching a surface
 _SHADOW_EPS = 1e-3  # metres; shadow rays start this far off the surface, along the camera-facing normal
 
 
 # ----------------------------------------------------------------------------------------------- checks
-def _as_matrix(x: Any, rows: int, name: str) -> np.ndarray:
-    """``x`` (numpy, torch or nested lists) as a float64 numpy matrix, shape-checked with ``name``."""
-    t = x.detach().cpu() if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x, dtype=np.float64))
-    t = t.to(torch.float64)
-    if rows == 3:
-        check_intrinsics(t, name)
-        check_shape(t, [3, 3], name)
-        if not torch.allclose(t[2], torch.tensor([0.0, 0.0, 1.0], dtype=t.dtype)):
-            raise ValueError(f"{name}: expected a pinhole matrix with last row [0, 0, 1], got {t[2].tolist()}")
-    else:
-        check_transform(t, name)
-        check_shape(t, [4, 4], name)
-    return t.numpy().astype(np.float64, copy=True)
-
-
 def _check_rigid(T: np.ndarray, name: str, atol: float = 1e-4) -> None:
     R = T[:3, :3]
     if not np.allclose(R.T @ R, np.eye(3), atol=atol) or np.linalg.det(R) < 0:
@@ -96,183 +85,10 @@ def _check_size(value: Any, name: str) -> int:
     return int(value)
 
 
-def _vec3(x: Any, name: str) -> np.ndarray:
-    a = np.asarray(x.detach().cpu() if isinstance(x, torch.Tensor) else x, dtype=np.float64).reshape(-1)
-    if a.shape != (3,) or not np.all(np.isfinite(a)):
-        raise ValueError(f"{name}: expected 3 finite numbers, got {np.asarray(x).tolist()!r}")
-    return a
-
-
-def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("...i,...i->...", a, b)
-
-
-def _norm(a: np.ndarray) -> np.ndarray:
-    return np.sqrt(np.einsum("...i,...i->...", a, a))
-
-
-def _rotate(points: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """``points @ M.T`` for :math:`(..., 3)` points and a :math:`3 \\times 3` ``M``, without BLAS.
-
-    Elementwise, so it does not start BLAS threads, which fight Embree's worker threads on a small machine
-    (a 76800 x 3 product measured 40 ms that way, against 1 ms like this).
-    """
-    return points[..., 0, None] * M[:, 0] + points[..., 1, None] * M[:, 1] + points[..., 2, None] * M[:, 2]
-
-
-def _pixel_rays(K: np.ndarray, H: int, W: int) -> np.ndarray:
-    """:func:`objmap.geometry.camera.pixel_rays` in float64 numpy: :math:`(H, W, 3)`, unit camera z."""
-    return pixel_rays(torch.from_numpy(K), H, W, torch.float64).numpy()
-
-
-def _generator(rng: np.random.Generator | int | None) -> np.random.Generator:
-    if isinstance(rng, np.random.Generator):
-        return rng
-    return np.random.default_rng(0 if rng is None else int(rng))
-
-
 def default_intrinsics(width: int = 320, height: int = 240, fov_x_deg: float = 60.0) -> np.ndarray:
     """A pinhole ``K`` :math:`(3, 3)` with square pixels, the given horizontal field of view, centred."""
     f = 0.5 * width / math.tan(math.radians(fov_x_deg) / 2)
     return np.array([[f, 0, (width - 1) / 2], [0, f, (height - 1) / 2], [0, 0, 1]], dtype=np.float64)
-
-
-# ---------------------------------------------------------------------------------------------- lights
-@dataclass
-class PointLight:
-    """An isotropic point light.
-
-    Attributes:
-        position: :math:`(3,)` world position in metres.
-        intensity: :math:`(3,)` RGB intensity; a surface facing the light at distance :math:`d` receives
-            ``intensity / d**2`` (so ``intensity = 4`` lights a white wall 2 m away to full white).
-    """
-
-    position: np.ndarray
-    intensity: np.ndarray = field(default_factory=lambda: np.ones(3))
-
-    def __post_init__(self):
-        self.position = _vec3(self.position, "position")
-        self.intensity = _vec3(self.intensity, "intensity")
-        if np.any(self.intensity < 0):
-            raise ValueError(f"intensity: expected non-negative RGB values, got {self.intensity.tolist()}")
-
-
-def random_lights(
-    rng: np.random.Generator | int | None,
-    n: int = 4,
-    bounds: Any = None,
-    intensity_range: tuple[float, float] = (1.0, 3.0),
-    margin: float = 0.3,
-) -> list[PointLight]:
-    """``n`` point lights at random, as the paper's synthetic sequences randomise four point lights.
-
-    Positions are uniform in ``bounds`` shrunk by ``margin``, in its upper half (lights hang above the
-    objects); intensities are ``U(intensity_range)`` times a random warm-to-cool tint (each channel in
-    ``[0.8, 1]``).
-
-    Args:
-        rng: a ``numpy.random.Generator`` or an integer seed (``None`` = seed 0): the same seed, the same lights.
-        n: number of lights, ``>= 1``.
-        bounds: a :class:`~objmap.world.room.Room` (anything with ``.bounds``) or ``(lo (3,), hi (3,))``;
-            ``None`` means the default room, ``x, z in [-3, 3]``, ``y in [0, 3]``.
-        intensity_range: range of the scalar intensity of each light.
-        margin: distance kept from the walls, floor and ceiling, metres.
-    """
-    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or n < 1:
-        raise ValueError(f"n: expected a positive number of lights, got {n!r}")
-    g = _generator(rng)
-    if bounds is None:
-        lo, hi = np.array([-3.0, 0.0, -3.0]), np.array([3.0, 3.0, 3.0])
-    else:
-        lo, hi = bounds.bounds if hasattr(bounds, "bounds") else bounds
-        lo, hi = _vec3(lo, "bounds[0]"), _vec3(hi, "bounds[1]")
-    lo, hi = lo + margin, hi - margin
-    if np.any(hi <= lo):
-        raise ValueError("bounds: the box is smaller than twice the margin")
-    lo = lo.copy()
-    lo[1] = 0.5 * (lo[1] + hi[1])
-    lights = []
-    for _ in range(int(n)):
-        pos = lo + g.random(3) * (hi - lo)
-        tint = g.uniform(0.8, 1.0, 3)
-        lights.append(PointLight(pos, g.uniform(*intensity_range) * tint / tint.max()))
-    return lights
-
-
-# --------------------------------------------------------------------------------------------- textures
-_LATTICE = 64  # the noise lattice is periodic with this many cells per axis
-
-
-@functools.lru_cache(maxsize=16)
-def _noise_lattice(seed: int) -> np.ndarray:
-    """Random values on a periodic :math:`64^3` lattice (float32, 1 MB), flattened x-major."""
-    return np.random.default_rng([int(seed), 31337]).random(_LATTICE**3, dtype=np.float32)
-
-
-def value_noise(points: np.ndarray, seed: int = 0, frequency: float = 1.0, octaves: int = 3) -> np.ndarray:
-    """Smooth 3D value noise in ``[0, 1]`` (trilinear lattice noise with smoothstep, summed over octaves).
-
-    The lattice holds seeded random values and repeats every 64 cells (every ``64 / frequency`` units for
-    the first octave), far beyond a room or an object at the frequencies used here.
-
-    Args:
-        points: :math:`(N, 3)` coordinates; the lattice spacing of the first octave is ``1 / frequency``.
-        seed: selects the random lattice; the same seed gives the same field.
-        frequency: lattice cells per unit of ``points`` in the first octave (each octave doubles it).
-        octaves: number of octaves, amplitudes halving.
-
-    Returns:
-        :math:`(N,)` float64 in ``[0, 1]``.
-    """
-    table = _noise_lattice(int(seed))
-    m, sy, sx = _LATTICE - 1, _LATTICE, _LATTICE * _LATTICE
-    p = np.asarray(points, dtype=np.float64)
-    total = np.zeros(len(p), np.float32)
-    amp_sum = 0.0
-    for o in range(octaves):
-        q = p * (frequency * 2.0**o) + 17.3 * o  # offset so octaves do not share lattice points
-        i = np.floor(q)
-        f = (q - i).astype(np.float32)
-        i = i.astype(np.int64)
-        w = f * f * (3.0 - 2.0 * f)
-        wx, wy, wz = w[:, 0], w[:, 1], w[:, 2]
-        x0, x1 = (i[:, 0] & m) * sx, ((i[:, 0] + 1) & m) * sx
-        y0, y1 = (i[:, 1] & m) * sy, ((i[:, 1] + 1) & m) * sy
-        z0, z1 = i[:, 2] & m, (i[:, 2] + 1) & m
-        corners = []
-        for xy in (x0 + y0, x0 + y1, x1 + y0, x1 + y1):
-            c = table[xy + z0]
-            corners.append(c + (table[xy + z1] - c) * wz)
-        c0 = corners[0] + (corners[1] - corners[0]) * wy
-        c1 = corners[2] + (corners[3] - corners[2]) * wy
-        amp = 0.5**o
-        total += np.float32(amp) * (c0 + (c1 - c0) * wx)
-        amp_sum += amp
-    return (total / amp_sum).astype(np.float64)
-
-
-def default_part_colors(n_parts: int, seed: int) -> np.ndarray:
-    """``n_parts`` random base colours :math:`(P, 3)` in ``[0.15, 0.9]``, a function of ``seed``."""
-    return np.random.default_rng([int(seed), 7919]).uniform(0.15, 0.9, (n_parts, 3))
-
-
-def object_albedo(
-    points_canonical: np.ndarray, part: np.ndarray, part_colors: np.ndarray, seed: int, frequency: float
-) -> np.ndarray:
-    """Albedo :math:`(N, 3)` of an object at canonical points: part colour times a noise-and-stripe pattern.
-
-    The pattern is ``0.6 * value_noise + 0.4 * stripes`` (stripes along a seed-chosen direction), and the
-    albedo is ``part_color * (0.45 + 0.55 * pattern)``, so the texture has contrast at every scale the
-    photometric baselines look at while each part keeps its colour.
-    """
-    g = np.random.default_rng([int(seed), 104729])
-    a = g.normal(size=3)
-    a /= np.linalg.norm(a)
-    phase = g.uniform(0, 2 * math.pi)
-    stripes = 0.5 + 0.5 * np.sin(2 * math.pi * 1.5 * frequency * _dot(points_canonical, a) + phase)
-    pattern = 0.6 * value_noise(points_canonical, seed, frequency, octaves=3) + 0.4 * stripes
-    return part_colors[part] * (0.45 + 0.55 * pattern)[:, None]
 
 
 # --------------------------------------------------------------------------------------------- objects
@@ -348,141 +164,6 @@ def _check_instance_id(value: Any, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, numbers.Integral) or int(value) < 1:
         raise ValueError(f"{name}: expected an integer >= 1 (0 is the background/room), got {value!r}")
     return int(value)
-
-
-# ----------------------------------------------------------------------------------------------- noise
-@dataclass
-class DepthNoise:
-    r"""A Kinect-v1-like depth sensor model, applied to an exact depth map.
-
-    In order (every random draw from the generator passed to :meth:`apply`):
-
-    1. **Grazing dropout**: with :math:`\theta` the angle between the viewing ray and the surface normal, a
-       pixel is dropped with probability rising linearly from 0 at ``grazing_start_deg`` to 1 at
-       ``grazing_end_deg``.
-    2. **Edge dropout**: a pixel next to a depth jump larger than ``edge_jump`` metres (or next to a pixel
-       without return) in its 4-neighbourhood is dropped with probability ``edge_dropout``.
-    3. **Axial noise** (Nguyen, Izadi and Lovell, 3DIMPVT 2012):
-       :math:`\sigma_z(z, \theta) = a + b\,(z - z_0)^2 + \frac{c}{\sqrt{z}}\frac{\theta^2}{(\pi/2 - \theta)^2}`
-       with :math:`a = 0.0012`, :math:`b = 0.0019`, :math:`z_0 = 0.4` m, :math:`c = 0.0001`
-       (the last term only with ``angle_term``); :math:`z \leftarrow z + \sigma_z \epsilon`,
-       :math:`\epsilon \sim N(0, 1)`.
-    4. **Disparity quantisation**: :math:`z \leftarrow bf / (\mathrm{round}(bf / (z q)) q)` with baseline
-       :math:`b`, the sensor's focal length :math:`f` in pixels (580 for the Kinect's IR camera, independent
-       of the render's ``K``) and sub-pixel step :math:`q = 1/8`: steps of :math:`z^2 q / (bf)`, 2.9 mm at 1 m.
-    5. **Holes**: a Poisson number (mean ``holes_per_frame``) of discs with radii uniform in
-       ``hole_radius_px`` at uniform random centres become 0.
-    6. **Range**: a measurement outside ``[min_depth, max_depth]`` (after noise) becomes 0, as does one
-       that the noise pushed to or below zero.
-
-    Lateral noise is not modelled. The result is float32, never negative nor NaN (0 = no return). Set a
-    component's parameter to its neutral value to switch it off (``grazing_start_deg >= 90``,
-    ``edge_dropout = 0``, ``axial = False``, ``quantize = False``, ``holes_per_frame = 0``).
-    """
-
-    axial: bool = True
-    sigma_a: float = 0.0012
-    sigma_b: float = 0.0019
-    sigma_z0: float = 0.4
-    angle_term: bool = True
-    sigma_c: float = 0.0001
-    quantize: bool = True
-    baseline: float = 0.075
-    focal_px: float = 580.0
-    subpixel: float = 1.0 / 8.0
-    min_depth: float = 0.3
-    max_depth: float = 8.0
-    grazing_start_deg: float = 75.0
-    grazing_end_deg: float = 88.0
-    edge_jump: float = 0.05
-    edge_dropout: float = 0.5
-    holes_per_frame: float = 2.0
-    hole_radius_px: tuple[float, float] = (2.0, 8.0)
-
-    def sigma(self, z: np.ndarray, theta: np.ndarray | float = 0.0) -> np.ndarray:
-        """Axial standard deviation :math:`\\sigma_z(z, \\theta)` in metres (``theta`` in radians)."""
-        z = np.asarray(z, dtype=np.float64)
-        s = self.sigma_a + self.sigma_b * (z - self.sigma_z0) ** 2
-        if self.angle_term:
-            th = np.clip(np.asarray(theta, dtype=np.float64), 0.0, math.pi / 2 - 1e-3)
-            s = s + self.sigma_c / np.sqrt(np.maximum(z, 1e-6)) * th**2 / (math.pi / 2 - th) ** 2
-        return s
-
-    def apply(
-        self,
-        depth: np.ndarray,
-        normals_cam: np.ndarray | None,
-        rng: np.random.Generator | int | None,
-        K: np.ndarray | None = None,
-    ) -> np.ndarray:
-        """Noisy copy of an exact depth map.
-
-        Args:
-            depth: :math:`(H, W)` exact depth in metres, 0 = no return.
-            normals_cam: :math:`(H, W, 3)` unit camera-frame normals (zero where no return), or ``None``
-                (then the incidence angle is taken as 0: no grazing dropout, no angle term).
-            rng: a generator or an integer seed (``None`` = seed 0); same seed, same noise.
-            K: :math:`(3, 3)` intrinsics, for the exact viewing ray per pixel; ``None`` approximates every
-                viewing ray by the optical axis.
-
-        Returns:
-            :math:`(H, W)` float32 depth, 0 where dropped.
-        """
-        g = _generator(rng)
-        z = np.asarray(depth, dtype=np.float64).copy()
-        if z.ndim != 2:
-            raise ValueError(f"depth: expected shape [H, W], got {list(z.shape)}")
-        H, W = z.shape
-        valid = np.isfinite(z) & (z > 0)
-        z[~valid] = 0.0
-
-        theta = np.zeros_like(z)
-        if normals_cam is not None:
-            n = np.asarray(normals_cam, dtype=np.float64)
-            if n.shape != (H, W, 3):
-                raise ValueError(f"normals_cam: expected shape [{H}, {W}, 3], got {list(n.shape)}")
-            if K is None:
-                ray = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (H, W, 3))
-            else:
-                ray = _pixel_rays(_as_matrix(K, 3, "K"), H, W)
-                ray /= _norm(ray)[..., None]
-            cos = np.abs(_dot(n, ray)) / np.maximum(_norm(n), 1e-12)
-            theta = np.arccos(np.clip(cos, 0.0, 1.0))
-            lo, hi = math.radians(self.grazing_start_deg), math.radians(self.grazing_end_deg)
-            if lo < math.pi / 2:
-                p_drop = np.clip((theta - lo) / max(hi - lo, 1e-9), 0.0, 1.0)
-                valid &= ~(g.random((H, W)) < p_drop)
-
-        if self.edge_dropout > 0:
-            zp = np.pad(np.where(np.isfinite(depth) & (np.asarray(depth) > 0), depth, 0.0), 1, mode="edge")
-            edge = np.zeros((H, W), dtype=bool)
-            centre = zp[1:-1, 1:-1]
-            for nb in (zp[:-2, 1:-1], zp[2:, 1:-1], zp[1:-1, :-2], zp[1:-1, 2:]):
-                edge |= (np.abs(nb - centre) > self.edge_jump) | (nb <= 0)
-            valid &= ~(edge & (g.random((H, W)) < self.edge_dropout))
-
-        if self.axial:
-            z = z + self.sigma(z, theta) * g.standard_normal((H, W))
-
-        valid &= z > 0
-        if self.quantize:
-            bf = self.baseline * self.focal_px
-            disp = np.round(bf / (np.where(valid, z, 1.0) * self.subpixel)) * self.subpixel
-            z = np.where(valid & (disp > 0), bf / np.maximum(disp, 1e-12), 0.0)
-
-        if self.holes_per_frame > 0:
-            n_holes = g.poisson(self.holes_per_frame)
-            if n_holes:
-                cu, cv = g.uniform(0, W, n_holes), g.uniform(0, H, n_holes)
-                r = g.uniform(*self.hole_radius_px, n_holes)
-                uv = pixel_grid(H, W, dtype=torch.float64).numpy()
-                for k in range(n_holes):
-                    d2 = (uv[..., 0] - cu[k]) ** 2 + (uv[..., 1] - cv[k]) ** 2
-                    valid &= d2 > r[k] ** 2
-
-        valid &= np.isfinite(z) & (z >= self.min_depth) & (z <= self.max_depth)
-        out = np.where(valid, z, _NO_RETURN)
-        return out.astype(np.float32)
 
 
 # ---------------------------------------------------------------------------------------------- output

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from objmap.world.render import value_noise
+from objmap.world.textures import value_noise
 
 __all__ = ["Room", "FLOOR", "WALL", "CEILING"]
 

@@ -13,7 +13,8 @@ import torch
 from objmap.data.prepare.config import _TASK_IDS, _Camera, _task_of
 from objmap.geometry.camera import backproject_depth, look_at
 from objmap.geometry.lie import so3_exp
-from objmap.world.render import DepthNoise, SceneObject, default_intrinsics, render
+from objmap.world.depth_noise import DepthNoise
+from objmap.world.render import SceneObject, default_intrinsics, render
 from objmap.world.shapes.chairs import ProceduralChair
 
 

@@ -7,17 +7,9 @@ meshes from files.
 """
 
 from objmap.world.shapes.base import Shape, mesh_from_sdf
-from objmap.world.shapes.chairs import (
-    FAMILIES,
-    PART_NAMES,
-    SPLITS,
-    ChairParams,
-    ProceduralChair,
-    build_chair_primitives,
-    chair_split,
-    make_chair,
-    sample_chair_params,
-)
+from objmap.world.shapes.chair_params import FAMILIES, ChairParams, sample_chair_params
+from objmap.world.shapes.chair_parts import PART_NAMES, build_chair_primitives
+from objmap.world.shapes.chairs import SPLITS, ProceduralChair, chair_split, make_chair
 from objmap.world.shapes.mesh_shape import (
     Z_UP_FRONT_MINUS_Y,
     MeshShape,
