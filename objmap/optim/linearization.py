@@ -4,18 +4,15 @@ r"""The Gauss–Newton model of residual blocks: residuals, Jacobians w.r.t. the
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import Any, NamedTuple
 
 import torch
 from torch.func import jacrev, vmap
 
 from objmap.geometry.checks import ShapeError
 from objmap.geometry.lie import se3_exp, sim3_exp
-from objmap.optim.problem import ResidualBlock
+from objmap.optim.problem import ResidualBlock, SolverParams
 from objmap.optim.robust import L2, Huber, RobustLoss
-
-if TYPE_CHECKING:
-    from objmap.optim.solver import SolverParams
 
 __all__ = ["Linearization", "retract"]
 

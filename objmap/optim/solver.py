@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import torch
 
 from objmap.optim.linearization import Linearization, _cost, _linearize, retract  # re-export (the public two)
-from objmap.optim.problem import ResidualBlock, ResidualFn, _prepare, _Problem  # noqa: F401 (re-export)
+from objmap.optim.problem import ResidualBlock, ResidualFn, SolverParams, _prepare, _Problem  # noqa: F401 (re-export)
 
 __all__ = [
     "ResidualBlock",
@@ -47,74 +47,6 @@ __all__ = [
     "linearize",
     "retract",
 ]
-
-
-@dataclass
-class SolverParams:
-    """Settings of :func:`solve`.
-
-    Attributes:
-        max_iters: most iterations (linearise + solve + try the step) per problem.
-        method: ``"lm"`` (Levenberg–Marquardt: a step is taken only if it lowers the cost) or ``"gn"``
-            (Gauss–Newton: every finite step is taken; a rank-deficient system stops with ``SINGULAR``).
-        damping: initial LM damping :math:`\\lambda`.
-        damping_up, damping_down: factors applied to :math:`\\lambda` after a rejected / accepted step.
-        damping_min, damping_max: bounds on :math:`\\lambda`; exceeding ``damping_max`` stops the problem with
-            ``DAMPING_LIMIT``.
-        marquardt: scale the damping by :math:`\\operatorname{diag}(H)` (clamped below at ``1e-6`` of its
-            largest entry) instead of the identity.
-        huber_k: Huber threshold applied to every block whose ``robust`` is ``None``; ``None``: plain squares.
-        abs_tol: converged once the cost is at most this.
-        rel_tol: converged once a step changes the cost by at most ``rel_tol * cost`` (raised to ``10 eps`` of
-            the dtype, so float32 problems can converge too).
-        step_tol: converged once the increment's norm is at most this (raised to ``100 eps`` of the dtype).
-        ridge: a ridge of ``ridge * max(diag H)`` (+ the dtype's ``tiny``) added to every system, for safety.
-        rank_tol: :math:`H` counts as rank deficient where its smallest eigenvalue is at most ``rank_tol``
-            times its largest; ``None`` means ``10 * P * eps`` of the dtype.
-        jacobian: how ``torch.func`` builds the Jacobian of blocks without ``jacobian_fn``. ``"ambient"``
-            (default): ``vmap(jacrev)`` of :math:`r_i(T, z)` w.r.t. the 16 entries of :math:`T` and :math:`z`,
-            chained with :math:`\\partial (\\exp(\\delta) T) / \\partial \\delta` computed once per problem
-            (the exponential, a matrix exponential for Sim(3), is then not differentiated per residual).
-            ``"tangent"``: ``vmap(jacrev)`` of :math:`r_i(\\exp(\\delta) T, z + dz)` w.r.t. ``[delta, dz]``
-            at 0.
-            Both give the same Jacobian (chain rule).
-    """
-
-    max_iters: int = 10
-    damping: float = 1e-4
-    damping_up: float = 10.0
-    damping_down: float = 0.1
-    method: str = "lm"
-    huber_k: float | None = None
-    abs_tol: float = 1e-12
-    rel_tol: float = 1e-8
-    step_tol: float = 1e-10
-    damping_min: float = 1e-12
-    damping_max: float = 1e10
-    marquardt: bool = False
-    ridge: float = 1e-10
-    rank_tol: float | None = None
-    jacobian: str = "ambient"
-
-    def __post_init__(self) -> None:
-        if self.method not in ("lm", "gn"):
-            raise ValueError(f"SolverParams.method: expected 'lm' or 'gn', got {self.method!r}")
-        if self.jacobian not in ("ambient", "tangent"):
-            raise ValueError(f"SolverParams.jacobian: expected 'ambient' or 'tangent', got {self.jacobian!r}")
-        if not (isinstance(self.max_iters, int) and self.max_iters >= 0):
-            raise ValueError(f"SolverParams.max_iters: expected a non-negative int, got {self.max_iters!r}")
-        for name in ("damping", "damping_min", "damping_max"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"SolverParams.{name}: expected > 0, got {getattr(self, name)!r}")
-        if not self.damping_up > 1:
-            raise ValueError(f"SolverParams.damping_up: expected > 1, got {self.damping_up!r}")
-        if not 0 < self.damping_down < 1:
-            raise ValueError(f"SolverParams.damping_down: expected in (0, 1), got {self.damping_down!r}")
-        for name in ("abs_tol", "rel_tol", "step_tol", "ridge"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"SolverParams.{name}: expected >= 0, got {getattr(self, name)!r}")
-        if self.huber_k is not None and not self.huber_k > 0:
-            raise ValueError(f"SolverParams.huber_k: expected None or > 0, got {self.huber_k!r}")
 
 
 class SolverStatus(enum.IntEnum):
