@@ -81,6 +81,11 @@ class MapperConfig:
             background only, every detection of a mapped class excluded).
         volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
             completion network's training volume).
+        mesh_code: the latent code :math:`z_1` that each object's final completed mesh (the one written and
+            evaluated) is decoded with: ``fitted``, the code of the dense refinement (eq. fine loss), or
+            ``prior``, :math:`z_1 = 0` (the volume alone conditions :math:`F_1`, as in the offline
+            evaluation). The refinement fits the code either way, and the meshes of the run (the masks rendered
+            for association and verification) use the fitted one, so the trajectories do not depend on it.
         fusion_interpolation: how the objects' fusion (:class:`~objmap.fusion.TSDFFusion`) reads the depth at
             a voxel's projection: ``nearest`` (Open3D's) or ``bilinear`` (what ``train.py task=pipeline`` trains
             through).
@@ -122,6 +127,7 @@ class MapperConfig:
     volume_size: float = 1.1
     truncation_voxels: float = 1.5
     fusion_interpolation: str = "nearest"
+    mesh_code: str = "prior"
     visibility_stride: int = 8
     mesh_every: int = 10
     mesh_resolution: int = 48
@@ -159,6 +165,8 @@ class MapperConfig:
                 raise ValueError(f"mapper.{name}: expected a mask IoU in [0, 1], got {v!r}")
         if not (isinstance(self.reloc_scale_ratio, (int, float)) and self.reloc_scale_ratio >= 1.0):
             raise ValueError(f"mapper.reloc_scale_ratio: expected a factor >= 1, got {self.reloc_scale_ratio!r}")
+        if self.mesh_code not in ("fitted", "prior"):
+            raise ValueError(f"mapper.mesh_code: expected fitted or prior, got {self.mesh_code!r}")
         if self.fusion_interpolation not in ("nearest", "bilinear"):
             got = self.fusion_interpolation
             raise ValueError(f"mapper.fusion_interpolation: expected nearest or bilinear, got {got!r}")

@@ -205,9 +205,9 @@ class ObjectMapper:
                 obj.features = self.nets["completion"].encode(obj.volume.tsdf.float(), obj.volume.weight.float())
         return obj.features
 
-    def _completed_logits(self, obj: MappedObject):
+    def _completed_logits(self, obj: MappedObject, code: str):
         feats = self._features(obj)
-        z1 = obj.z1.float()
+        z1 = obj.z1.float() if code == "fitted" else torch.zeros_like(obj.z1, dtype=torch.float32)
 
         def fn(points: torch.Tensor) -> torch.Tensor:
             with torch.no_grad():
@@ -215,14 +215,17 @@ class ObjectMapper:
 
         return fn
 
-    def completed_mesh(self, object_id: int) -> trimesh.Trimesh:
-        """The completed mesh (canonical frame) of an object now: marching cubes of :math:`F_1`'s occupancy."""
+    def completed_mesh(self, object_id: int, code: str | None = None) -> trimesh.Trimesh:
+        """The completed mesh (canonical frame) of an object now: marching cubes of :math:`F_1`'s occupancy,
+        decoded with the fitted code :math:`z_1` (``code="fitted"``) or with :math:`z_1 = 0` (``"prior"``);
+        ``None``: ``mesh_code``'s."""
         obj = self.objects[object_id]
-        return occupancy_mesh(self._completed_logits(obj), self.cfg.volume_size, self.cfg.mesh_resolution)
+        logits = self._completed_logits(obj, code or self.cfg.mesh_code)
+        return occupancy_mesh(logits, self.cfg.volume_size, self.cfg.mesh_resolution)
 
     def _update_meshes(self, obj: MappedObject) -> None:
         with self.timer("meshing"):
-            obj.mesh_completed = self.completed_mesh(obj.id)
+            obj.mesh_completed = self.completed_mesh(obj.id, "fitted")  # the run's: masks, verification
             obj.mesh_tsdf = obj.volume.extract_mesh()
             obj.mesh_frame = self.frame_count
             obj.mesh_fused = obj.n_fused
@@ -468,10 +471,14 @@ class ObjectMapper:
             )
 
     def finish(self) -> None:
-        """Extract every object's meshes now (call at the end of a sequence, before writing)."""
+        """Extract every object's meshes now (call at the end of a sequence, before writing); the completed
+        mesh is decoded with ``mesh_code``'s code."""
         for obj in self.objects.values():
             if obj.mesh_frame != self.frame_count and obj.mesh_fused != obj.n_fused:
                 self._update_meshes(obj)
+            if self.cfg.mesh_code != "fitted":
+                with self.timer("meshing"):
+                    obj.mesh_completed = self.completed_mesh(obj.id)
             rec = self.state.objects.get(obj.id)
             if rec is not None:
                 rec.mesh_completed, rec.mesh_tsdf = obj.mesh_completed, obj.mesh_tsdf

@@ -172,7 +172,7 @@ def _shape_metrics(
             out[name] = {"iou": 0.0, "chamfer_l1": float("nan"), "completeness": float("nan"), "empty": True}
             continue
         if name == "completed":
-            logits = mapper._completed_logits(obj)(torch.as_tensor(ours, dtype=torch.float32))
+            logits = mapper._completed_logits(obj, mapper.cfg.mesh_code)(torch.as_tensor(ours, dtype=torch.float32))
             inside = (logits > 0).numpy()
         else:
             q = torch.as_tensor(ours, dtype=torch.float32, device=obj.volume.tsdf.device)

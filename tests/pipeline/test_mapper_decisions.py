@@ -555,3 +555,32 @@ def test_a_turned_prediction_is_caught_by_the_single_frame_estimate(compose_infe
     assert error(restarted, ref) < 10.0  # degrees, mean over the objects
     assert error(held, ref) > 2 * error(restarted, ref)
     assert error(unmoved, ref) > 2 * error(restarted, ref)  # never restarted: the turn stays
+
+
+def test_the_final_mesh_is_decoded_with_mesh_code(compose_infer, sequence):
+    """``mesh_code=prior``: the meshes of the run (masks, verification) use the fitted code z1, so the poses are
+    those of ``mesh_code=fitted``; the final completed mesh is F1's at z1 = 0, whatever z1 the refinement fitted."""
+    import numpy as np
+
+    runs = {}
+    for code in ("fitted", "prior"):
+        mapper, seq = _mapper(compose_infer, sequence, [f"mapper.mesh_code={code}"])
+        for i in range(2):
+            mapper.step(seq[i])
+        runs[code] = mapper
+    fitted, prior = runs["fitted"], runs["prior"]
+    assert set(fitted.objects) == set(prior.objects)
+    for i, o in prior.objects.items():
+        assert torch.equal(o.T_world_object, fitted.objects[i].T_world_object)
+    oid = next(iter(prior.objects))
+    obj = prior.objects[oid]
+    gen = torch.Generator().manual_seed(0)
+    obj.z1 = 3.0 * torch.randn(obj.z1.shape, generator=gen, dtype=obj.z1.dtype)  # a code far from the prior's
+    run_mesh = prior.completed_mesh(oid, "fitted")
+    prior.finish()
+    final = obj.mesh_completed
+    z1, obj.z1 = obj.z1, torch.zeros_like(obj.z1)
+    at_zero = prior.completed_mesh(oid, "fitted")  # the fitted code, set to zero by hand
+    obj.z1 = z1
+    assert np.array_equal(final.vertices, at_zero.vertices) and np.array_equal(final.faces, at_zero.faces)
+    assert not (len(run_mesh.vertices) == len(final.vertices) and np.allclose(run_mesh.vertices, final.vertices))
