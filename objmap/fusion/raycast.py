@@ -281,7 +281,7 @@ def raycast_tsdf(
     r"""Render depth, normals and validity of a TSDF volume's surface from a pinhole camera.
 
     Args:
-        volume: the :class:`~objmap.fusion.tsdf.TSDFVolume` to render.
+        volume: the :class:`~objmap.fusion.TSDFVolume` to render.
         K: :math:`(3, 3)` intrinsics of the rendered image.
         T_vol_cam: :math:`(4, 4)` rigid or Sim(3) pose of the camera in the volume frame, :math:`T_{vol,cam}`.
         height, width: image size.
@@ -305,7 +305,7 @@ def raycast_tsdf(
         ShapeError, TypeError, ValueError: malformed ``K``, ``T_vol_cam``, ``hint_depth`` or sizes.
     """
     if not isinstance(volume, TSDFVolume):
-        raise TypeError(f"volume: expected an objmap.fusion.tsdf.TSDFVolume, got {type(volume).__name__}")
+        raise TypeError(f"volume: expected an objmap.fusion.TSDFVolume, got {type(volume).__name__}")
     check_intrinsics(K, "K")
     check_shape(K, ["3", "3"], "K")
     check_transform(T_vol_cam, "T_vol_cam")

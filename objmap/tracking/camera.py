@@ -3,7 +3,7 @@ r"""Camera tracking against the static background: frame-to-model ICP plus a pho
 The paper tracks the camera against the static background with objects and people masked out (Sec. III,
 "camera tracking"). :class:`CameraTracker` does it KinectFusion-style, with a dense photometric term:
 
-1. **Background model.** A :class:`~objmap.fusion.tsdf.TSDFVolume` (a cube of ``volume_size`` metres at
+1. **Background model.** A :class:`~objmap.fusion.TSDFVolume` (a cube of ``volume_size`` metres at
    ``volume_resolution``\ :sup:`3`, axes those of the world = the first camera, centred on the first frame's
    background, see :attr:`CameraTrackerConfig.volume_center`) into which every tracked frame's depth is fused
    at its estimated pose, **without** the pixels of ``exclude`` (objects and people, dilated by
@@ -116,7 +116,7 @@ class CameraTracker:
         device: where the volume and the ICP run.
 
     Attributes:
-        volume: the background :class:`~objmap.fusion.tsdf.TSDFVolume` (frame: :attr:`T_world_volume`).
+        volume: the background :class:`~objmap.fusion.TSDFVolume` (frame: :attr:`T_world_volume`).
         T_world_volume: :math:`(4, 4)` float64 pose of the volume's frame in the world, ``None`` before the
             first frame.
         poses: the ``T_world_camera`` returned for every frame so far.

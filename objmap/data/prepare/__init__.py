@@ -20,7 +20,7 @@ Tasks (each with a settings dataclass; the CLI merges ``key=value`` arguments on
 - ``completion`` (:class:`CompletionConfig`, for :math:`F_1`): per shape a pool of ``view_pool`` depth views
   around the chair (azimuths spread over the circle); each of ``samples_per_shape`` observations fuses
   ``n_views`` (uniform in ``[min_views, max_views]``) views consecutive in azimuth (a partial observation)
-  into a canonical :class:`~objmap.fusion.tsdf.TSDFVolume` (a cube of side ``volume_size``, ``resolution``
+  into a canonical :class:`~objmap.fusion.TSDFVolume` (a cube of side ``volume_size``, ``resolution``
   voxels a side, truncation ``truncation_voxels`` voxels) with ``cam_to_vol`` the Sim(3) camera-to-canonical
   map. Per shape ``n_query`` query points (``query_uniform_fraction`` uniform in the cube, the rest surface
   samples perturbed by :math:`N(0, \text{query_sigma}^2)`) with ground-truth occupancy. Every observation of
