@@ -12,7 +12,7 @@ __all__ = ["MapperConfig"]
 
 @dataclass
 class MapperConfig:
-    """Settings of :class:`~objmap.pipeline.mapper.ObjectMapper` (the ``mapper`` node of ``conf/infer.yaml`` mirrors them).
+    """Settings of :class:`~objmap.pipeline.mapper.ObjectMapper` (``conf/infer.yaml``'s ``mapper`` mirrors them).
 
     Attributes:
         mapped_classes: detection classes that become objects.
