@@ -238,14 +238,16 @@ def evaluate_map(mapper: ObjectMapper, seq: TUMSequence, frames: np.ndarray) -> 
         if rec is not None:
             E = _est_poses(rec, frames)
             entry.update(object_metrics(E, G))
-            first = next(k for k in range(len(frames)) if not np.isnan(E[k, 0, 0]) and not np.isnan(G[k, 0, 0]))
-            # the first common frame, first-frame aligned as the trajectory metrics: take the estimate's
-            # canonical frame onto the ground truth's there
+            common = [k for k in range(len(frames)) if not np.isnan(E[k, 0, 0]) and not np.isnan(G[k, 0, 0])]
+            # "shape": at the first common frame, first-frame aligned as the trajectory metrics (the estimate's
+            # canonical frame taken onto the ground truth's there); "shape_last": the same at the last common
+            # frame, so a moving object's shape is judged where the map holds it at the end too
             gt_mesh = trimesh.load(info.mesh_path, force="mesh")
-            try:
-                entry["shape"] = _shape_metrics(mapper, rec.id, gt_mesh, info.scale, G[first], E[first])
-            except Exception as e:  # a degenerate mesh must not lose the other metrics
-                entry["shape"] = {"error": f"{type(e).__name__}: {e}"}
+            for key, k in (("shape", common[0]), ("shape_last", common[-1])):
+                try:
+                    entry[key] = _shape_metrics(mapper, rec.id, gt_mesh, info.scale, G[k], E[k])
+                except Exception as e:  # a degenerate mesh must not lose the other metrics
+                    entry[key] = {"error": f"{type(e).__name__}: {e}"}
         # moving: its ground truth leaves its first place by more than 5 cm at some frame (a chair pulled out and
         # pushed back too), known whether or not it was mapped
         entry["moving"] = (

@@ -113,6 +113,23 @@ def test_camera_is_tracked_and_chairs_are_mapped_once(mapped):
         assert e["duplicates"] == 0
 
 
+def test_shapes_are_judged_at_the_first_and_the_last_frame(mapped):
+    """``shape`` aligns the maps's mesh to the ground truth at the first common frame, ``shape_last`` at the
+    last: both are the same meshes, so where the tracking is right (a few cm on a unit-diagonal chair) the two
+    agree in Chamfer-L1 (their IoU, of thin partial shapes, moves by up to ~0.1 with 1-2 cm of pose), for the
+    moving chair too; a mix of the two frames' poses would put the moving chair's mesh centimetres off."""
+    _, metrics = mapped
+    judged = [e for e in metrics["objects"].values() if e.get("mapped_id") is not None and "shape" in e]
+    assert judged
+    for e in judged:
+        first, last = e["shape"], e["shape_last"]
+        assert set(first) == set(last) == {"completed", "tsdf"}
+        for name in ("completed", "tsdf"):
+            assert 0.0 <= last[name]["iou"] <= 1.0
+            if e["ATE"] < 0.02:  # metres; Chamfer-L1 in the unit-diagonal frame
+                assert abs(last[name]["chamfer_l1"] - first[name]["chamfer_l1"]) < 0.01, (name, first, last)
+
+
 def test_unknown_viz_is_named(sequence, tmp_path):
     sys.path.insert(0, str(ROOT))
     import infer
