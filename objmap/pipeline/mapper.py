@@ -223,9 +223,9 @@ class ObjectMapper:
         logits = self._completed_logits(obj, code or self.cfg.mesh_code)
         return occupancy_mesh(logits, self.cfg.volume_size, self.cfg.mesh_resolution)
 
-    def _update_meshes(self, obj: MappedObject) -> None:
-        with self.timer("meshing"):
-            obj.mesh_completed = self.completed_mesh(obj.id, "fitted")  # the run's: masks, verification
+    def _update_meshes(self, obj: MappedObject, code: str = "fitted") -> None:
+        with self.timer("meshing"):  # the run's completed mesh (masks, verification) has the fitted code
+            obj.mesh_completed = self.completed_mesh(obj.id, code)
             obj.mesh_tsdf = obj.volume.extract_mesh()
             obj.mesh_frame = self.frame_count
             obj.mesh_fused = obj.n_fused
@@ -475,8 +475,8 @@ class ObjectMapper:
         mesh is decoded with ``mesh_code``'s code."""
         for obj in self.objects.values():
             if obj.mesh_frame != self.frame_count and obj.mesh_fused != obj.n_fused:
-                self._update_meshes(obj)
-            if self.cfg.mesh_code != "fitted":
+                self._update_meshes(obj, self.cfg.mesh_code)
+            elif self.cfg.mesh_code != "fitted":
                 with self.timer("meshing"):
                     obj.mesh_completed = self.completed_mesh(obj.id)
             rec = self.state.objects.get(obj.id)

@@ -30,10 +30,11 @@ import torch
 import trimesh
 from omegaconf import DictConfig, OmegaConf
 from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
 
 from objmap.data.frame import DataError
 from objmap.data.tum import TUMSequence
-from objmap.metrics.surface import chamfer_l1, tsdf_occupancy
+from objmap.metrics.surface import KDTREE, chamfer_to_reference, tsdf_occupancy
 from objmap.metrics.trajectory import ate, object_metrics, rpe
 from objmap.pipeline.mapper import MapperConfig, ObjectMapper
 from objmap.pipeline.outputs import MapWriter
@@ -149,20 +150,20 @@ def _to_gt_canonical(mesh: trimesh.Trimesh, s_est: float, T_est: np.ndarray, s_g
     return m
 
 
+def _ground_truth_samples(gt_mesh: trimesh.Trimesh, n: int = 100_000) -> dict:
+    """What the shape metrics compare with, drawn once per chair: ``n`` points uniform in its box and whether
+    they are inside, and ``n`` surface samples with their KD-tree (:func:`chamfer_to_reference`)."""
+    lo, hi = gt_mesh.bounds
+    pts = np.random.default_rng(0).uniform(lo, hi, (n, 3))
+    surface, _ = trimesh.sample.sample_surface(gt_mesh, n, seed=1)
+    return {"n": n, "pts": pts, "inside": gt_mesh.contains(pts), "surface": surface, "tree": cKDTree(surface, **KDTREE)}
+
+
 def _shape_metrics(
-    mapper: ObjectMapper,
-    obj_id: int,
-    gt_mesh: trimesh.Trimesh,
-    s_gt: float,
-    T_gt: np.ndarray,
-    T_est: np.ndarray,
-    n: int = 100_000,
+    mapper: ObjectMapper, obj_id: int, gt: dict, s_gt: float, T_gt: np.ndarray, T_est: np.ndarray
 ) -> dict:
     obj = mapper.objects[obj_id]
-    rng = np.random.default_rng(0)
-    lo, hi = gt_mesh.bounds
-    pts = rng.uniform(lo, hi, (n, 3))
-    inside_gt = gt_mesh.contains(pts)
+    pts, inside_gt, n = gt["pts"], gt["inside"], gt["n"]
     out: dict[str, Any] = {}
     # points of the gt canonical frame -> our canonical frame
     A = np.linalg.inv(T_est) @ T_gt
@@ -179,7 +180,7 @@ def _shape_metrics(
             inside = tsdf_occupancy(obj.volume.tsdf, obj.volume.weight, q, obj.volume.size).cpu().numpy()
         union = np.logical_or(inside, inside_gt).sum()
         iou = float(np.logical_and(inside, inside_gt).sum() / union) if union else 0.0
-        c = chamfer_l1(_to_gt_canonical(mesh, obj.scale, T_est, s_gt, T_gt), gt_mesh, n=n)
+        c = chamfer_to_reference(_to_gt_canonical(mesh, obj.scale, T_est, s_gt, T_gt), gt["surface"], gt["tree"], n)
         out[name] = {
             "iou": iou,
             "chamfer_l1": c["chamfer_l1"],
@@ -242,10 +243,10 @@ def evaluate_map(mapper: ObjectMapper, seq: TUMSequence, frames: np.ndarray) -> 
             # "shape": at the first common frame, first-frame aligned as the trajectory metrics (the estimate's
             # canonical frame taken onto the ground truth's there); "shape_last": the same at the last common
             # frame, so a moving object's shape is judged where the map holds it at the end too
-            gt_mesh = trimesh.load(info.mesh_path, force="mesh")
+            gt = _ground_truth_samples(trimesh.load(info.mesh_path, force="mesh"))
             for key, k in (("shape", common[0]), ("shape_last", common[-1])):
                 try:
-                    entry[key] = _shape_metrics(mapper, rec.id, gt_mesh, info.scale, G[k], E[k])
+                    entry[key] = _shape_metrics(mapper, rec.id, gt, info.scale, G[k], E[k])
                 except Exception as e:  # a degenerate mesh must not lose the other metrics
                     entry[key] = {"error": f"{type(e).__name__}: {e}"}
         # moving: its ground truth leaves its first place by more than 5 cm at some frame (a chair pulled out and
