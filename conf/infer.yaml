@@ -51,7 +51,8 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   mesh_code: prior       # F1's code for the final completed meshes: prior (z1 = 0) | fitted (the dense refinement's z1); README: measured
   visibility_stride: 8    # pixels between the rays of the ray-vs-box visibility test
   mesh_every: 10
-  mesh_resolution: 48
+  mesh_resolution: 48     # marching-cubes grid of the run's completed meshes (the masks of association and verification)
+  final_mesh_resolution: 96   # the final completed mesh's (written and evaluated; trajectories unchanged); README: measured
   coarse_every: 1
   device: auto          # auto: CUDA when present | cpu | cuda | cuda:N
   weights: {nocs: null, deepsdf: null, completion: null}   # null: the shipped weights

@@ -92,7 +92,10 @@ class MapperConfig:
         visibility_stride: pixels between the rays of the visibility test (ray against the object's box).
         mesh_every: frames between updates of an object's meshes (also done at the end); an object that fused
             nothing since its last meshes (out of view, lost) keeps them.
-        mesh_resolution: marching-cubes grid of the completed mesh.
+        mesh_resolution: marching-cubes grid of the completed meshes of the run (association and verification
+            masks).
+        final_mesh_resolution: marching-cubes grid of each object's final completed mesh (the one written and
+            evaluated; decoded once, coarse to fine, so a fine grid is cheap). It does not change the trajectories.
         coarse_every: frames between coarse re-estimations of a tracked object (1: every frame, the paper's).
         weights: network weights files (``None``: the shipped ones).
         device: where the networks, the volumes and the frames' tensors live: ``"auto"`` (CUDA when present),
@@ -131,6 +134,7 @@ class MapperConfig:
     visibility_stride: int = 8
     mesh_every: int = 10
     mesh_resolution: int = 48
+    final_mesh_resolution: int = 96
     coarse_every: int = 1
     weights: dict = field(default_factory=lambda: {"nocs": None, "deepsdf": None, "completion": None})
     device: str = "auto"
@@ -145,6 +149,8 @@ class MapperConfig:
             "motion_confirm",
             "reloc_max_candidates",
             "mesh_every",
+            "mesh_resolution",
+            "final_mesh_resolution",
             "coarse_every",
             "min_pixels",
             "confirm_frames",

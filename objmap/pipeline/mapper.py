@@ -215,13 +215,15 @@ class ObjectMapper:
 
         return fn
 
-    def completed_mesh(self, object_id: int, code: str | None = None) -> trimesh.Trimesh:
+    def completed_mesh(
+        self, object_id: int, code: str | None = None, resolution: int | None = None
+    ) -> trimesh.Trimesh:
         """The completed mesh (canonical frame) of an object now: marching cubes of :math:`F_1`'s occupancy,
         decoded with the fitted code :math:`z_1` (``code="fitted"``) or with :math:`z_1 = 0` (``"prior"``);
-        ``None``: ``mesh_code``'s."""
+        ``None``: ``mesh_code``'s; on a ``resolution``:sup:`3` grid (``None``: ``mesh_resolution``)."""
         obj = self.objects[object_id]
         logits = self._completed_logits(obj, code or self.cfg.mesh_code)
-        return occupancy_mesh(logits, self.cfg.volume_size, self.cfg.mesh_resolution)
+        return occupancy_mesh(logits, self.cfg.volume_size, resolution or self.cfg.mesh_resolution)
 
     def _update_meshes(self, obj: MappedObject, code: str = "fitted") -> None:
         with self.timer("meshing"):  # the run's completed mesh (masks, verification) has the fitted code
@@ -472,13 +474,18 @@ class ObjectMapper:
 
     def finish(self) -> None:
         """Extract every object's meshes now (call at the end of a sequence, before writing); the completed
-        mesh is decoded with ``mesh_code``'s code."""
+        mesh is decoded with ``mesh_code``'s code on the ``final_mesh_resolution`` grid."""
+        final = self.cfg.final_mesh_resolution
         for obj in self.objects.values():
-            if obj.mesh_frame != self.frame_count and obj.mesh_fused != obj.n_fused:
-                self._update_meshes(obj, self.cfg.mesh_code)
-            elif self.cfg.mesh_code != "fitted":
+            stale = obj.mesh_frame != self.frame_count and obj.mesh_fused != obj.n_fused
+            if stale:
                 with self.timer("meshing"):
-                    obj.mesh_completed = self.completed_mesh(obj.id)
+                    obj.mesh_tsdf = obj.volume.extract_mesh()
+                    obj.mesh_frame = self.frame_count
+                    obj.mesh_fused = obj.n_fused
+            if stale or self.cfg.mesh_code != "fitted" or final != self.cfg.mesh_resolution:
+                with self.timer("meshing"):
+                    obj.mesh_completed = self.completed_mesh(obj.id, resolution=final)
             rec = self.state.objects.get(obj.id)
             if rec is not None:
                 rec.mesh_completed, rec.mesh_tsdf = obj.mesh_completed, obj.mesh_tsdf

@@ -580,7 +580,18 @@ def test_the_final_mesh_is_decoded_with_mesh_code(compose_infer, sequence):
     prior.finish()
     final = obj.mesh_completed
     z1, obj.z1 = obj.z1, torch.zeros_like(obj.z1)
-    at_zero = prior.completed_mesh(oid, "fitted")  # the fitted code, set to zero by hand
+    res = prior.cfg.final_mesh_resolution
+    at_zero = prior.completed_mesh(oid, "fitted", resolution=res)  # the fitted code, set to zero by hand
     obj.z1 = z1
     assert np.array_equal(final.vertices, at_zero.vertices) and np.array_equal(final.faces, at_zero.faces)
     assert not (len(run_mesh.vertices) == len(final.vertices) and np.allclose(run_mesh.vertices, final.vertices))
+    # the final mesh's finer grid (final_mesh_resolution, above the run's mesh_resolution) lies nearer the
+    # decoded field's zero level: F1's logits at its vertices are smaller than at the run-resolution mesh's
+    assert res > prior.cfg.mesh_resolution
+    coarse = prior.completed_mesh(oid, "prior")
+    field = prior._completed_logits(obj, "prior")
+
+    def off_level(mesh):
+        return field(torch.as_tensor(mesh.vertices, dtype=torch.float32)).abs().mean().item()
+
+    assert off_level(final) < 0.8 * off_level(coarse)
