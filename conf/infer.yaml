@@ -47,7 +47,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   volume_resolution: 32   # each object's canonical TSDF: must match the completion network's training volume
   volume_size: 1.1
   truncation_voxels: 1.5
-  fusion_interpolation: nearest   # depth look-ups of the objects' fusion: nearest (Open3D's) | bilinear (as task=pipeline trains)
+  fusion_interpolation: nearest   # depth look-ups of the objects' fusion: nearest (Open3D's) | bilinear | edge_aware (bilinear except across depth edges); README: measured
   mesh_code: prior       # F1's code for the final completed meshes: prior (z1 = 0) | fitted (the dense refinement's z1); README: measured
   visibility_stride: 8    # pixels between the rays of the ray-vs-box visibility test
   mesh_every: 10

@@ -29,7 +29,7 @@ deepsdf_weights: shipped   # F0 (frozen: the coarse solve's prior)
 estimator:
   coarse_iters: 3          # fewer than the mapper's 5: the solve runs on every frame of every snippet
 truncation_voxels: 1.5     # the mapper's (mapper.truncation_voxels)
-interpolation: bilinear    # depth look-ups continuous in the pose (gradients reach F_n through the fusion)
+interpolation: edge_aware  # depth look-ups bilinear (continuous in the pose: gradients reach F_n through the fusion) except across depth edges (nearest); README: measured
 max_weight: 64.0
 train_nocs: true
 lr_net: 2.0e-4

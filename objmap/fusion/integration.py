@@ -19,8 +19,9 @@ Two paths compute it, chosen by what the caller needs:
   at once, in torch ops only (:func:`tsdf_integrate_dense`): the output is differentiable almost everywhere
   with respect to the depth, ``K`` and ``cam_to_vol`` (through the projection, the bilinear depth look-up and
   the scale :math:`s`) and to the input volume. Which voxels update (:math:`\phi > -1`, a measurement) is a
-  discrete choice and carries no gradient. Use ``interpolation="bilinear"``: with the nearest pixel the depth
-  look-up is piecewise constant in the pose, and only :math:`x_z` carries the pose's gradient.
+  discrete choice and carries no gradient. Use ``interpolation="bilinear"`` or ``"edge_aware"`` (bilinear
+  except across depth edges, where it reads the nearest pixel and, there, only :math:`x_z` carries the pose's
+  gradient): with the nearest pixel everywhere the depth look-up is piecewise constant in the pose.
 - **without** (``torch.no_grad``, or nothing requires grad): the brick-culled integration of
   :func:`objmap.fusion.tsdf.tsdf_integrate`, many times faster on the CPU, the same result.
 
@@ -45,6 +46,8 @@ from objmap.fusion.tsdf import (
     _frame_constants,
     _integrate,
     check_interpolation,
+    depth_lookup,
+    depth_spread,
     voxel_centers,
 )
 from objmap.geometry.camera import pixel_rays
@@ -109,8 +112,8 @@ def tsdf_integrate_dense(
     pads = [_NO_DEPTH, 0.0]
     lookup = torch.stack([F.pad(ch, (1, 1, 1, 1), value=pads[i]) for i, ch in enumerate(channels)])[None]
     grid = torch.stack([(u + 1) * (2.0 / (W + 1)) - 1, (v + 1) * (2.0 / (H + 1)) - 1], -1).view(1, -1, 1, 2)
-    looked = F.grid_sample(lookup, grid, mode=interpolation, padding_mode="border", align_corners=True)
-    looked = looked.view(len(channels), -1)
+    spread = depth_spread(lookup) if interpolation == "edge_aware" else None
+    looked = depth_lookup(lookup, grid, interpolation, spread).view(len(channels), -1)
     zk = z * kappa
     sdf = looked[0] - (zk * looked[1] if along_ray else zk)
     inc = ((sdf.detach() > -1) & front).to(dt)
@@ -129,7 +132,7 @@ class TSDFFusion(nn.Module):
         truncation: truncation distance :math:`\tau` in volume units.
         size: side of the volume cube in volume units, centred on the volume frame's origin.
         max_weight: cap :math:`w_{max}` of the weights.
-        interpolation: ``"nearest"`` (Open3D's) or ``"bilinear"`` depth look-ups (see
+        interpolation: ``"nearest"`` (Open3D's), ``"bilinear"`` or ``"edge_aware"`` depth look-ups (see
             :func:`objmap.fusion.tsdf.tsdf_integrate`).
         along_ray: the signed distance along the pixel ray instead of along z.
         num_threads: CPU threads for the no-grad path (see :func:`~objmap.fusion.tsdf.tsdf_integrate`).

@@ -67,13 +67,42 @@ __all__ = [
 
 DEFAULT_MAX_WEIGHT = 64.0
 _NO_DEPTH = -1e30  # depth, in truncation units, of pixels without a measurement
-INTERPOLATIONS = ("nearest", "bilinear")
+INTERPOLATIONS = ("nearest", "bilinear", "edge_aware")
+#: ``edge_aware``: a footprint whose depths spread more than this many truncation distances straddles a depth
+#: edge (or the border of the measurements) and is read from its nearest pixel
+EDGE_JUMP = 1.0
 
 
 def check_interpolation(interpolation: str) -> None:
     """Raise ``ValueError`` unless ``interpolation`` is one of :data:`INTERPOLATIONS`."""
     if interpolation not in INTERPOLATIONS:
         raise ValueError(f"interpolation: expected one of {', '.join(INTERPOLATIONS)}, got {interpolation!r}")
+
+
+def depth_spread(lookup: torch.Tensor) -> torch.Tensor | None:
+    """``edge_aware``'s edge image: the spread (max - min) of the measured depth (channel 0 of ``lookup``,
+    truncation units, :data:`_NO_DEPTH` where none) over each pixel's 3x3 neighbourhood, :math:`(1, 1, H, W)`
+    like ``lookup``. The neighbourhood of the nearest pixel holds the four pixels a bilinear look-up reads."""
+    m = lookup[:, :1].detach()
+    return F.max_pool2d(m, 3, 1, 1) + F.max_pool2d(-m, 3, 1, 1)
+
+
+def depth_lookup(
+    image: torch.Tensor, grid: torch.Tensor, interpolation: str, spread: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Read ``image`` :math:`(1, C, H, W)` at ``grid`` (``grid_sample``'s, ``align_corners=True``, border
+    padding): ``nearest``, ``bilinear`` or ``edge_aware`` (bilinear where the footprint's depths agree within
+    :data:`EDGE_JUMP` truncation distances, ``spread`` from :func:`depth_spread`; else the nearest pixel, so
+    no depth is interpolated across an object's silhouette or a self-occlusion, and the pixels next to the
+    border of the measurements are read as ``nearest`` reads them). Differentiable in ``grid`` and ``image``
+    where bilinear."""
+    gs = dict(padding_mode="border", align_corners=True)
+    if interpolation != "edge_aware":
+        return F.grid_sample(image, grid, mode=interpolation, **gs)
+    near = F.grid_sample(image, grid, mode="nearest", **gs)
+    bil = F.grid_sample(image, grid, mode="bilinear", **gs)
+    edge = F.grid_sample(spread, grid.detach(), mode="nearest", **gs) > EDGE_JUMP
+    return torch.where(edge, near, bil)
 _BIG = 1e30  # clamp((x + 1) * _BIG, 0, 1) is the indicator of x > -1 (float32-safe)
 
 
@@ -162,9 +191,10 @@ def tsdf_integrate(
             serially: as fast as two threads at 64^3, and on cores shared with other processes every
             parallel op can wait a whole scheduler time slice for its second thread (measured: 20x slower).
         interpolation: how a voxel reads the depth image at its projection: ``"nearest"`` (the nearest pixel,
-            Open3D's and KinectFusion's choice) or ``"bilinear"`` (the four pixels around it, all of them
+            Open3D's and KinectFusion's choice), ``"bilinear"`` (the four pixels around it, all of them
             valid, else no measurement; continuous in the pose, the form :class:`objmap.fusion.TSDFFusion`
-            differentiates).
+            differentiates) or ``"edge_aware"`` (bilinear within a surface, the nearest pixel where the
+            footprint straddles a depth edge or the border of the measurements: :func:`depth_lookup`).
 
     Returns:
         :class:`TSDFState` ``(tsdf, weight, color)``; ``color`` is ``None`` when ``color_volume`` is.
@@ -355,6 +385,7 @@ def _integrate(
             for edge in (lookup[0, 0, 0], lookup[0, 0, -1], lookup[0, 0, :, 0], lookup[0, 0, :, -1]):
                 edge.fill_(_NO_DEPTH)
         # lookup: (1, C, H + 2, W + 2)
+        spread = depth_spread(lookup) if interpolation == "edge_aware" else None
         image = None
         if color_volume is not None and color is not None:
             image = color.to(device=dev)
@@ -395,6 +426,7 @@ def _integrate(
                 max_weight,
                 scratch,
                 interpolation,
+                spread,
             )
         return TSDFState(tsdf, weight, color_volume)
 
@@ -412,6 +444,7 @@ def _update_bricks(
     max_weight: float,
     scratch,
     interpolation: str = "nearest",
+    spread: torch.Tensor | None = None,
 ) -> None:
     """Projective TSDF update of a set of bricks, in place in ``rows`` (the volume viewed as rows of ``L``).
 
@@ -433,8 +466,7 @@ def _update_bricks(
     grid = torch.div(q[:2], q[2], out=scratch("grid", (2, n, b3), like))
     grid = grid.view(2, 1, m, 1).permute(1, 2, 3, 0)  # (1, m, 1, 2), a strided view
     # bilinear: a footprint with a pixel of no measurement (the sentinel) reads hugely negative, i.e. none
-    gs = dict(mode=interpolation, padding_mode="border", align_corners=True)
-    looked = F.grid_sample(lookup, grid, **gs).view(-1, m)
+    looked = depth_lookup(lookup, grid, interpolation, spread).view(-1, m)
     if along_ray:
         sdf = torch.mul(z, looked[1], out=scratch("sdf", (m,), like))
         sdf = torch.sub(looked[0], sdf, out=sdf if scratch is not _no_scratch else None)
@@ -456,7 +488,8 @@ def _update_bricks(
     if max_weight < math.inf:
         w_new = w_new.clamp_(max=max_weight)
     if c_rows is not None and image is not None:
-        c_obs = F.grid_sample(image, grid, **gs)[0, :, :, 0].T  # (m, 3)
+        c_obs = F.grid_sample(image, grid, mode="nearest" if interpolation == "nearest" else "bilinear",
+                              padding_mode="border", align_corners=True)[0, :, :, 0].T  # (m, 3)
         c_old = torch.index_select(c_rows, 0, rid, out=scratch("c_old", (n * nr, 3 * L), like)).view(m, 3)
         c_new = torch.lerp(c_old, c_obs, rate[:, None], out=scratch("c_new", (m, 3), like))
         c_rows.index_copy_(0, rid, c_new.view(-1, 3 * L))

@@ -87,8 +87,10 @@ class MapperConfig:
             evaluation). The refinement fits the code either way, and the meshes of the run (the masks rendered
             for association and verification) use the fitted one, so the trajectories do not depend on it.
         fusion_interpolation: how the objects' fusion (:class:`~objmap.fusion.TSDFFusion`) reads the depth at
-            a voxel's projection: ``nearest`` (Open3D's) or ``bilinear`` (what ``train.py task=pipeline`` trains
-            through).
+            a voxel's projection: ``nearest`` (Open3D's), ``bilinear`` or ``edge_aware`` (bilinear within a
+            surface, the nearest pixel across a depth edge: :func:`~objmap.fusion.tsdf.depth_lookup`); the
+            completion network should meet volumes fused as it was trained (``train.py task=pipeline`` trains
+            through ``model.interpolation``).
         visibility_stride: pixels between the rays of the visibility test (ray against the object's box).
         mesh_every: frames between updates of an object's meshes (also done at the end); an object that fused
             nothing since its last meshes (out of view, lost) keeps them.
@@ -173,9 +175,9 @@ class MapperConfig:
             raise ValueError(f"mapper.reloc_scale_ratio: expected a factor >= 1, got {self.reloc_scale_ratio!r}")
         if self.mesh_code not in ("fitted", "prior"):
             raise ValueError(f"mapper.mesh_code: expected fitted or prior, got {self.mesh_code!r}")
-        if self.fusion_interpolation not in ("nearest", "bilinear"):
+        if self.fusion_interpolation not in ("nearest", "bilinear", "edge_aware"):
             got = self.fusion_interpolation
-            raise ValueError(f"mapper.fusion_interpolation: expected nearest or bilinear, got {got!r}")
+            raise ValueError(f"mapper.fusion_interpolation: expected nearest, bilinear or edge_aware, got {got!r}")
         for name in ("static_translation", "static_rotation_deg"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):

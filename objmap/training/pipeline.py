@@ -137,7 +137,9 @@ class PipelineModule(NetModule):
         estimator: :class:`~objmap.tracking.objects.ObjectEstimatorConfig` settings (the mapper's
             ``mapper.estimator``), e.g. ``coarse_iters``.
         truncation_voxels, interpolation, max_weight: the fusion (the mapper's volume settings; the
-            resolution and size are :math:`F_1`'s).
+            resolution and size are :math:`F_1`'s). ``interpolation="edge_aware"`` (bilinear, continuous in
+            the pose, except across depth edges) gives volumes like the mapper's nearest-pixel ones; plain
+            ``bilinear`` interpolates depth across silhouettes and self-occlusions.
         train_nocs: train :math:`F_n` too (else it is frozen like :math:`F_0`).
         lr_net, lr_nocs: learning rates of :math:`F_1` and :math:`F_n`.
         lambda_occ, lambda_render, lambda_nocs: weights of the three losses.
@@ -157,7 +159,7 @@ class PipelineModule(NetModule):
         deepsdf_weights: str = "shipped",
         estimator: Mapping[str, Any] | None = None,
         truncation_voxels: float = 1.5,
-        interpolation: str = "bilinear",
+        interpolation: str = "edge_aware",
         max_weight: float = 64.0,
         train_nocs: bool = True,
         lr_net: float = 2.0e-4,

@@ -90,7 +90,7 @@ class TestPaths:
         torch.testing.assert_close(out.weight, ref_w, atol=0, rtol=0)
         torch.testing.assert_close(out.tsdf, ref_t, atol=1e-9, rtol=0)
 
-    @pytest.mark.parametrize("interpolation", ["nearest", "bilinear"])
+    @pytest.mark.parametrize("interpolation", ["nearest", "bilinear", "edge_aware"])
     @pytest.mark.parametrize("along_ray", [False, True], ids=["z", "ray"])
     def test_dense_equals_bricks(self, interpolation, along_ray):
         """The differentiable path and the brick-culled one compute the same volume, frame after frame."""
@@ -133,6 +133,77 @@ class TestPaths:
         with pytest.raises(ValueError, match="interpolation"):
             tsdf_integrate(torch.ones(4, 4, 4), torch.zeros(4, 4, 4), torch.ones(H, W), torch.as_tensor(K_NP).float(),
                            torch.eye(4), 0.1, 1.0, interpolation="area")  # fmt: skip
+
+
+def step_depth(near: float = 0.8, far: float = 1.4, cut: int = 13) -> torch.Tensor:
+    """A fronto-parallel plane at ``near`` left of column ``cut`` and one at ``far`` from it: a depth edge."""
+    d = torch.full((H, W), far, dtype=torch.float64)
+    d[:, :cut] = near
+    return d
+
+
+class TestEdgeAware:
+    """``edge_aware``: bilinear within a surface, the nearest pixel across a depth edge or the measurements'
+    border, against the analytic SDF of two planes and against the plain look-ups."""
+
+    R, size, trunc = 32, 1.2, 0.2
+
+    def fuse(self, depth, interpolation, mask=None):
+        K = torch.as_tensor(K_NP)
+        T = torch.eye(4, dtype=torch.float64)
+        T[2, 3] = -1.1  # the volume's centre 1.1 m in front of the camera, the two planes inside it
+        init = (torch.ones((self.R,) * 3, dtype=torch.float64), torch.zeros((self.R,) * 3, dtype=torch.float64))
+        return tsdf_integrate(*init, depth, K, T, self.trunc, self.size, mask=mask, interpolation=interpolation)
+
+    def test_no_surface_between_the_planes(self):
+        """Across the edge bilinear interpolates a depth that is on neither plane (a false surface joining
+        them); edge_aware reads each voxel's depth from one of the planes, so every updated voxel's value is
+        the exact projective SDF to the near or to the far plane."""
+        depth = step_depth()
+        c = voxel_centers(self.R, self.size, torch.float64)
+        z = (c + 1.1)[None, None, :].expand(self.R, self.R, self.R)  # camera z of the voxels (volume = camera)
+
+        def off_planes(out):
+            upd = out.weight > 0
+            e = torch.stack([((d - z) / self.trunc).clamp(max=1.0) - out.tsdf for d in (0.8, 1.4)]).abs().amin(0)
+            return e[upd], int(upd.sum())
+
+        e_bil, n_bil = off_planes(self.fuse(depth, "bilinear"))
+        e_edge, n_edge = off_planes(self.fuse(depth, "edge_aware"))
+        assert n_edge >= n_bil > 100
+        assert float(e_bil.max()) > 0.5  # the interpolated depths along the edge
+        assert float(e_edge.max()) < 1e-9
+
+    def test_equals_bilinear_within_a_surface(self):
+        """On the sphere, away from its silhouette, the two agree; at the silhouette edge_aware reads the
+        nearest pixel where bilinear has no measurement, so it updates at least the same voxels."""
+        depth, K, T = frame(0, 1.0)
+        init = (torch.ones(16, 16, 16, dtype=torch.float64), torch.zeros(16, 16, 16, dtype=torch.float64))
+        bil = tsdf_integrate(*init, depth, K, T, 0.12, 1.0, interpolation="bilinear")
+        edge = tsdf_integrate(*init, depth, K, T, 0.12, 1.0, interpolation="edge_aware")
+        near = tsdf_integrate(*init, depth, K, T, 0.12, 1.0, interpolation="nearest")
+        both = (bil.weight > 0) & (edge.weight > 0)
+        assert bool(((bil.weight > 0) <= (edge.weight > 0)).all())
+        assert int(((edge.weight > 0) & ~(bil.weight > 0)).sum()) > 0
+        same = (edge.tsdf - bil.tsdf).abs() < 1e-12
+        assert float(same[both].double().mean()) > 0.8  # most of the surface reads bilinearly
+        only = (edge.weight > 0) & ~(bil.weight > 0)  # where bilinear has no measurement: the nearest pixel's
+        torch.testing.assert_close(edge.tsdf[only], near.tsdf[only], atol=1e-12, rtol=0)
+
+    def test_gradcheck_within_a_surface(self):
+        """Differentiable in the pose where it reads bilinearly (the sphere's inside)."""
+        depth, K, T0 = frame(0, 0.8)
+        fusion = TSDFFusion(0.2, 0.9, max_weight=10.0, interpolation="edge_aware")
+        g = torch.Generator().manual_seed(1)
+        tsdf = torch.rand(8, 8, 8, dtype=torch.float64, generator=g) * 2 - 1
+        weight = torch.randint(0, 3, (8,) * 3, generator=g).double()
+        xi = torch.tensor([0.01, -0.02, 0.015, 0.02, -0.01, 0.03, 0.05], dtype=torch.float64, requires_grad=True)
+        out = fusion(tsdf, weight, depth, K, sim3_exp(xi) @ T0)
+        upd = out.weight != weight
+        (gr,) = torch.autograd.grad(out.tsdf[upd].sum(), xi)
+        assert int(upd.sum()) > 20 and bool((gr.abs() > 1e-6).all())
+        check = dict(eps=1e-6, atol=1e-5, fast_mode=True)
+        assert torch.autograd.gradcheck(lambda a: fusion(tsdf, weight, depth, K, sim3_exp(a) @ T0).tsdf[upd], (xi,), **check)
 
 
 class TestGradients:
