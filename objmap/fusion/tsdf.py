@@ -79,7 +79,7 @@ def check_interpolation(interpolation: str) -> None:
         raise ValueError(f"interpolation: expected one of {', '.join(INTERPOLATIONS)}, got {interpolation!r}")
 
 
-def depth_spread(lookup: torch.Tensor) -> torch.Tensor | None:
+def depth_spread(lookup: torch.Tensor) -> torch.Tensor:
     """``edge_aware``'s edge image: the spread (max - min) of the measured depth (channel 0 of ``lookup``,
     truncation units, :data:`_NO_DEPTH` where none) over each pixel's 3x3 neighbourhood, :math:`(1, 1, H, W)`
     like ``lookup``. The neighbourhood of the nearest pixel holds the four pixels a bilinear look-up reads."""
@@ -103,6 +103,8 @@ def depth_lookup(
     bil = F.grid_sample(image, grid, mode="bilinear", **gs)
     edge = F.grid_sample(spread, grid.detach(), mode="nearest", **gs) > EDGE_JUMP
     return torch.where(edge, near, bil)
+
+
 _BIG = 1e30  # clamp((x + 1) * _BIG, 0, 1) is the indicator of x > -1 (float32-safe)
 
 

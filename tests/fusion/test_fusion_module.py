@@ -203,7 +203,10 @@ class TestEdgeAware:
         (gr,) = torch.autograd.grad(out.tsdf[upd].sum(), xi)
         assert int(upd.sum()) > 20 and bool((gr.abs() > 1e-6).all())
         check = dict(eps=1e-6, atol=1e-5, fast_mode=True)
-        assert torch.autograd.gradcheck(lambda a: fusion(tsdf, weight, depth, K, sim3_exp(a) @ T0).tsdf[upd], (xi,), **check)
+        def fused(a):
+            return fusion(tsdf, weight, depth, K, sim3_exp(a) @ T0).tsdf[upd]
+
+        assert torch.autograd.gradcheck(fused, (xi,), **check)
 
 
 class TestGradients:
