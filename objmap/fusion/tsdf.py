@@ -490,8 +490,7 @@ def _update_bricks(
     if max_weight < math.inf:
         w_new = w_new.clamp_(max=max_weight)
     if c_rows is not None and image is not None:
-        c_obs = F.grid_sample(image, grid, mode="nearest" if interpolation == "nearest" else "bilinear",
-                              padding_mode="border", align_corners=True)[0, :, :, 0].T  # (m, 3)
+        c_obs = depth_lookup(image, grid, interpolation, spread)[0, :, :, 0].T  # (m, 3), the depth's footprint
         c_old = torch.index_select(c_rows, 0, rid, out=scratch("c_old", (n * nr, 3 * L), like)).view(m, 3)
         c_new = torch.lerp(c_old, c_obs, rate[:, None], out=scratch("c_new", (m, 3), like))
         c_rows.index_copy_(0, rid, c_new.view(-1, 3 * L))
