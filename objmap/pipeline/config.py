@@ -56,6 +56,15 @@ class MapperConfig:
             thresholds of the one before, that it takes to move it (the motion test); the first ones are held
             as suspect (its pose kept, fused there) and it is solved again at the next frame, so one bad solve
             (a far chair's noisy view, a partial one) does not move it. 1: a single solve moves it.
+        motion_evidence: a solve moves an object only where the frames say that it moved (the motion evidence
+            test, :func:`~objmap.pipeline.objects.no_motion_evidence`): the frame's points must fit the
+            object's reference view (its masked depth at the frame its pose was last set by a solve, taken to
+            the world by the camera's pose) better with the object moved where the solve put it than with it
+            still, by more than this fraction of the mean point distance (capped at ``static_translation``);
+            else it stays where it was (velocity zero, the codes the solve's). So a pose that the evidence does
+            not pin down (a partial view, a shape prior that fits the object poorly) does not random-walk from
+            frame to frame, while an object that moves, even slowly, moves once its motion since the reference
+            shows. 0: every solve is taken.
         border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
             so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
             towards the visible part (0: no such rule).
@@ -126,6 +135,7 @@ class MapperConfig:
     border_start_frames: int = 10
     static_average: int = 10
     motion_confirm: int = 2
+    motion_evidence: float = 0.0
     min_visible: float = 0.5
     partial_containment: float = 0.8
     volume_resolution: int = 32
@@ -178,7 +188,7 @@ class MapperConfig:
         if self.fusion_interpolation not in ("nearest", "bilinear", "edge_aware"):
             got = self.fusion_interpolation
             raise ValueError(f"mapper.fusion_interpolation: expected nearest, bilinear or edge_aware, got {got!r}")
-        for name in ("static_translation", "static_rotation_deg"):
+        for name in ("static_translation", "static_rotation_deg", "motion_evidence"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"mapper.{name}: expected a number >= 0, got {v!r}")

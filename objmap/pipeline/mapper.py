@@ -44,7 +44,11 @@ For each frame :meth:`ObjectMapper.step`:
    detection covers under ``min_visible`` of what it usually covers of its model's projection), is not re-solved
    (its pose is kept, verified and fused), and a solve within the static thresholds of its pose is noise, not
    motion — the pose becomes the mean of its last ``static_average`` such solves (the motion test); a solve
-   beyond them moves it only when the next solve (``motion_confirm``) agrees, so one bad solve does not.
+   beyond them moves it only when the next solve (``motion_confirm``) agrees, so one bad solve does not;
+9. with ``motion_evidence`` > 0, moves any object only where the frames say that it moved: a solve whose pose
+   fits the frame's points to the object's reference view (its masked depth in the world at the frame its pose
+   was last set by a solve) no better, by that fraction, than the object still does leaves it where it was
+   (:func:`~objmap.pipeline.objects.no_motion_evidence`).
 
 Objects are never deleted. Every object-level decision that drops evidence is logged (``objmap.mapper``).
 
@@ -84,6 +88,8 @@ from objmap.pipeline.config import MapperConfig  # re-export
 from objmap.pipeline.objects import (
     MappedObject,  # re-export
     mostly_hidden,
+    no_motion_evidence,
+    reference_view,
     static_motion_test,
     update_static,
 )
@@ -100,6 +106,9 @@ from objmap.tracking.objects import CANONICAL_HALF, ObjectEstimator, observe, po
 __all__ = ["MapperConfig", "MappedObject", "ObjectMapper", "StepResult"]
 
 log = logging.getLogger("objmap.mapper")
+
+#: points of an object's reference view (the motion evidence test): a random subset of its mask's depths
+REFERENCE_POINTS = 4000
 
 
 @dataclass
@@ -316,6 +325,10 @@ class ObjectMapper:
         T_co, _ = sim3_to_pose(P_d)
         # kept exactly where no solve says otherwise; a solved pose is kept rigid (products of poses drift)
         T_wo = orthonormalise(T_wc @ T_co) if solve else obj.T_world_object
+        held = solve and self._no_motion_evidence(obj, T_wc, T_wo, obs)
+        if held:  # the frame does not say that the object moved: it stays where it was, with the solve's codes
+            T_wo = obj.reference.T_world_object
+            P_d = self._P(obj, T_wc, T_wo)
         # the refined model must still be seen, and overlap the detection
         with self.timer("verify"):
             rendered = self._render_masks([obj], T_wc, frame.K, *frame.depth.shape, poses=[T_wo])[0]
@@ -325,7 +338,9 @@ class ObjectMapper:
         if iou < cfg.lost_iou:
             return False, f"the refined model overlaps its detection by {iou:.2f} < lost_iou {cfg.lost_iou}"
         pred = obj.T_world_object  # the prediction: the last tracked pose times the velocity
-        if solve:
+        if held:
+            obj.suspect.clear()
+        elif solve:
             T_wo, suspect = self._static_motion_test(obj, T_wo)
             if suspect:  # fused where it is held, not where the suspect solve put it
                 log.info("frame %d: object %d: a solve beyond the static thresholds, held as suspect (%d of %d)",
@@ -336,14 +351,40 @@ class ObjectMapper:
         obj.missed, obj.vanished = 0, False
         if solve:
             obj.last_solve = self.frame_count
-        self._update_static(obj)
+        if not held:  # a held pose is no evidence of being static: a slow mover is held until its motion shows
+            self._update_static(obj)
         # the motion from the last tracked pose: the velocity the prediction used, times its correction
-        obj.velocity = self._eye() if obj.static else orthonormalise(obj.velocity @ torch.linalg.inv(pred) @ T_wo)
+        still = obj.static or held
+        obj.velocity = self._eye() if still else orthonormalise(obj.velocity @ torch.linalg.inv(pred) @ T_wo)
+        if cfg.motion_evidence > 0 and not held and (solve or obj.reference is None):
+            # this frame's view is the reference of the next motion evidence tests
+            obj.reference = reference_view(frame.depth, frame.K, mask, T_wc, T_wo, REFERENCE_POINTS, self.frame_count)
         with self.timer("fusion"):
             obj.volume.integrate(frame.depth, self._f64(frame.K), P_d, mask=mask)
             obj.features = None
             obj.n_fused += 1
         return True, ""
+
+    def _no_motion_evidence(self, obj, T_wc, T_wo: torch.Tensor, obs) -> bool:
+        """:func:`~objmap.pipeline.objects.no_motion_evidence` of the solved world pose ``T_wo`` against ``obj``
+        still being where its reference view saw it, with this mapper's ``motion_evidence`` and
+        ``static_translation`` (the reach). ``False`` (the solve is taken) without a reference, where the
+        object's pose was changed since by something else (a relocalisation) and where the views overlap too
+        little to judge."""
+        tol, ref = self.cfg.motion_evidence, obj.reference
+        if tol <= 0 or ref is None:
+            return False
+        last = obj.history[-1] if obj.history else None
+        if last is None or not torch.equal(last, ref.T_world_object):
+            obj.reference = None
+            return False
+        with self.timer("motion_evidence"):
+            x = obs.points @ T_wc[:3, :3].T + T_wc[:3, 3]
+            held = no_motion_evidence(ref, T_wo, x, tol, self.cfg.static_translation)
+        if held:
+            log.debug("frame %d: object %d: the solve fits its reference view no better than where it was: "
+                      "pose kept", self.frame_count, obj.id)  # fmt: skip
+        return bool(held)
 
     def _restart(self, obj, P: torch.Tensor, obs, frame, mask):
         """``(P, obs)``: the prediction ``P`` or :math:`F_n` + Umeyama's pose of this frame (the object's scale),

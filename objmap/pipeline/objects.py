@@ -1,23 +1,35 @@
 r"""The objects of the map: :class:`MappedObject`, one object's state, and the tests the mapper
 (:class:`~objmap.pipeline.mapper.ObjectMapper`) runs on it with its :class:`~objmap.pipeline.config.MapperConfig`:
 on its pose history, the static test (:func:`update_static`) and the motion test (:func:`static_motion_test`);
-on its views, whether a detection shows it mostly hidden (:func:`mostly_hidden`)."""
+on its views, whether a solve shows motion at all (:func:`no_motion_evidence`) and
+whether a detection shows it mostly hidden (:func:`mostly_hidden`)."""
 
 from __future__ import annotations
 
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 import trimesh
+from scipy.spatial import cKDTree
 
 from objmap.fusion import TSDFVolume
+from objmap.geometry.camera import backproject_depth
 from objmap.geometry.lie import orthonormalise, so3_log
 from objmap.pipeline.config import MapperConfig
 
-__all__ = ["MappedObject", "mostly_hidden", "pose_change", "static_motion_test", "update_static"]
+__all__ = [
+    "MappedObject",
+    "ReferenceView",
+    "mostly_hidden",
+    "no_motion_evidence",
+    "pose_change",
+    "reference_view",
+    "static_motion_test",
+    "update_static",
+]
 
 
 @dataclass
@@ -46,6 +58,7 @@ class MappedObject:
         vanished: its place was seen empty (:func:`~objmap.pipeline.relocalisation.seen_empty`; until tracked
             again).
         last_solve: the mapper's frame count at its last pose solve.
+        reference: its :class:`ReferenceView` (the motion evidence test), or ``None``.
         tracked_frames: frames it was tracked in (the frame that started it included): tentative while fewer than
             ``confirm_frames`` (see :class:`~objmap.pipeline.config.MapperConfig`).
         mesh_completed, mesh_tsdf: the latest meshes (canonical frame); mesh_frame, mesh_fused: the frame count
@@ -69,6 +82,7 @@ class MappedObject:
     mesh_frame: int = -1
     mesh_fused: int = -1
     features: Any = None
+    reference: Any = None
     missed: int = 0
     history: deque = field(default_factory=deque)
     solves: deque = field(default_factory=deque)
@@ -165,6 +179,65 @@ def static_motion_test(obj: MappedObject, T_wo: torch.Tensor, cfg: MapperConfig)
     out = T_wo.clone()
     out[:3, :3], out[:3, 3] = Ts[:, :3, :3].mean(0), Ts[:, :3, 3].mean(0)
     return orthonormalise(out), False
+
+
+class ReferenceView(NamedTuple):
+    """An object's points in the world at the frame its pose was last set by a solve (the motion evidence
+    test's reference): ``T_world_object`` then, and a KD-tree of the points."""
+
+    T_world_object: torch.Tensor
+    tree: cKDTree
+
+
+def reference_view(
+    depth: torch.Tensor, K: torch.Tensor, mask: torch.Tensor, T_wc: torch.Tensor, T_wo: torch.Tensor, n: int, seed: int
+) -> ReferenceView | None:
+    """The :class:`ReferenceView` of an object from one frame: at most ``n`` of its mask's points with depth
+    (a deterministic random subset), taken to the world by the camera pose ``T_wc``; ``None`` without any."""
+    pts, valid = backproject_depth(torch.nan_to_num(depth.double(), nan=0.0, posinf=0.0), K.double())
+    pts = pts[mask & valid]
+    if len(pts) == 0:
+        return None
+    if len(pts) > n:
+        g = torch.Generator().manual_seed(seed)
+        pts = pts[torch.randperm(len(pts), generator=g)[:n].to(pts.device)]
+    world = pts @ T_wc[:3, :3].T.to(pts) + T_wc[:3, 3].to(pts)
+    return ReferenceView(T_wo.clone(), cKDTree(world.cpu().numpy()))
+
+
+def no_motion_evidence(
+    ref: ReferenceView, T_moved: torch.Tensor, points_world: torch.Tensor, tol: float, reach: float
+) -> bool | None:
+    r"""Whether a frame's object points fit the object's reference view no better with the object moved (to the
+    world pose ``T_moved``, where a solve put it) than with it still where it was then (the motion evidence
+    test). Each point is compared where it is (the object still) and where it was at the reference frame if the
+    object moved, :math:`T_{ref} T_{moved}^{-1} x`, by its distance to the nearest reference point, capped at
+    ``reach``; the object is still when the mean capped distance still is at most ``1 + tol`` times the mean
+    moved. Only the points within ``reach`` of the reference under either hypothesis count (the parts both
+    views saw); the reference is raw depth taken to the world by the camera's pose, so the test depends neither
+    on a shape prior's fit nor on a volume fused at the poses under test.
+
+    Args:
+        ref: the object's :class:`ReferenceView`.
+        T_moved: the object's world pose :math:`(4, 4)` by the solve.
+        points_world: the frame's object points :math:`(N, 3)` in the world.
+        tol: the fraction by which the moved object must fit better to be evidence of motion (> 0).
+        reach: metres; beyond it a point is not in the reference's view.
+
+    Returns:
+        ``True``: no evidence of motion; ``False``: motion; ``None``: too little overlap to judge (under a
+        quarter of the points within ``reach``).
+    """
+    x = points_world.double()
+    A = ref.T_world_object.to(x) @ torch.linalg.inv(T_moved.to(x))
+    back = x @ A[:3, :3].T + A[:3, 3]
+    d_still = torch.from_numpy(ref.tree.query(x.cpu().numpy(), distance_upper_bound=reach)[0])
+    d_moved = torch.from_numpy(ref.tree.query(back.cpu().numpy(), distance_upper_bound=reach)[0])
+    d_still, d_moved = d_still.clamp_max(reach), d_moved.clamp_max(reach)  # inf (none within reach) -> reach
+    near = (d_still < reach) | (d_moved < reach)
+    if 4 * int(near.sum()) < len(near):
+        return None
+    return bool(d_still[near].mean() <= (1.0 + tol) * d_moved[near].mean())
 
 
 def mostly_hidden(obj: MappedObject, det_mask: torch.Tensor, model_mask: torch.Tensor, cfg: MapperConfig) -> bool:
