@@ -61,10 +61,11 @@ class MapperConfig:
             object's reference view (its masked depth at the frame its pose was last set by a solve, taken to
             the world by the camera's pose) better with the object moved where the solve put it than with it
             still, by more than this fraction of the mean point distance (capped at ``static_translation``);
-            else it stays where it was (velocity zero, the codes the solve's). So a pose that the evidence does
-            not pin down (a partial view, a shape prior that fits the object poorly) does not random-walk from
-            frame to frame, while an object that moves, even slowly, moves once its motion since the reference
-            shows. 0: every solve is taken.
+            else it stays where it was (with the solve's codes; its velocity kept, so that the next solve starts
+            where a moving object would be; a held pose does not count towards the static test). So a pose that
+            the evidence does not pin down (a partial view, a shape prior that fits the object poorly) does not
+            random-walk from frame to frame, while an object that moves, even slowly, moves once its motion
+            since the reference shows. 0: every solve is taken.
         border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
             so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
             towards the visible part (0: no such rule).

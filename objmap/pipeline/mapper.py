@@ -354,8 +354,11 @@ class ObjectMapper:
         if not held:  # a held pose is no evidence of being static: a slow mover is held until its motion shows
             self._update_static(obj)
         # the motion from the last tracked pose: the velocity the prediction used, times its correction
-        still = obj.static or held
-        obj.velocity = self._eye() if still else orthonormalise(obj.velocity @ torch.linalg.inv(pred) @ T_wo)
+        # (held: the velocity stays, so that the next solve starts where a moving object would be)
+        if obj.static:
+            obj.velocity = self._eye()
+        elif not held:
+            obj.velocity = orthonormalise(obj.velocity @ torch.linalg.inv(pred) @ T_wo)
         if cfg.motion_evidence > 0 and not held and (solve or obj.reference is None):
             # this frame's view is the reference of the next motion evidence tests
             obj.reference = reference_view(frame.depth, frame.K, mask, T_wc, T_wo, REFERENCE_POINTS, self.frame_count)
