@@ -82,7 +82,7 @@ class MappedObject:
     mesh_frame: int = -1
     mesh_fused: int = -1
     features: Any = None
-    reference: Any = None
+    reference: ReferenceView | None = None
     missed: int = 0
     history: deque = field(default_factory=deque)
     solves: deque = field(default_factory=deque)
