@@ -32,6 +32,7 @@ def umeyama(
     allow_degenerate: bool = False,
     return_valid: bool = False,
     rank_tol: float = 1e-6,
+    with_scale: bool = True,
 ):
     r"""Weighted least-squares similarity transform from ``src`` to ``dst``.
 
@@ -49,6 +50,7 @@ def umeyama(
         return_valid: also return a bool mask :math:`()` or :math:`(B,)` of non-degenerate problems.
         rank_tol: relative threshold on the second singular value of the weighted covariances below which a
             problem counts as collinear.
+        with_scale: ``False``: the rigid solve (Kabsch), ``scale = 1``.
 
     Returns:
         ``(scale, R, t)`` with shapes :math:`()`, :math:`(3, 3)`, :math:`(3,)` — or :math:`(B,)`,
@@ -130,7 +132,7 @@ def umeyama(
     D = torch.stack([torch.ones_like(d), torch.ones_like(d), d], -1)  # (B, 3)
     R = U @ (D[..., None] * Vh)
     var_safe = torch.where(valid, var_s, torch.ones_like(var_s))
-    scale = (S * D).sum(-1) / var_safe
+    scale = (S * D).sum(-1) / var_safe if with_scale else torch.ones_like(var_safe)
     R = torch.where(vmask, R, eye)
     scale = torch.where(valid, scale, torch.ones_like(scale))
     t = mu_d - scale[:, None] * (R @ mu_s[..., None])[..., 0]

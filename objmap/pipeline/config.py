@@ -57,15 +57,16 @@ class MapperConfig:
             as suspect (its pose kept, fused there) and it is solved again at the next frame, so one bad solve
             (a far chair's noisy view, a partial one) does not move it. 1: a single solve moves it.
         motion_evidence: a solve moves an object only where the frames say that it moved (the motion evidence
-            test, :func:`~objmap.pipeline.objects.no_motion_evidence`): the frame's points must fit the
-            object's reference view (its masked depth at the frame its pose was last set by a solve, taken to
-            the world by the camera's pose) better with the object moved where the solve put it than with it
-            still, by more than this fraction of the mean point distance (capped at ``static_translation``);
-            else it stays where it was (with the solve's codes; its velocity kept, so that the next solve starts
-            where a moving object would be; a held pose does not count towards the static test). So a pose that
-            the evidence does not pin down (a partial view, a shape prior that fits the object poorly) does not
-            random-walk from frame to frame, while an object that moves, even slowly, moves once its motion
-            since the reference shows. 0: every solve is taken.
+            test, :func:`~objmap.pipeline.objects.no_motion_evidence`): the frame's points, aligned rigidly
+            (ICP, from the object still and from the solve's motion) to the object's reference view (its
+            masked depth at the frame its pose was last set by a solve, taken to the world by the camera's
+            pose), must fit it better after that motion than where they are, by more than this fraction of the
+            mean point distance (capped at ``static_translation``), and the motion must move them by more than
+            half of ``static_translation``; else it stays where it was (with the solve's codes; its velocity
+            kept, so that the next solve starts where a moving object would be; a held pose does not count
+            towards the static test). So a pose that the evidence does not pin down (a partial view, a shape
+            prior that fits the object poorly) does not random-walk from frame to frame, while an object that
+            moves, even slowly, moves once its motion since the reference shows. 0: every solve is taken.
         border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
             so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
             towards the visible part (0: no such rule).

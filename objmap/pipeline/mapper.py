@@ -45,9 +45,10 @@ For each frame :meth:`ObjectMapper.step`:
    (its pose is kept, verified and fused), and a solve within the static thresholds of its pose is noise, not
    motion — the pose becomes the mean of its last ``static_average`` such solves (the motion test); a solve
    beyond them moves it only when the next solve (``motion_confirm``) agrees, so one bad solve does not;
-9. with ``motion_evidence`` > 0, moves any object only where the frames say that it moved: a solve whose pose
-   fits the frame's points to the object's reference view (its masked depth in the world at the frame its pose
-   was last set by a solve) no better, by that fraction, than the object still does leaves it where it was
+9. with ``motion_evidence`` > 0, moves any object only where the frames say that it moved: the frame's object
+   points are aligned rigidly to the object's reference view (its masked depth in the world at the frame its
+   pose was last set by a solve); unless they fit it better after that motion than where they are, by that
+   fraction, and the motion exceeds half of ``static_translation``, the object stays where it was
    (:func:`~objmap.pipeline.objects.no_motion_evidence`).
 
 Objects are never deleted. Every object-level decision that drops evidence is logged (``objmap.mapper``).
@@ -371,9 +372,9 @@ class ObjectMapper:
     def _no_motion_evidence(self, obj, T_wc, T_wo: torch.Tensor, obs) -> bool:
         """:func:`~objmap.pipeline.objects.no_motion_evidence` of the solved world pose ``T_wo`` against ``obj``
         still being where its reference view saw it, with this mapper's ``motion_evidence`` and
-        ``static_translation`` (the reach). ``False`` (the solve is taken) without a reference, where the
-        object's pose was changed since by something else (a relocalisation) and where the views overlap too
-        little to judge."""
+        ``static_translation`` (the reach; half of it the least motion). ``False`` (the solve is taken)
+        without a reference, where the object's pose was changed since by something else (a relocalisation)
+        and where the views overlap too little to judge."""
         tol, ref = self.cfg.motion_evidence, obj.reference
         if tol <= 0 or ref is None:
             return False
@@ -383,10 +384,11 @@ class ObjectMapper:
             return False
         with self.timer("motion_evidence"):
             x = obs.points @ T_wc[:3, :3].T + T_wc[:3, 3]
-            held = no_motion_evidence(ref, T_wo, x, tol, self.cfg.static_translation)
+            reach = self.cfg.static_translation
+            held = no_motion_evidence(ref, T_wo, x, tol, reach, min_motion=reach / 2)
         if held:
-            log.debug("frame %d: object %d: the solve fits its reference view no better than where it was: "
-                      "pose kept", self.frame_count, obj.id)  # fmt: skip
+            log.debug("frame %d: object %d: its points show no motion since its reference view: pose kept",
+                      self.frame_count, obj.id)  # fmt: skip
         return bool(held)
 
     def _restart(self, obj, P: torch.Tensor, obs, frame, mask):

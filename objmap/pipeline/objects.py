@@ -18,12 +18,16 @@ from scipy.spatial import cKDTree
 from objmap.fusion import TSDFVolume
 from objmap.geometry.camera import backproject_depth
 from objmap.geometry.lie import orthonormalise, so3_log
+from objmap.geometry.umeyama import umeyama
 from objmap.pipeline.config import MapperConfig
 
 __all__ = [
     "MappedObject",
+    "MotionEvidence",
     "ReferenceView",
+    "align_to_reference",
     "mostly_hidden",
+    "motion_evidence",
     "no_motion_evidence",
     "pose_change",
     "reference_view",
@@ -205,39 +209,109 @@ def reference_view(
     return ReferenceView(T_wo.clone(), cKDTree(world.cpu().numpy()))
 
 
+#: iterations of the rigid alignment of a frame's object points to the reference view (each: a KD-tree query
+#: and a Kabsch solve); the alignment starts from the object still and from the solve's motion
+ALIGN_ITERS = 20
+
+
+def align_to_reference(ref: ReferenceView, points: torch.Tensor, A0: torch.Tensor, reach: float) -> torch.Tensor:
+    r"""The rigid motion :math:`A` (4, 4) that brings the frame's object points ``points`` (world, :math:`(N, 3)`)
+    onto the reference view's: point-to-point ICP from ``A0``, each step the rigid Kabsch solve
+    (:func:`~objmap.geometry.umeyama.umeyama` without scale) between the points and their nearest reference
+    points within ``reach``; stops early where fewer than 10 points are within reach."""
+    ref_pts = torch.from_numpy(ref.tree.data).to(points)
+    A = A0.to(points).clone()
+    for _ in range(ALIGN_ITERS):
+        y = points @ A[:3, :3].T + A[:3, 3]
+        d, j = ref.tree.query(y.cpu().numpy(), distance_upper_bound=reach)
+        ok = torch.from_numpy(d < reach).to(points.device)
+        if int(ok.sum()) < 10:
+            break
+        _, R, t, valid = umeyama(
+            y[ok], ref_pts[torch.from_numpy(j[d < reach]).to(points.device)], with_scale=False,
+            allow_degenerate=True, return_valid=True,
+        )  # fmt: skip
+        if not bool(valid):
+            break
+        step = torch.eye(4, dtype=points.dtype, device=points.device)
+        step[:3, :3], step[:3, 3] = R, t
+        A = step @ A
+    return A
+
+
+class MotionEvidence(NamedTuple):
+    """What a frame's object points say about the object's motion since its reference view
+    (:func:`motion_evidence`)."""
+
+    #: the mean capped distance of the points to the reference with the object still, over that after the
+    #: best-fitting rigid motion (>= 1 where the alignment helps)
+    ratio: float
+    #: the best-fitting rigid motion (4, 4), frame points to the reference, and how far it moves them (mean)
+    A: torch.Tensor
+    motion: float
+    #: the fraction of the points within reach of the reference under either hypothesis
+    overlap: float
+
+
+def motion_evidence(
+    ref: ReferenceView, T_moved: torch.Tensor, points_world: torch.Tensor, reach: float
+) -> MotionEvidence:
+    r"""The frame's object points ``points_world`` (world, :math:`(N, 3)`) against the object's reference view:
+    each point's distance to the nearest reference point, capped at ``reach``, where it is (the object still)
+    and after the rigid motion :math:`A` that fits the points best to the reference (:func:`align_to_reference`,
+    started from the object still and from where the solve put it, :math:`A_0 = T_{ref} T_{moved}^{-1}`; the
+    better fit counts). Only the points within ``reach`` of the reference under either hypothesis enter the
+    ratio (the parts both views saw)."""
+    x = points_world.double()
+
+    def capped(A: torch.Tensor) -> torch.Tensor:
+        y = x @ A[:3, :3].T + A[:3, 3]
+        d = torch.from_numpy(ref.tree.query(y.cpu().numpy(), distance_upper_bound=reach)[0])
+        return d.clamp_max(reach).to(x.device)  # inf (none within reach) -> reach
+
+    eye = torch.eye(4, dtype=x.dtype, device=x.device)
+    d_still = capped(eye)
+    A, d_moved = eye, d_still
+    for A0 in (eye, ref.T_world_object.to(x) @ torch.linalg.inv(T_moved.to(x))):
+        A1 = align_to_reference(ref, x, A0, reach)
+        d = capped(A1)
+        if d.mean() < d_moved.mean():
+            A, d_moved = A1, d
+    near = (d_still < reach) | (d_moved < reach)
+    motion = float((x @ A[:3, :3].T + A[:3, 3] - x).norm(dim=-1).mean()) if len(x) else 0.0
+    ratio = float(d_still[near].mean() / d_moved[near].mean().clamp_min(1e-12)) if bool(near.any()) else 1.0
+    return MotionEvidence(ratio, A, motion, float(near.double().mean()) if len(near) else 0.0)
+
+
 def no_motion_evidence(
-    ref: ReferenceView, T_moved: torch.Tensor, points_world: torch.Tensor, tol: float, reach: float
-) -> bool | None:
-    r"""Whether a frame's object points fit the object's reference view no better with the object moved (to the
-    world pose ``T_moved``, where a solve put it) than with it still where it was then (the motion evidence
-    test). Each point is compared where it is (the object still) and where it was at the reference frame if the
-    object moved, :math:`T_{ref} T_{moved}^{-1} x`, by its distance to the nearest reference point, capped at
-    ``reach``; the object is still when the mean capped distance still is at most ``1 + tol`` times the mean
-    moved. Only the points within ``reach`` of the reference under either hypothesis count (the parts both
-    views saw); the reference is raw depth taken to the world by the camera's pose, so the test depends neither
-    on a shape prior's fit nor on a volume fused at the poses under test.
+    ref: ReferenceView, T_moved: torch.Tensor, points_world: torch.Tensor, tol: float, reach: float,
+    min_motion: float = 0.0,
+) -> bool | None:  # fmt: skip
+    r"""Whether a frame's object points show no motion of the object since its reference view (the motion
+    evidence test, on :func:`motion_evidence`). The object moved when the points fit the reference more than
+    ``1 + tol`` times better (mean capped distance) after the best-fitting rigid motion than where they are,
+    **and** that motion moves them by more than ``min_motion`` (mean). The alignment measures the motion
+    from the raw depth of both views, so neither a solve that wandered off a still object nor one that lags a
+    moving one decides (distances at the solve alone miss a wrong solve's motion and motion along a surface:
+    a chair sliding along its seat plane); no shape prior and no fused volume enters, so the test depends on
+    neither's fit.
 
     Args:
         ref: the object's :class:`ReferenceView`.
-        T_moved: the object's world pose :math:`(4, 4)` by the solve.
+        T_moved: the object's world pose :math:`(4, 4)` by the solve (the alignment's second start).
         points_world: the frame's object points :math:`(N, 3)` in the world.
         tol: the fraction by which the moved object must fit better to be evidence of motion (> 0).
         reach: metres; beyond it a point is not in the reference's view.
+        min_motion: metres; a smaller mean motion of the points is no evidence (what sensor noise fits).
 
     Returns:
         ``True``: no evidence of motion; ``False``: motion; ``None``: too little overlap to judge (under a
         quarter of the points within ``reach``).
     """
-    x = points_world.double()
-    A = ref.T_world_object.to(x) @ torch.linalg.inv(T_moved.to(x))
-    back = x @ A[:3, :3].T + A[:3, 3]
-    d_still = torch.from_numpy(ref.tree.query(x.cpu().numpy(), distance_upper_bound=reach)[0])
-    d_moved = torch.from_numpy(ref.tree.query(back.cpu().numpy(), distance_upper_bound=reach)[0])
-    d_still, d_moved = d_still.clamp_max(reach), d_moved.clamp_max(reach)  # inf (none within reach) -> reach
-    near = (d_still < reach) | (d_moved < reach)
-    if 4 * int(near.sum()) < len(near):
+    ev = motion_evidence(ref, T_moved, points_world, reach)
+    if 4 * ev.overlap < 1:
         return None
-    return bool(d_still[near].mean() <= (1.0 + tol) * d_moved[near].mean())
+    return not (ev.ratio > 1.0 + tol and ev.motion > min_motion)
 
 
 def mostly_hidden(obj: MappedObject, det_mask: torch.Tensor, model_mask: torch.Tensor, cfg: MapperConfig) -> bool:

@@ -45,6 +45,24 @@ class TestUmeyama:
         angle = torch.arccos(((R_e.T @ R).trace() - 1).clamp(-2, 2) / 2)
         assert abs(s_e - 1) < 0.01 and angle < math.radians(0.5) and (t_e - t).norm() < 0.01
 
+    def test_rigid_solve_matches_scipy_kabsch(self, device):
+        """``with_scale=False`` on noisy rigid data: unit scale, and the rotation and translation of SciPy's
+        Kabsch solve (``Rotation.align_vectors`` on the centred points)."""
+        from scipy.spatial.transform import Rotation
+
+        dtype = torch.float64
+        _, R, t = random_sim3(dtype, device)
+        src = torch.randn(500, 3, dtype=dtype, device=device)
+        dst = apply(torch.ones((), dtype=dtype, device=device), R, t, src)
+        dst = dst + 0.02 * torch.randn(500, 3, dtype=dtype, device=device)
+        s_e, R_e, t_e = umeyama(src, dst, with_scale=False)
+        a, b = src.cpu().numpy(), dst.cpu().numpy()
+        R_ref = Rotation.align_vectors(b - b.mean(0), a - a.mean(0))[0].as_matrix()
+        t_ref = b.mean(0) - R_ref @ a.mean(0)
+        assert float(s_e) == 1.0
+        assert torch.allclose(R_e.cpu(), torch.from_numpy(R_ref), atol=1e-9)
+        assert torch.allclose(t_e.cpu(), torch.from_numpy(t_ref), atol=1e-9)
+
     def test_weights_remove_outliers(self, device):
         dtype = torch.float64
         s, R, t = random_sim3(dtype, device)

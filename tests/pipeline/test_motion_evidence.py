@@ -1,8 +1,9 @@
-"""The motion evidence test (:func:`objmap.pipeline.objects.no_motion_evidence`) on an analytic sphere.
+"""The motion evidence test (:func:`objmap.pipeline.objects.no_motion_evidence`) on an analytic sphere, and
+its rigid alignment (:func:`objmap.pipeline.objects.align_to_reference`) against known motions.
 
 Depth images of a sphere are ray-cast exactly; the reference view is one of them. A solve that wandered off a
-sphere that stayed is not evidence of motion, a solve that follows a sphere that moved is — also seen from
-another camera pose — and views that do not overlap decide nothing.
+sphere that stayed is not evidence of motion; a sphere that moved is — whether the solve followed it or lagged
+behind, also seen from another camera pose — and views that do not overlap decide nothing.
 """
 
 from __future__ import annotations
@@ -10,8 +11,15 @@ from __future__ import annotations
 import math
 
 import torch
+from scipy.spatial import cKDTree
 
-from objmap.pipeline.objects import no_motion_evidence, reference_view
+from objmap.pipeline.objects import (
+    ReferenceView,
+    align_to_reference,
+    motion_evidence,
+    no_motion_evidence,
+    reference_view,
+)
 
 H, W = 120, 160
 K = torch.tensor([[140.0, 0, 80], [0, 140.0, 60], [0, 0, 1]], dtype=torch.float64)
@@ -73,7 +81,8 @@ def test_a_wandering_solve_is_not_evidence_of_motion():
 
 
 def test_a_solve_that_follows_the_object_is_evidence():
-    """The sphere moved by 1.5-4 cm and the solve followed it: evidence of motion, seen from another pose too."""
+    """The sphere moved by 1.5-4 cm and the solve followed it: evidence of motion, seen from another pose too
+    (the motion along the surface of a sphere is ambiguous in size, so no minimum motion here)."""
     ref = _reference()
     for off in ((0.04, 0, 0), (0, -0.03, 0), (0.015, 0.0, 0.0), (0.02, 0.0, 0.02)):
         c = CENTRE + torch.tensor(off, dtype=torch.float64)
@@ -83,30 +92,72 @@ def test_a_solve_that_follows_the_object_is_evidence():
             assert no_motion_evidence(ref, _object_pose(c), x, tol=0.1, reach=0.03) is False
 
 
+def test_a_solve_that_lags_a_moving_object_does_not_hide_its_motion():
+    """The sphere moved 3 cm towards the camera and the solve stayed where it was: the alignment of the raw
+    points finds the motion (3 cm, within 2 mm), so the object is not held."""
+    ref = _reference()
+    c = CENTRE + torch.tensor([0.0, 0.0, -0.03], dtype=torch.float64)
+    for cam in (CAM0, CAM1):
+        z, m = _depth(cam, c)
+        x = _world_points(cam, z, m)
+        ev = motion_evidence(ref, _object_pose(CENTRE), x, reach=0.03)
+        assert abs(ev.motion - 0.03) < 0.002
+        assert no_motion_evidence(ref, _object_pose(CENTRE), x, tol=0.2, reach=0.03, min_motion=0.015) is False
+
+
 def test_views_that_do_not_overlap_decide_nothing():
     """A frame whose points lie farther than ``reach`` from the reference under both hypotheses: no verdict."""
     ref = _reference()
-    c = CENTRE + torch.tensor([0.5, 0.0, 0.0], dtype=torch.float64)
+    c = CENTRE + torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
     z, m = _depth(CAM0, c)
     x = _world_points(CAM0, z, m)
     assert no_motion_evidence(ref, _object_pose(CENTRE + torch.tensor([0.01, 0, 0])), x, tol=0.1, reach=0.03) is None
 
 
-def test_the_tolerance_is_relative():
-    """The verdict flips where the ratio of the mean capped distances (still over moved) crosses ``1 + tol``."""
+def test_the_thresholds_are_where_the_verdict_flips():
+    """The verdict flips where the fit ratio crosses ``1 + tol`` and where the motion crosses ``min_motion``."""
     ref = _reference()
-    c = CENTRE + torch.tensor([0.01, 0.0, 0.0], dtype=torch.float64)
+    c = CENTRE + torch.tensor([0.0, 0.0, 0.01], dtype=torch.float64)
     z, m = _depth(CAM0, c)
     x = _world_points(CAM0, z, m)
-    T_ref, T_moved = _object_pose(CENTRE), _object_pose(c)
-    back = x @ (T_ref @ torch.linalg.inv(T_moved))[:3, :3].T + (T_ref @ torch.linalg.inv(T_moved))[:3, 3]
-    d_still = torch.from_numpy(ref.tree.query(x.numpy())[0]).clamp_max(0.03)
-    d_moved = torch.from_numpy(ref.tree.query(back.numpy())[0]).clamp_max(0.03)
-    near = (d_still < 0.03) | (d_moved < 0.03)
-    ratio = float(d_still[near].mean() / d_moved[near].mean())
-    assert ratio > 1.2
-    assert no_motion_evidence(ref, T_moved, x, tol=ratio * 1.01 - 1, reach=0.03) is True
-    assert no_motion_evidence(ref, T_moved, x, tol=ratio * 0.99 - 1, reach=0.03) is False
+    T_moved = _object_pose(c)
+    ev = motion_evidence(ref, T_moved, x, reach=0.03)
+    assert ev.ratio > 1.2 and abs(ev.motion - 0.01) < 0.002
+    assert no_motion_evidence(ref, T_moved, x, tol=ev.ratio * 1.01 - 1, reach=0.03) is True
+    assert no_motion_evidence(ref, T_moved, x, tol=ev.ratio * 0.99 - 1, reach=0.03) is False
+    assert no_motion_evidence(ref, T_moved, x, tol=0.1, reach=0.03, min_motion=ev.motion * 1.01) is True
+    assert no_motion_evidence(ref, T_moved, x, tol=0.1, reach=0.03, min_motion=ev.motion * 0.99) is False
+
+
+def _box_points(n=3000, seed=0) -> torch.Tensor:
+    """Points on three faces of a 40 x 25 x 15 cm box (no symmetry that a rigid motion could slide along)."""
+    g = torch.Generator().manual_seed(seed)
+    u = torch.rand(n, 2, generator=g, dtype=torch.float64)
+    size = torch.tensor([0.40, 0.25, 0.15], dtype=torch.float64)
+    face = torch.arange(n) % 3
+    p = torch.zeros(n, 3, dtype=torch.float64)
+    for k in range(3):
+        sel = face == k
+        axes = [a for a in range(3) if a != k]
+        p[sel, axes[0]] = u[sel, 0] * size[axes[0]]
+        p[sel, axes[1]] = u[sel, 1] * size[axes[1]]
+    return p + torch.tensor([0.0, 0.0, 1.5], dtype=torch.float64)
+
+
+def test_the_alignment_recovers_a_known_motion():
+    """A known rigid motion (2 cm, 6 degrees) of an asymmetric point set: the alignment from the identity
+    recovers its inverse: within a millimetre at every point, half a millimetre on average (point-to-point
+    between two samplings of the surface)."""
+    pts = _box_points()
+    ref = ReferenceView(torch.eye(4, dtype=torch.float64), cKDTree(pts.numpy()))
+    c = pts.mean(0)
+    M = _pose((0.015, -0.01, 0.008), yaw_deg=6.0)  # turned about the points' centre, then moved
+    M[:3, 3] = M[:3, 3] + c - M[:3, :3] @ c
+    moved = _box_points(2000, seed=1) @ M[:3, :3].T + M[:3, 3]  # other samples of the moved surface
+    A = align_to_reference(ref, moved, torch.eye(4, dtype=torch.float64), reach=0.05)
+    err = (moved @ A[:3, :3].T + A[:3, 3]) - (moved - M[:3, 3]) @ M[:3, :3]  # A vs M^-1 at the points
+    assert float(err.norm(dim=-1).max()) < 1e-3
+    assert float(err.norm(dim=-1).mean()) < 5e-4
 
 
 def test_the_reference_view_is_the_frame_in_the_world():
