@@ -137,7 +137,7 @@ class MapperConfig:
     border_start_frames: int = 10
     static_average: int = 10
     motion_confirm: int = 2
-    motion_evidence: float = 0.0
+    motion_evidence: float = 0.3
     min_visible: float = 0.5
     partial_containment: float = 0.8
     volume_resolution: int = 32

@@ -210,33 +210,44 @@ def reference_view(
 
 
 #: iterations of the rigid alignment of a frame's object points to the reference view (each: a KD-tree query
-#: and a Kabsch solve); the alignment starts from the object still and from the solve's motion
+#: and a Kabsch solve), at most; it stops once a step moves the points by less than ``ALIGN_CONVERGED`` (metres
+#: and radians, the largest entry of the step minus the identity)
 ALIGN_ITERS = 20
+ALIGN_CONVERGED = 1e-7
 
 
 def align_to_reference(ref: ReferenceView, points: torch.Tensor, A0: torch.Tensor, reach: float) -> torch.Tensor:
     r"""The rigid motion :math:`A` (4, 4) that brings the frame's object points ``points`` (world, :math:`(N, 3)`)
     onto the reference view's: point-to-point ICP from ``A0``, each step the rigid Kabsch solve
     (:func:`~objmap.geometry.umeyama.umeyama` without scale) between the points and their nearest reference
-    points within ``reach``; stops early where fewer than 10 points are within reach."""
+    points within ``reach``; stops early once converged, or where fewer than 10 points are within reach.
+    ``A0`` :math:`(B, 4, 4)` aligns from ``B`` starts at once (one batched solve a step), returning
+    :math:`(B, 4, 4)`."""
+    single = A0.dim() == 2
+    A = (A0[None] if single else A0).to(points).clone()
+    B, N = A.shape[0], len(points)
     ref_pts = torch.from_numpy(ref.tree.data).to(points)
-    A = A0.to(points).clone()
+    eye = torch.eye(4, dtype=points.dtype, device=points.device)
+    active = torch.ones(B, dtype=torch.bool, device=points.device)
     for _ in range(ALIGN_ITERS):
-        y = points @ A[:3, :3].T + A[:3, 3]
-        d, j = ref.tree.query(y.cpu().numpy(), distance_upper_bound=reach)
-        ok = torch.from_numpy(d < reach).to(points.device)
-        if int(ok.sum()) < 10:
+        y = points @ A[:, :3, :3].transpose(1, 2) + A[:, None, :3, 3]  # (B, N, 3)
+        d, j = ref.tree.query(y.reshape(-1, 3).cpu().numpy(), distance_upper_bound=reach)
+        ok = torch.from_numpy(d < reach).to(points.device).reshape(B, N)
+        active &= ok.sum(1) >= 10
+        if not bool(active.any()):
             break
-        _, R, t, valid = umeyama(
-            y[ok], ref_pts[torch.from_numpy(j[d < reach]).to(points.device)], with_scale=False,
-            allow_degenerate=True, return_valid=True,
-        )  # fmt: skip
-        if not bool(valid):
-            break
-        step = torch.eye(4, dtype=points.dtype, device=points.device)
-        step[:3, :3], step[:3, 3] = R, t
+        target = ref_pts[torch.from_numpy(j.clip(max=len(ref_pts) - 1)).to(points.device)].reshape(B, N, 3)
+        _, R, t, valid = umeyama(y, target, ok.to(points.dtype), with_scale=False, allow_degenerate=True,
+                                 return_valid=True)  # fmt: skip
+        active &= valid
+        step = eye.repeat(B, 1, 1)
+        step[active, :3, :3], step[active, :3, 3] = R[active], t[active]
         A = step @ A
-    return A
+        moved = (step - eye).abs().amax(dim=(1, 2))
+        active &= moved >= ALIGN_CONVERGED  # converged: the correspondences no longer change
+        if not bool(active.any()):
+            break
+    return A[0] if single else A
 
 
 class MotionEvidence(NamedTuple):
@@ -272,8 +283,8 @@ def motion_evidence(
     eye = torch.eye(4, dtype=x.dtype, device=x.device)
     d_still = capped(eye)
     A, d_moved = eye, d_still
-    for A0 in (eye, ref.T_world_object.to(x) @ torch.linalg.inv(T_moved.to(x))):
-        A1 = align_to_reference(ref, x, A0, reach)
+    starts = torch.stack([eye, ref.T_world_object.to(x) @ torch.linalg.inv(T_moved.to(x))])
+    for A1 in align_to_reference(ref, x, starts, reach):
         d = capped(A1)
         if d.mean() < d_moved.mean():
             A, d_moved = A1, d
