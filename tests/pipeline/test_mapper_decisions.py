@@ -595,3 +595,43 @@ def test_the_final_mesh_is_decoded_with_mesh_code(compose_infer, sequence):
         return field(torch.as_tensor(mesh.vertices, dtype=torch.float32)).abs().mean().item()
 
     assert off_level(final) < 0.8 * off_level(coarse)
+
+
+def test_objects_move_only_where_their_points_show_motion(compose_infer, sequence):
+    """The motion evidence test in the mapper (on by default): the static chairs keep the pose of their last
+    taken solve in every later frame (with the test off, the solves move them), while the moving chair is not
+    held: from the second frame to the last it moves by its ground-truth motion within half of it (its pose
+    lags by the frames it takes the motion since its reference view to exceed the least motion)."""
+
+    def run(overrides):
+        mapper, seq = _mapper(compose_infer, sequence, overrides)
+        poses: dict[int, list[torch.Tensor]] = {}
+        for i in range(len(seq)):
+            mapper.step(seq[i])
+            for oid, o in mapper.objects.items():
+                poses.setdefault(oid, []).append(o.T_world_object.clone())
+        return mapper, seq, poses
+
+    mapper, seq, poses = run([])
+    assert mapper.cfg.motion_evidence > 0  # the default
+    C0 = seq.gt_poses[0].double()
+    # the mapper's world is its first camera; the ground truth's is C0's
+    gt = {g: torch.linalg.inv(C0) @ o.T_world_object.double() for g, o in seq.objects.items() if o.cls == "chair"}
+    moving = {g for g, T in gt.items() if float((T[-1, :3, 3] - T[0, :3, 3]).norm()) > 0.01}
+    assert len(moving) == 1 and len(gt) == 3 and len(poses) == 3, (moving, list(gt), list(poses))
+
+    def nearest(T):  # the ground-truth chair nearest a mapped pose at the last frame
+        return min(gt, key=lambda g: float((gt[g][len(seq) - 1, :3, 3] - T[:3, 3]).norm()))
+
+    for oid, Ts in poses.items():
+        g = nearest(Ts[-1])
+        if g in moving:
+            est = float((Ts[-1][:3, 3] - Ts[1][:3, 3]).norm())
+            true = float((gt[g][len(seq) - 1, :3, 3] - gt[g][1, :3, 3]).norm())
+            assert abs(est - true) < 0.5 * true, (oid, est, true)
+        else:
+            assert all(torch.equal(T, Ts[1]) for T in Ts[2:]), oid  # held at its frame-1 pose
+
+    _, _, off = run(["mapper.motion_evidence=0"])
+    static_ids = [oid for oid, Ts in poses.items() if nearest(Ts[-1]) not in moving]
+    assert any(not torch.equal(T, off[oid][1]) for oid in static_ids for T in off[oid][2:])
