@@ -63,10 +63,17 @@ class MapperConfig:
             pose), must fit it better after that motion than where they are, by more than this fraction of the
             mean point distance (capped at ``static_translation``), and the motion must move them by more than
             half of ``static_translation``; else it stays where it was (with the solve's codes; its velocity
-            kept, so that the next solve starts where a moving object would be; a held pose does not count
-            towards the static test). So a pose that the evidence does not pin down (a partial view, a shape
-            prior that fits the object poorly) does not random-walk from frame to frame, while an object that
-            moves, even slowly, moves once its motion since the reference shows. 0: every solve is taken.
+            kept, so that the next solve starts where a moving object would be). A held pose counts towards
+            the static test (its points moved by under half of ``static_translation`` since the reference);
+            where the points show motion, the solve is taken as it is (no static object's averaging or
+            ``motion_confirm``), and a static object between its solves is solved at once. So a pose that the
+            evidence does not pin down (a partial view, a shape prior that fits the object poorly) does not
+            random-walk from frame to frame, while an object that moves, even slowly, moves once its motion
+            since the reference shows. 0: every solve is taken.
+        motion_solve_weight: where the motion evidence test says that the object moved, its pose is the
+            alignment's (the reference view's pose moved by the points' rigid motion: millimetres off per step,
+            but chained from reference to reference) pulled this fraction of the way towards the solve's
+            (absolute, but centimetres off in a frame); 1: the solve's.
         border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
             so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
             towards the visible part (0: no such rule).
@@ -138,6 +145,7 @@ class MapperConfig:
     static_average: int = 10
     motion_confirm: int = 2
     motion_evidence: float = 0.3
+    motion_solve_weight: float = 0.3
     min_visible: float = 0.5
     partial_containment: float = 0.8
     volume_resolution: int = 32
@@ -194,3 +202,6 @@ class MapperConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"mapper.{name}: expected a number >= 0, got {v!r}")
+        v = self.motion_solve_weight
+        if not (isinstance(v, (int, float)) and 0 <= v <= 1):
+            raise ValueError(f"mapper.motion_solve_weight: expected a number in [0, 1], got {v!r}")

@@ -49,7 +49,13 @@ For each frame :meth:`ObjectMapper.step`:
    points are aligned rigidly to the object's reference view (its masked depth in the world at the frame its
    pose was last set by a solve); unless they fit it better after that motion than where they are, by that
    fraction, and the motion exceeds half of ``static_translation``, the object stays where it was
-   (:func:`~objmap.pipeline.objects.no_motion_evidence`).
+   (:func:`~objmap.pipeline.objects.no_motion_evidence`). Where they do, the object's pose is the reference
+   pose moved by that alignment, pulled ``motion_solve_weight`` of the way towards the solve's (the
+   alignment follows each step within millimetres, the solve is centimetres off), and no static object's
+   hold of step 8 applies. Held frames count towards the static test (the object's points moved by under half
+   of ``static_translation`` since the reference), so a chair the evidence holds becomes static and joins the
+   camera tracker; a static object is tested in every frame, also where step 8 would keep it unsolved, and is
+   solved at once where its points show motion.
 
 Objects are never deleted. Every object-level decision that drops evidence is logged (``objmap.mapper``).
 
@@ -88,8 +94,11 @@ from objmap.networks.io import load_weights
 from objmap.pipeline.config import MapperConfig  # re-export
 from objmap.pipeline.objects import (
     MappedObject,  # re-export
+    MotionEvidence,
+    blend_poses,
     mostly_hidden,
-    no_motion_evidence,
+    motion_evidence,
+    motion_verdict,
     reference_view,
     static_motion_test,
     update_static,
@@ -297,9 +306,12 @@ class ObjectMapper:
         return obj.status
 
     # ------------------------------------------------------------------------------------------ objects
-    def _track_object(self, obj, T_wc, frame, mask, coarse: bool, solve: bool = True) -> tuple[bool, str]:
-        """Coarse (``coarse``) + dense estimation (``solve``: else the pose is kept), verification and fusion
-        of one matched object.
+    def _track_object(
+        self, obj, T_wc, frame, mask, coarse: bool, solve: bool = True, solve_if_moved: bool = False
+    ) -> tuple[bool, str]:
+        """Coarse (``coarse``) + dense estimation (``solve``: else the pose is kept, unless ``solve_if_moved``
+        and the motion evidence test says that the object moved since its reference view), verification and
+        fusion of one matched object.
 
         Returns ``(ok, reason)``; on failure nothing of the object changes (pose, codes, volume)."""
         cfg = self.cfg
@@ -307,6 +319,12 @@ class ObjectMapper:
         obs = observe(frame.depth, frame.K, mask, cfg.estimator, P, seed=self.frame_count * 1000 + obj.id)
         if obs is None:
             return False, "too few points with depth"
+        if not solve and solve_if_moved:
+            verdict, ev = self._no_motion_evidence(obj, T_wc, obj.T_world_object, obs)
+            if verdict is False or (verdict is None and ev is not None):  # motion, or too far to tell
+                log.info("frame %d: object %d: its points show motion since its reference view: solved",
+                         self.frame_count, obj.id)  # fmt: skip
+                solve = True
         if coarse and solve and cfg.nocs_restart and not obj.static and obj.travelled > cfg.static_translation:
             P, obs = self._restart(obj, P, obs, frame, mask)
         z0, z1, P_d = obj.z0, obj.z1, P
@@ -326,9 +344,16 @@ class ObjectMapper:
         T_co, _ = sim3_to_pose(P_d)
         # kept exactly where no solve says otherwise; a solved pose is kept rigid (products of poses drift)
         T_wo = orthonormalise(T_wc @ T_co) if solve else obj.T_world_object
-        held = solve and self._no_motion_evidence(obj, T_wc, T_wo, obs)
+        verdict, ev = self._no_motion_evidence(obj, T_wc, T_wo, obs) if solve else (None, None)
+        held, moved = verdict is True, verdict is False
         if held:  # the frame does not say that the object moved: it stays where it was, with the solve's codes
             T_wo = obj.reference.T_world_object
+            P_d = self._P(obj, T_wc, T_wo)
+        elif moved and cfg.motion_solve_weight < 1:
+            # the reference pose moved by the points' rigid motion (millimetres per step, but chained), pulled
+            # towards the solve's (absolute, but centimetres off)
+            T_al = orthonormalise(torch.linalg.inv(ev.A).to(T_wo) @ obj.reference.T_world_object)
+            T_wo = blend_poses(T_al, T_wo, cfg.motion_solve_weight)
             P_d = self._P(obj, T_wc, T_wo)
         # the refined model must still be seen, and overlap the detection
         with self.timer("verify"):
@@ -341,6 +366,9 @@ class ObjectMapper:
         pred = obj.T_world_object  # the prediction: the last tracked pose times the velocity
         if held:
             obj.suspect.clear()
+        elif moved:  # the frame's points show this motion: no static object's hold (the motion test) applies
+            obj.suspect.clear()
+            obj.solves.clear()
         elif solve:
             T_wo, suspect = self._static_motion_test(obj, T_wo)
             if suspect:  # fused where it is held, not where the suspect solve put it
@@ -352,8 +380,9 @@ class ObjectMapper:
         obj.missed, obj.vanished = 0, False
         if solve:
             obj.last_solve = self.frame_count
-        if not held:  # a held pose is no evidence of being static: a slow mover is held until its motion shows
-            self._update_static(obj)
+        # a held pose counts towards the static test: held, the object's points moved by under half of
+        # static_translation since its reference view, a tighter bound than the poses' static_translation
+        self._update_static(obj)
         # the motion from the last tracked pose: the velocity the prediction used, times its correction
         # (held: the velocity stays, so that the next solve starts where a moving object would be)
         if obj.static:
@@ -369,27 +398,29 @@ class ObjectMapper:
             obj.n_fused += 1
         return True, ""
 
-    def _no_motion_evidence(self, obj, T_wc, T_wo: torch.Tensor, obs) -> bool:
+    def _no_motion_evidence(self, obj, T_wc, T_wo: torch.Tensor, obs) -> tuple[bool | None, MotionEvidence | None]:
         """:func:`~objmap.pipeline.objects.no_motion_evidence` of the solved world pose ``T_wo`` against ``obj``
         still being where its reference view saw it, with this mapper's ``motion_evidence`` and
-        ``static_translation`` (the reach; half of it the least motion). ``False`` (the solve is taken)
-        without a reference, where the object's pose was changed since by something else (a relocalisation)
-        and where the views overlap too little to judge."""
+        ``static_translation`` (the reach; half of it the least motion), and the evidence: verdict ``True``
+        no evidence of motion, ``False`` motion, ``None`` (no verdict: the solve is taken as the motion test
+        finds it) without a reference, where the object's pose was changed since by something else (a
+        relocalisation) and where the views overlap too little to judge."""
         tol, ref = self.cfg.motion_evidence, obj.reference
         if tol <= 0 or ref is None:
-            return False
+            return None, None
         last = obj.history[-1] if obj.history else None
         if last is None or not torch.equal(last, ref.T_world_object):
             obj.reference = None
-            return False
+            return None, None
         with self.timer("motion_evidence"):
             x = obs.points @ T_wc[:3, :3].T + T_wc[:3, 3]
             reach = self.cfg.static_translation
-            held = no_motion_evidence(ref, T_wo, x, tol, reach, min_motion=reach / 2)
+            ev = motion_evidence(ref, T_wo, x, reach)
+            held = motion_verdict(ev, tol, min_motion=reach / 2)
         if held:
             log.debug("frame %d: object %d: its points show no motion since its reference view: pose kept",
                       self.frame_count, obj.id)  # fmt: skip
-        return bool(held)
+        return held, ev
 
     def _restart(self, obj, P: torch.Tensor, obs, frame, mask):
         """``(P, obs)``: the prediction ``P`` or :math:`F_n` + Umeyama's pose of this frame (the object's scale),
@@ -638,7 +669,10 @@ class ObjectMapper:
                 else:
                     due = self.frame_count - obj.last_solve >= cfg.static_solve_every
                     solve = not obj.static or obj.missed > 0 or due or bool(obj.suspect)
-                ok, why = self._track_object(obj, T_wc, frame, det_masks[di], every or obj.missed > 0, solve)
+                # ... unless its points show motion: a static object between its solves is solved at once where
+                # they do (a chair that starts to move; one moving out of its model's projection looks hidden)
+                ok, why = self._track_object(obj, T_wc, frame, det_masks[di], every or obj.missed > 0, solve,
+                                             solve_if_moved=not solve)  # fmt: skip
                 if ok:
                     obj.tracked_frames += 1
                 if ok and was_lost:

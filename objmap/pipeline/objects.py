@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 
 from objmap.fusion import TSDFVolume
 from objmap.geometry.camera import backproject_depth
-from objmap.geometry.lie import orthonormalise, so3_log
+from objmap.geometry.lie import orthonormalise, so3_exp, so3_log
 from objmap.geometry.umeyama import umeyama
 from objmap.pipeline.config import MapperConfig
 
@@ -26,8 +26,10 @@ __all__ = [
     "MotionEvidence",
     "ReferenceView",
     "align_to_reference",
+    "blend_poses",
     "mostly_hidden",
     "motion_evidence",
+    "motion_verdict",
     "no_motion_evidence",
     "pose_change",
     "reference_view",
@@ -319,10 +321,25 @@ def no_motion_evidence(
         ``True``: no evidence of motion; ``False``: motion; ``None``: too little overlap to judge (under a
         quarter of the points within ``reach``).
     """
-    ev = motion_evidence(ref, T_moved, points_world, reach)
+    return motion_verdict(motion_evidence(ref, T_moved, points_world, reach), tol, min_motion)
+
+
+def motion_verdict(ev: MotionEvidence, tol: float, min_motion: float = 0.0) -> bool | None:
+    """:func:`no_motion_evidence`'s verdict on a :class:`MotionEvidence` already measured."""
     if 4 * ev.overlap < 1:
         return None
     return not (ev.ratio > 1.0 + tol and ev.motion > min_motion)
+
+
+def blend_poses(T_a: torch.Tensor, T_b: torch.Tensor, w: float) -> torch.Tensor:
+    r"""The rigid pose a fraction ``w`` of the way from ``T_a`` to ``T_b`` (4, 4): the translations
+    interpolated linearly, the rotation :math:`R_a \exp(w \log(R_a^\top R_b))` (the geodesic). ``w = 0``:
+    ``T_a``; ``w = 1``: ``T_b``."""
+    out = T_a.clone()
+    out[:3, 3] = (1 - w) * T_a[:3, 3] + w * T_b[:3, 3]
+    dR = T_a[:3, :3].T @ T_b[:3, :3]
+    out[:3, :3] = T_a[:3, :3] @ so3_exp(w * so3_log(dR.cpu()).to(dR)).to(dR)
+    return orthonormalise(out)
 
 
 def mostly_hidden(obj: MappedObject, det_mask: torch.Tensor, model_mask: torch.Tensor, cfg: MapperConfig) -> bool:

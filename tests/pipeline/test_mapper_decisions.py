@@ -155,8 +155,11 @@ def test_a_stationary_object_out_of_view_keeps_its_place(compose_infer, sequence
 def test_a_static_object_cut_by_the_border_keeps_its_pose(compose_infer, sequence):
     """A static object whose detection touches the image border is not re-solved on the partial view: its
     pose stays, is verified against the detection and the frame is fused there; a detection inside the image
-    is solved as usual (``static_solve_every=1``)."""
-    mapper, seq = _mapper(compose_infer, sequence, ["mapper.static_frames=2", "mapper.static_solve_every=1"])
+    is solved as usual (``static_solve_every=1``). The motion evidence test is off here: with it, a static object
+    cut by the border whose points show motion is solved (the moving chair, static after two frames here;
+    ``test_a_static_object_whose_points_show_motion_is_solved_at_once``)."""
+    overrides = ["mapper.static_frames=2", "mapper.static_solve_every=1", "mapper.motion_evidence=0"]
+    mapper, seq = _mapper(compose_infer, sequence, overrides)
     solves = []
     refine = mapper.estimator.refine
 
@@ -631,7 +634,44 @@ def test_objects_move_only_where_their_points_show_motion(compose_infer, sequenc
             assert abs(est - true) < 0.5 * true, (oid, est, true)
         else:
             assert all(torch.equal(T, Ts[1]) for T in Ts[2:]), oid  # held at its frame-1 pose
+            # held frames count towards the static test: static after static_frames tracked frames
+            assert mapper.objects[oid].static, oid
 
     _, _, off = run(["mapper.motion_evidence=0"])
     static_ids = [oid for oid, Ts in poses.items() if nearest(Ts[-1]) not in moving]
     assert any(not torch.equal(T, off[oid][1]) for oid in static_ids for T in off[oid][2:])
+
+
+def test_a_static_object_whose_points_show_motion_is_solved_at_once(compose_infer, sequence):
+    """Between its solves (``static_solve_every``) a static object keeps its pose without a solve, unless its
+    points show motion since its reference view: then it is solved in that frame and moves. Every chair is
+    made static after two frames; three frames later (the moving chair's points 3-5 cm from its reference
+    view) only the moving chair is solved, and it moves by its ground-truth motion within half of it."""
+    from collections import deque
+
+    mapper, seq = _mapper(compose_infer, sequence, ["mapper.static_solve_every=100"])
+    for i in range(2):
+        mapper.step(seq[i])
+    C0 = seq.gt_poses[0].double()
+    gt = {g: torch.linalg.inv(C0) @ o.T_world_object.double() for g, o in seq.objects.items() if o.cls == "chair"}
+    moving = [g for g, T in gt.items() if float((T[-1, :3, 3] - T[0, :3, 3]).norm()) > 0.01]
+    assert len(moving) == 1 and len(mapper.objects) == 3
+    g = moving[0]
+    mover = min(mapper.objects.values(), key=lambda o: float((gt[g][1, :3, 3] - o.T_world_object[:3, 3]).norm()))
+    before = {}
+    for o in mapper.objects.values():
+        assert o.reference is not None and torch.equal(o.reference.T_world_object, o.T_world_object)
+        o.history = deque([o.T_world_object.clone()] * mapper.cfg.static_frames)
+        o.static, o.velocity = True, torch.eye(4, dtype=o.velocity.dtype)  # as the static test leaves it
+        before[o.id] = (o.T_world_object.clone(), o.last_solve)
+    r = mapper.step(seq[4])
+    assert sorted(r.matched) == sorted(mapper.objects), r
+    for o in mapper.objects.values():
+        T, last_solve = before[o.id]
+        if o is mover:
+            assert o.last_solve > last_solve, "the moving chair was not solved"
+            est = float((o.T_world_object[:3, 3] - T[:3, 3]).norm())
+            true = float((gt[g][4, :3, 3] - gt[g][1, :3, 3]).norm())
+            assert abs(est - true) < 0.5 * true, (est, true)
+        else:
+            assert o.last_solve == last_solve and torch.equal(o.T_world_object, T), o.id

@@ -16,6 +16,7 @@ from scipy.spatial import cKDTree
 from objmap.pipeline.objects import (
     ReferenceView,
     align_to_reference,
+    blend_poses,
     motion_evidence,
     no_motion_evidence,
     reference_view,
@@ -168,3 +169,30 @@ def test_the_reference_view_is_the_frame_in_the_world():
     assert len(pts) == 500
     assert float(((pts - CENTRE).norm(dim=-1) - RADIUS).abs().max()) < 1e-6
     assert reference_view(z, K, torch.zeros_like(m), CAM1, _object_pose(CENTRE), 500, seed=0) is None
+
+
+def test_blend_poses_follows_the_geodesic():
+    """The blended pose is ``T_a`` at 0 and ``T_b`` at 1; in between its translation is on the segment and its
+    rotation on the geodesic: about the same axis as the relative rotation (here y), by that fraction of its
+    angle (against the closed form of a rotation about y)."""
+    Ta = _pose((0.1, 0.0, 1.0), yaw_deg=10.0)
+    Tb = _pose((0.3, 0.2, 1.4), yaw_deg=50.0)
+    assert torch.allclose(blend_poses(Ta, Tb, 0.0), Ta, atol=1e-12)
+    assert torch.allclose(blend_poses(Ta, Tb, 1.0), Tb, atol=1e-12)
+    for w in (0.25, 0.3, 0.5):
+        T = blend_poses(Ta, Tb, w)
+        ref = _pose(tuple(((1 - w) * Ta[:3, 3] + w * Tb[:3, 3]).tolist()), yaw_deg=10.0 + w * 40.0)
+        assert torch.allclose(T, ref, atol=1e-12), w
+
+
+def test_blend_poses_matches_scipy_slerp():
+    """Any two rotations: the blend's rotation is SciPy's spherical linear interpolation (``Slerp``)."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    rots = Rotation.from_rotvec([[0.3, -1.1, 0.4], [-0.8, 0.2, 1.5]])
+    Ta, Tb = torch.eye(4, dtype=torch.float64), torch.eye(4, dtype=torch.float64)
+    Ta[:3, :3], Tb[:3, :3] = (torch.from_numpy(m) for m in rots.as_matrix())
+    slerp = Slerp([0.0, 1.0], rots)
+    for w in (0.1, 0.3, 0.7):
+        R = blend_poses(Ta, Tb, w)[:3, :3].numpy()
+        assert abs(R - slerp([w]).as_matrix()[0]).max() < 1e-10, w
