@@ -675,3 +675,43 @@ def test_a_static_object_whose_points_show_motion_is_solved_at_once(compose_infe
             assert abs(est - true) < 0.5 * true, (est, true)
         else:
             assert o.last_solve == last_solve and torch.equal(o.T_world_object, T), o.id
+
+
+def test_a_moving_object_follows_its_points_not_a_biased_solve(compose_infer, sequence):
+    """Where the points show motion, the pose is the reference pose moved by their rigid alignment, pulled
+    ``motion_solve_weight`` towards the solve's: with weight 0, dense solves biased by 3 cm (camera x) from
+    the third frame on leave the moving chair's last pose within 1 cm of the unbiased run's; with weight 1
+    (the solve's pose) the same bias moves it by more than 2 cm."""
+    from objmap.tracking.objects import pose_to_sim3, sim3_to_pose
+
+    def run(weight, bias):
+        mapper, seq = _mapper(compose_infer, sequence, [f"mapper.motion_solve_weight={weight}"])
+        refine = mapper.estimator.refine
+
+        def biased(*a, **k):
+            P, z1, info = refine(*a, **k)
+            if bias and mapper.frame_count >= 2:
+                T, s = sim3_to_pose(P)
+                T = T.clone()
+                T[0, 3] += 0.03
+                P = pose_to_sim3(T, s)
+            return P, z1, info
+
+        mapper.estimator.refine = biased
+        for i in range(len(seq)):
+            mapper.step(seq[i])
+        return mapper, seq
+
+    mapper, seq = run(0.0, False)
+    C0 = seq.gt_poses[0].double()
+    gt = {g: torch.linalg.inv(C0) @ o.T_world_object.double() for g, o in seq.objects.items() if o.cls == "chair"}
+    g = next(g for g, T in gt.items() if float((T[-1, :3, 3] - T[0, :3, 3]).norm()) > 0.01)
+    last = len(seq) - 1
+
+    def mover(m):
+        return min(m.objects.values(), key=lambda o: float((gt[g][last, :3, 3] - o.T_world_object[:3, 3]).norm()))
+
+    ref = mover(mapper).T_world_object[:3, 3]
+    follows = float((mover(run(0.0, True)[0]).T_world_object[:3, 3] - ref).norm())
+    solve = float((mover(run(1.0, True)[0]).T_world_object[:3, 3] - ref).norm())
+    assert follows < 0.01 < 0.02 < solve, (follows, solve)
