@@ -326,6 +326,11 @@ SETTING_CASES = [
     ("stop-before-start", ["data.start=2", "data.stop=1"], r"data\.stop=1: selects no frame after data\.start=2"),
     ("bad-segmenter-setting", ["segmentation.min_pixels=0"], r"segmentation: min_pixels: expected an integer >= 1"),
     ("bad-viz", ["viz=open3d"], r"viz: expected null or 'rerun', got 'open3d'"),
+    (
+        "solve-weight-beyond-1",
+        ["mapper.motion_solve_weight=2"],
+        r"mapper\.motion_solve_weight: expected a number in \[0, 1\], got 2",
+    ),
     ("unset-env-interpolation", ["data.root=${oc.env:OBJMAP_NO_SUCH_VARIABLE}"], r"OBJMAP_NO_SUCH_VARIABLE"),
 ]
 
