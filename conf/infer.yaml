@@ -43,7 +43,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   static_average: 10      # a static object's pose: the mean of its last N solves within the static thresholds (motion test)
   motion_confirm: 2       # solves in a row beyond the static thresholds (agreeing) that move a static object (1: one solve does)
   motion_evidence: 0.3    # a solve moves an object only if its points, aligned rigidly to its reference view, fit it this fraction better moved than still (0: always)
-  motion_solve_weight: 0.3  # where the points show motion: the pose is the alignment's, pulled this fraction towards the solve's (1: the solve's)
+  motion_solve_weight: 0.1  # where the points show motion: the pose is the alignment's, pulled this fraction towards the solve's (1: the solve's)
   min_visible: 0.5        # a static object whose detection covers less than this of what it usually covers of its model is mostly hidden: pose kept
   partial_containment: 0.8  # a left-over detection this much inside a left-over object's projection is that object, seen in part
   volume_resolution: 32   # each object's canonical TSDF: must match the completion network's training volume

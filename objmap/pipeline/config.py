@@ -145,7 +145,7 @@ class MapperConfig:
     static_average: int = 10
     motion_confirm: int = 2
     motion_evidence: float = 0.3
-    motion_solve_weight: float = 0.3
+    motion_solve_weight: float = 0.1
     min_visible: float = 0.5
     partial_containment: float = 0.8
     volume_resolution: int = 32
