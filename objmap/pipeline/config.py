@@ -65,8 +65,9 @@ class MapperConfig:
             half of ``static_translation``; else it stays where it was (with the solve's codes; its velocity
             kept, so that the next solve starts where a moving object would be). A held pose counts towards
             the static test (its points moved by under half of ``static_translation`` since the reference);
-            where the points show motion, the solve is taken as it is (no static object's averaging or
-            ``motion_confirm``), and a static object between its solves is solved at once. So a pose that the
+            where the points show motion, the pose follows them (``motion_solve_weight``; no static object's
+            averaging or ``motion_confirm``), and a static object between its solves (or cut by the border, or
+            mostly hidden) is solved at once where they do, or no longer overlap its reference. So a pose that the
             evidence does not pin down (a partial view, a shape prior that fits the object poorly) does not
             random-walk from frame to frame, while an object that moves, even slowly, moves once its motion
             since the reference shows. 0: every solve is taken.
@@ -75,16 +76,17 @@ class MapperConfig:
             but chained from reference to reference) pulled this fraction of the way towards the solve's
             (absolute, but centimetres off in a frame); 1: the solve's.
         border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
-            so seen is not re-solved (its pose is kept, verified and fused): a partial view pulls the solve
-            towards the visible part (0: no such rule).
+            so seen is not re-solved (its pose is kept, verified and fused; unless its points show motion,
+            ``motion_evidence``): a partial view pulls the solve towards the visible part (0: no such rule).
         border_start_frames: a detection cut by the border that no object explains starts an object only after
             cut detections of its class, estimated at the same place, have stayed unexplained this many frames
             in a row (persistent evidence of an object that is never seen whole); 0: never.
         min_visible: a static object whose detection covers less than this fraction of what its detections
             usually cover of its model's projection (with depth; the other mapped objects' occlusion resolved)
             is mostly hidden — by a person passing, clutter — and is not re-solved on the few points it shows:
-            its pose is kept, verified and fused (0: no such rule). Relative to its own recent views, so a chair
-            always seen in part (behind a table) is still solved.
+            its pose is kept, verified and fused (0: no such rule; solved where its points show motion,
+            ``motion_evidence``). Relative to its own recent views, so a chair always seen in part (behind a
+            table) is still solved.
         partial_containment: a detection that no object matched by IoU but that lies, by at least this
             fraction of its pixels, inside the projection of one unmatched visible object of its class is that
             object seen in part (mostly hidden, or cut) and is associated with it; it starts nothing (1: off).

@@ -55,7 +55,7 @@ For each frame :meth:`ObjectMapper.step`:
    hold of step 8 applies. Held frames count towards the static test (the object's points moved by under half
    of ``static_translation`` since the reference), so a chair the evidence holds becomes static and joins the
    camera tracker; a static object is tested in every frame, also where step 8 would keep it unsolved, and is
-   solved at once where its points show motion.
+   solved at once where its points show motion or no longer overlap its reference view.
 
 Objects are never deleted. Every object-level decision that drops evidence is logged (``objmap.mapper``).
 
