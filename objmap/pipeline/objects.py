@@ -285,7 +285,9 @@ def motion_evidence(
     eye = torch.eye(4, dtype=x.dtype, device=x.device)
     d_still = capped(eye)
     A, d_moved = eye, d_still
-    starts = torch.stack([eye, ref.T_world_object.to(x) @ torch.linalg.inv(T_moved.to(x))])
+    A_solve = ref.T_world_object.to(x) @ torch.linalg.inv(T_moved.to(x))
+    # one start where the solve did not move it (a static object tested between its solves): the same ICP twice
+    starts = eye[None] if torch.allclose(A_solve, eye, rtol=0.0, atol=1e-12) else torch.stack([eye, A_solve])
     for A1 in align_to_reference(ref, x, starts, reach):
         d = capped(A1)
         if d.mean() < d_moved.mean():
