@@ -70,7 +70,6 @@ _USAGE = (
     "usage: python -m objmap.bench.object_tracking [quick=true] [out=DIR] [seeds=0-9] [sequences=DIR[,DIR...]] "
     "[gaps=1,2,4] [methods=...] [frames=N] [threads=auto|N] [resume=true] [root=DIR] [mapper.KEY=VALUE ...]"
 )
-_ROOT = Path(__file__).resolve().parents[2]
 METHODS = ("ours", "prior", "nocs", "icp_point_to_plane", "icp_colored", "rgbd_odometry")
 GAPS = (1, 2, 4)
 METRICS = {"ate": "ATE", "rpe_t": "RPE_t", "rpe_r": "RPE_R", "r_err": "R_err", "t_err": "t_err"}
@@ -238,25 +237,16 @@ def track_nocs(estimator, seq, oid: int, frames: np.ndarray, cams: np.ndarray) -
     return est
 
 
-def _compose(overrides: list[str]):
-    from hydra import compose, initialize_config_dir
-    from hydra.core.global_hydra import GlobalHydra
-
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(str(_ROOT / "conf"), version_base="1.3"):
-        return compose("infer", overrides=overrides)
-
-
 def track_mapper(
     seq, root: Path, frames: np.ndarray, run_dir: Path, threads: str = "auto", extra: list[str] | None = None
 ) -> dict[int, np.ndarray]:
     """Per ground-truth chair, ``T_c0_object`` of ``frames`` from the mapper on those frames (NaN where the map
     object the mapper's evaluation associates with it has no pose; all NaN where none is associated)."""
     from objmap.data.tum import read_tum_trajectory
-    from objmap.pipeline.run import run_sequence
+    from objmap.pipeline.run import compose_infer, run_sequence
 
     stride = int(frames[1] - frames[0]) if len(frames) > 1 else 1
-    cfg = _compose([
+    cfg = compose_infer([
         f"data.root={root}", f"data.stride={stride}", f"data.stop={int(frames[-1]) + 1}", f"threads={threads}",
         "output.summary=false", "output.tensorboard=false", "segmentation=gt", *(extra or []),
     ])  # fmt: skip
@@ -411,6 +401,11 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"threads: expected auto or an integer >= 1, got {threads!r}")
     except ValueError as e:
         return fail(PROG, str(e))
+    if passthrough and {"ours", "prior"} & set(methods):  # a bad setting: named before any work
+        from objmap.pipeline.run import mapper_settings_error
+
+        if (err := mapper_settings_error(passthrough)) is not None:
+            return fail(PROG, err)
     root = Path(args.get("root", os.environ.get("OBJMAP_CACHE", ".cache/objmap")))
     out = Path(args.get("out") or default_out("object_tracking"))
     from objmap.data.tum import TUMSequence
@@ -431,15 +426,6 @@ def main(argv: list[str] | None = None) -> int:
                 raise DataError(f"sequences: {p} has no instance masks (expected masks/ with objects/)")
     except DataError as e:
         return fail(PROG, e)
-    if passthrough and {"ours", "prior"} & set(methods):  # a bad setting is named before any work
-        from hydra.errors import HydraException
-
-        from objmap.pipeline.run import mapper_config
-
-        try:
-            mapper_config(_compose(passthrough).mapper)
-        except (HydraException, ValueError, TypeError) as e:
-            return fail(PROG, f"{' '.join(passthrough)}: {str(e).splitlines()[0]}")
     rows_path = out / "rows.json"
     rows = json.loads(rows_path.read_text()) if resume and rows_path.is_file() else []
     done = {(r["sequence"], r["object"], r["gap"], r["method"]) for r in rows}

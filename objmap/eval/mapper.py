@@ -27,7 +27,8 @@ objects than chairs), ``static_ate`` (every static chair's ATE <= 2 cm), ``stati
 cm), ``moving_ate`` (every moving chair's ATE <= 3 cm), ``completion_beats_tsdf`` (every mapped chair's
 completed mesh more complete than its TSDF mesh). Writes ``<out>/results.json`` (everything) and
 ``<out>/results.md`` (the table), and prints the table. A sequence whose run failed is listed with its error and
-fails every target.
+fails every target, and the command then exits non-zero (after writing both); a bad ``mapper.*`` setting is
+named before any sequence is mapped.
 """
 
 from __future__ import annotations
@@ -247,6 +248,11 @@ def main(argv: list[str] | None = None) -> int:
             (f"{preset}_seed{s}", [f"data.demo.preset={preset}", f"data.demo.seed={s}", f"data.demo.cache={cache}"])
             for s in seeds
         ]
+    if passthrough:  # a bad setting is named once, before any sequence is mapped
+        from objmap.pipeline.run import mapper_settings_error
+
+        if (err := mapper_settings_error(passthrough)) is not None:
+            return fail(PROG, err)
     resume = args.get("resume", "false").lower() in ("true", "1", "yes")
     stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
     out = Path(args.get("out", ROOT / "outputs" / "eval" / f"mapper_{stamp}")).resolve()
@@ -279,6 +285,10 @@ def main(argv: list[str] | None = None) -> int:
     (out / "results.md").write_text(table)
     print(table)
     print(f"wrote {out / 'results.json'}")
+    failed = [r["sequence"] for r in rows if "error" in r]
+    if failed:  # the table is written, but a script must not take a partial evaluation for a complete one
+        said = f"{len(failed)} of {len(rows)} sequences failed ({', '.join(failed)}); see {out / 'results.md'}"
+        return fail(PROG, said)
     return 0
 
 

@@ -42,7 +42,8 @@ from objmap.runtime import describe, peak_rss_mb, resolve_threads, rss_mb
 from objmap.tracking.camera import CameraTrackerConfig
 from objmap.tracking.objects import ObjectEstimatorConfig
 
-__all__ = ["data_frames", "mapper_config", "open_sequence", "run_sequence", "evaluate_map"]
+__all__ = ["compose_infer", "data_frames", "mapper_config", "mapper_settings_error", "open_sequence", "run_sequence",
+           "evaluate_map"]  # fmt: skip
 
 log = logging.getLogger("objmap.infer")
 
@@ -64,6 +65,30 @@ def mapper_config(cfg: DictConfig | dict) -> MapperConfig:
     m = _dataclass_from(MapperConfig, d, "mapper")
     m.estimator, m.camera = est, cam
     return m
+
+
+def compose_infer(overrides: list[str]) -> DictConfig:
+    """``conf/infer.yaml`` composed with Hydra ``overrides`` (as ``python infer.py OVERRIDES`` would)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(str(Path(__file__).resolve().parents[2] / "conf"), version_base="1.3"):
+        return compose("infer", overrides=overrides)
+
+
+def mapper_settings_error(overrides: list[str]) -> str | None:
+    """``None`` where ``infer.py`` would accept these overrides' mapper settings, else one line naming the
+    override and what is wrong; so a command that runs ``infer.py`` many times says so before any work."""
+    from hydra.errors import HydraException
+
+    try:
+        mapper_config(compose_infer(overrides).mapper)
+    except (HydraException, ValueError, TypeError) as e:
+        from objmap.cli import error_message, one_line
+
+        return error_message(e) or f"{' '.join(overrides)}: {one_line(str(e)) or type(e).__name__}"
+    return None
 
 
 def data_downsample(data: DictConfig | dict) -> int:

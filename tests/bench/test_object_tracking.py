@@ -130,6 +130,8 @@ def test_resume_keeps_the_rows_done(run, seq_dir, capsys):
         (["methods=icp"], "methods"),
         (["sequences=/nonexistent/seq"], "/nonexistent/seq"),
         (["frames=1"], "frames"),
+        (["methods=ours", "mapper.motion_solve_weight=2"], "mapper.motion_solve_weight: expected a number in [0, 1]"),
+        (["methods=prior", "mapper.no_such_setting=1"], "no_such_setting"),
     ],
 )
 def test_bad_arguments_get_one_line(argv, needle, capsys, tmp_path):

@@ -71,7 +71,9 @@ def test_chair_rows_read_a_metrics_file():
 @pytest.mark.parametrize(
     "arg, message",
     [("seeds=x", "seeds="), ("roots=/nowhere/at/all", "not a folder"), ("preset=nope", "unknown preset"),
-     ("speed=2", "unknown key"), ("stop=1", "stop=")],
+     ("speed=2", "unknown key"), ("stop=1", "stop="),
+     ("mapper.motion_solve_weight_rotation=-1", "mapper.motion_solve_weight_rotation: expected a number in [0, 1]"),
+     ("mapper.no_such_setting=1", "no_such_setting")],
 )  # fmt: skip
 def test_bad_arguments_are_one_line(tmp_path, arg, message):
     r = subprocess.run(
@@ -79,6 +81,23 @@ def test_bad_arguments_are_one_line(tmp_path, arg, message):
     )
     assert r.returncode == 2 and message in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "o" / "results.json").exists()
+
+
+def test_a_failed_sequence_is_listed_and_the_exit_status_says_so(tmp_path):
+    """A folder that is not a sequence: infer.py fails on it; its row names the error, both tables are still
+    written, and the command exits non-zero (a script does not take a partial evaluation for a whole one)."""
+    (tmp_path / "notaseq").mkdir()
+    r = subprocess.run(
+        [sys.executable, "-m", "objmap.eval.mapper", f"roots={tmp_path / 'notaseq'}", f"out={tmp_path / 'o'}"],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith("objmap.eval.mapper: error: 1 of 1 sequences failed")
+    (row,) = json.loads((tmp_path / "o" / "results.json").read_text())["sequences"]
+    assert "notaseq/rgb.txt: not found" in row["error"] and not any(row["targets"].values())
+    assert "failed" in (tmp_path / "o" / "results.md").read_text()
+    assert "Traceback" not in r.stderr
 
 
 @pytest.mark.skipif(
