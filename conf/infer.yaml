@@ -44,6 +44,9 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   motion_confirm: 2       # solves in a row beyond the static thresholds (agreeing) that move a static object (1: one solve does)
   motion_evidence: 0.3    # a solve moves an object only if its points, aligned rigidly to its reference view, fit it this fraction better moved than still (0: always)
   motion_solve_weight: 0.1  # where the points show motion: the pose is the alignment's, pulled this fraction towards the solve's (1: the solve's)
+  motion_solve_weight_rotation: 0.3  # the same for the rotation (null: motion_solve_weight's)
+  start_yaws: 4  # a new object's coarse solve from F_n's pose turned about up by k*360/n degrees; the lowest cost is taken
+  settle_new: true  # a new object's first pose solved again (coarse, then dense) before the next frame
   min_visible: 0.5        # a static object whose detection covers less than this of what it usually covers of its model is mostly hidden: pose kept
   partial_containment: 0.8  # a left-over detection this much inside a left-over object's projection is that object, seen in part
   volume_resolution: 32   # each object's canonical TSDF: must match the completion network's training volume

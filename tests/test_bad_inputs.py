@@ -331,6 +331,12 @@ SETTING_CASES = [
         ["mapper.motion_solve_weight=2"],
         r"mapper\.motion_solve_weight: expected a number in \[0, 1\], got 2",
     ),
+    ("switch-not-a-bool", ["mapper.nocs_restart=maybe"], r"mapper\.nocs_restart: expected true or false, got 'maybe'"),
+    (
+        "solve-rotation-weight-negative",
+        ["mapper.motion_solve_weight_rotation=-0.5"],
+        r"mapper\.motion_solve_weight_rotation: expected a number in \[0, 1\], got -0\.5",
+    ),
     ("unset-env-interpolation", ["data.root=${oc.env:OBJMAP_NO_SUCH_VARIABLE}"], r"OBJMAP_NO_SUCH_VARIABLE"),
 ]
 

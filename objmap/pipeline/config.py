@@ -75,6 +75,12 @@ class MapperConfig:
             alignment's (the reference view's pose moved by the points' rigid motion: millimetres off per step,
             but chained from reference to reference) pulled this fraction of the way towards the solve's
             (absolute, but centimetres off in a frame); 1: the solve's.
+        motion_solve_weight_rotation: the same fraction for the rotation (the geodesic); ``None``: the
+            translation's.
+        settle_new: a new object's first pose (F_n + Umeyama, then coarse with the scale free) is solved again
+            on its first frame as the next frame would solve it (coarse with the scale fixed, then dense against
+            the volume just fused), and that frame re-fused there; so a static object's trajectory does not jump
+            at its first step (``ObjectMapper._settle_new``).
         border_pixels: a detection with a pixel this close to the image border is cut by it; a static object
             so seen is not re-solved (its pose is kept, verified and fused; unless its points show motion,
             ``motion_evidence``): a partial view pulls the solve towards the visible part (0: no such rule).
@@ -97,6 +103,12 @@ class MapperConfig:
             static and tracked farther than ``static_translation`` from where it was first seen, so a chair
             that has not moved is never restarted in the frames before it is judged static (a restart there
             only adds F_n's noise to its pose and its volume).
+        start_yaws: a new object's coarse solve starts from :math:`F_n` + Umeyama's pose turned about the
+            canonical up axis by k * 360 / n degrees, k = 0 ... n - 1: a coarse solve from each with F_n's scale
+            (with the scale free a larger scale lowers the cost, so costs would not compare), and the scale-free
+            solve from the one that ends at the lowest cost (eq. coarse_loss); 1: F_n's pose alone. F_n confuses
+            a chair's front with its back or side on some views, and a static object keeps the orientation it
+            starts with.
         static_in_camera: track the camera against the static objects' pixels too (else: against the
             background only, every detection of a mapped class excluded).
         volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
@@ -142,12 +154,15 @@ class MapperConfig:
     static_solve_every: int = 5
     static_in_camera: bool = True
     nocs_restart: bool = True
+    start_yaws: int = 4
     border_pixels: int = 2
     border_start_frames: int = 10
     static_average: int = 10
     motion_confirm: int = 2
     motion_evidence: float = 0.3
     motion_solve_weight: float = 0.1
+    motion_solve_weight_rotation: float | None = 0.3
+    settle_new: bool = True
     min_visible: float = 0.5
     partial_containment: float = 0.8
     volume_resolution: int = 32
@@ -176,6 +191,7 @@ class MapperConfig:
             "mesh_resolution",
             "final_mesh_resolution",
             "coarse_every",
+            "start_yaws",
             "min_pixels",
             "confirm_frames",
         ):
@@ -186,6 +202,10 @@ class MapperConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"mapper.{name}: expected an integer >= 0, got {v!r}")
+        for name in ("static_in_camera", "nocs_restart", "settle_new"):
+            v = getattr(self, name)
+            if not isinstance(v, bool):
+                raise ValueError(f"mapper.{name}: expected true or false, got {v!r}")
         v = self.static_frames
         if isinstance(v, bool) or not isinstance(v, int) or v < 2:
             raise ValueError(f"mapper.static_frames: expected an integer >= 2 (poses compared), got {v!r}")
@@ -204,6 +224,9 @@ class MapperConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"mapper.{name}: expected a number >= 0, got {v!r}")
-        v = self.motion_solve_weight
-        if not (isinstance(v, (int, float)) and 0 <= v <= 1):
-            raise ValueError(f"mapper.motion_solve_weight: expected a number in [0, 1], got {v!r}")
+        for name in ("motion_solve_weight", "motion_solve_weight_rotation"):
+            v = getattr(self, name)
+            if v is None and name == "motion_solve_weight_rotation":
+                continue
+            if not (isinstance(v, (int, float)) and 0 <= v <= 1):
+                raise ValueError(f"mapper.{name}: expected a number in [0, 1], got {v!r}")

@@ -21,7 +21,8 @@ For each frame :meth:`ObjectMapper.step`:
    solved only every ``static_solve_every`` frames: in between it keeps its pose — its model must still overlap
    its detection — and is fused there, so its pose changes only where a solve says so;
 6. for an unmatched detection of a mapped class estimates a pose (:math:`F_n` + weighted Umeyama,
-   :math:`z_0 = 0`, coarse estimation with the scale free) and either **relocalises** an object of the map
+   :math:`z_0 = 0`, coarse estimation with the scale free, from F_n's pose and, with ``start_yaws`` > 1, from it
+   turned about the up axis; the lowest cost wins) and either **relocalises** an object of the map
    that is not tracked in this frame or starts a **new object**. An object whose detection failed association
    is found near the estimate (``duplicate_distance`` of its scale); farther objects **by shape, not by where
    they were**, but only *displaced* ones (**object permanence**): an object never tracked farther than
@@ -34,7 +35,9 @@ For each frame :meth:`ObjectMapper.step`:
    frame; nor does a detection cut by the image border (``border_pixels``): a partial view's scale and pose
    are unreliable, the object is started once seen whole — or, for an object never seen whole (a chair beside
    the camera), once cut detections of its class have been estimated at the same place (within
-   ``duplicate_distance`` of its scale) in ``border_start_frames`` frames in a row;
+   ``duplicate_distance`` of its scale) in ``border_start_frames`` frames in a row. A new object's first frame
+   is fused, solved again as the next frame would solve it (coarse, then dense against that volume) and
+   re-fused there (``settle_new``), and is its first reference view (step 9);
 7. never decides on missing evidence: an object whose frame gives too few points, whose solve failed or went
    non-finite, whose re-rendered model is empty or no longer overlaps its detection (IoU under ``lost_iou``)
    is **not tracked** in that frame (not fused, no pose recorded, its codes unchanged) and is **lost** after
@@ -79,6 +82,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
+import math
 from dataclasses import dataclass, field
 
 import torch
@@ -88,7 +92,7 @@ from objmap.data.frame import Frame
 from objmap.fusion import TSDFVolume
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.camera import pixel_rays
-from objmap.geometry.lie import orthonormalise
+from objmap.geometry.lie import orthonormalise, so3_exp
 from objmap.geometry.meshing import occupancy_mesh
 from objmap.networks.io import load_weights
 from objmap.pipeline.config import MapperConfig  # re-export
@@ -119,6 +123,9 @@ log = logging.getLogger("objmap.mapper")
 
 #: points of an object's reference view (the motion evidence test): a random subset of its mask's depths
 REFERENCE_POINTS = 4000
+#: metres: where the frame's depth is this much nearer than a model's surface, the model is hidden there
+#: (by something in front of it), so its place is not seen empty (Kinect-like noise at 3 m: 2-4 cm)
+OCCLUSION_MARGIN = 0.1
 
 
 @dataclass
@@ -136,6 +143,13 @@ class StepResult:
     lost: list
     untracked: list = field(default_factory=list)
     static: list = field(default_factory=list)
+
+
+def _yaw(angle: float, like: torch.Tensor) -> torch.Tensor:
+    """The (4, 4) rotation by ``angle`` radians about the canonical up axis (y), as ``like``."""
+    D = torch.eye(4, dtype=like.dtype, device=like.device)
+    D[:3, :3] = so3_exp(torch.tensor([0.0, angle, 0.0], dtype=torch.float64)).to(like)
+    return D
 
 
 class ObjectMapper:
@@ -234,9 +248,7 @@ class ObjectMapper:
 
         return fn
 
-    def completed_mesh(
-        self, object_id: int, code: str | None = None, resolution: int | None = None
-    ) -> trimesh.Trimesh:
+    def completed_mesh(self, object_id: int, code: str | None = None, resolution: int | None = None) -> trimesh.Trimesh:
         """The completed mesh (canonical frame) of an object now: marching cubes of :math:`F_1`'s occupancy,
         decoded with the fitted code :math:`z_1` (``code="fitted"``) or with :math:`z_1 = 0` (``"prior"``);
         ``None``: ``mesh_code``'s; on a ``resolution``:sup:`3` grid (``None``: ``mesh_resolution``)."""
@@ -269,13 +281,23 @@ class ObjectMapper:
         _, _, hit = ray_aabb(A[:3, 3].expand_as(dirs), dirs @ A[:3, :3].T, -half, half)
         return bool(hit.any())
 
-    def _render_masks(self, objs: list[MappedObject], T_wc, K, H, W, poses: list | None = None) -> torch.Tensor:
+    def _render_masks(
+        self, objs: list[MappedObject], T_wc, K, H, W, poses: list | None = None, depth: bool = False
+    ) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """Instance masks :math:`(M, H, W)` of ``objs`` cast from their meshes under their current poses (or
         ``poses``, world poses one per object) (:class:`~objmap.tracking.masks.MaskCaster`: one acceleration
-        structure per mesh, kept while the mesh is unchanged; occlusions between the objects resolved)."""
+        structure per mesh, kept while the mesh is unchanged; occlusions between the objects resolved); with
+        ``depth``, also the depth of the models' nearest surface :math:`(H, W)` (inf where none)."""
         poses = poses or [None] * len(objs)
         items = [(obj.id, obj.render_mesh(), self._P(obj, T_wc, T)) for obj, T in zip(objs, poses)]
-        return self.mask_caster.masks(items, K, H, W).to(self.device)
+        masks, z = self.mask_caster.masks_and_depth(items, K, H, W)
+        return (masks.to(self.device), z.to(self.device)) if depth else masks.to(self.device)
+
+    @staticmethod
+    def _hidden_by_depth(depth: torch.Tensor, model_depth: torch.Tensor, depth_ok: torch.Tensor) -> torch.Tensor:
+        """Pixels :math:`(H, W)` where the frame's surface lies more than ``OCCLUSION_MARGIN`` in front of the
+        models' nearest surface (``model_depth``, inf where none): something in front hides the models there."""
+        return depth_ok & (depth < model_depth.to(depth) - OCCLUSION_MARGIN)
 
     def _update_static(self, obj: MappedObject) -> None:
         """The static test (:func:`~objmap.pipeline.objects.update_static`) with this mapper's settings."""
@@ -349,18 +371,21 @@ class ObjectMapper:
         if held:  # the frame does not say that the object moved: it stays where it was, with the solve's codes
             T_wo = obj.reference.T_world_object
             P_d = self._P(obj, T_wc, T_wo)
-        elif moved and cfg.motion_solve_weight < 1:
+        elif moved and (cfg.motion_solve_weight < 1 or cfg.motion_solve_weight_rotation not in (None, 1)):
             # the reference pose moved by the points' rigid motion (millimetres per step, but chained), pulled
             # towards the solve's (absolute, but centimetres off)
             T_al = orthonormalise(torch.linalg.inv(ev.A).to(T_wo) @ obj.reference.T_world_object)
-            T_wo = blend_poses(T_al, T_wo, cfg.motion_solve_weight)
+            T_wo = blend_poses(T_al, T_wo, cfg.motion_solve_weight, cfg.motion_solve_weight_rotation)
             P_d = self._P(obj, T_wc, T_wo)
         # the refined model must still be seen, and overlap the detection
         with self.timer("verify"):
-            rendered = self._render_masks([obj], T_wc, frame.K, *frame.depth.shape, poses=[T_wo])[0]
+            rendered, z = self._render_masks([obj], T_wc, frame.K, *frame.depth.shape, poses=[T_wo], depth=True)
+            rendered = rendered[0]
             if not bool(rendered.any()):
                 return False, "the refined model renders no pixel"
-            iou = float(mask_iou(mask[None], rendered[None])[0, 0])
+            depth_ok = torch.isfinite(frame.depth) & (frame.depth > 0)
+            seen = rendered & ~self._hidden_by_depth(frame.depth, z, depth_ok)  # what is not hidden of it
+            iou = float(mask_iou(mask[None], seen[None])[0, 0])
         if iou < cfg.lost_iou:
             return False, f"the refined model overlaps its detection by {iou:.2f} < lost_iou {cfg.lost_iou}"
         pred = obj.T_world_object  # the prediction: the last tracked pose times the velocity
@@ -451,12 +476,14 @@ class ObjectMapper:
         if not torch.isfinite(P).all():
             log.info("frame %d: a %s detection: F_n + Umeyama gave no finite pose; not mapped", self.frame_count, cls)
             return None
-        z0 = torch.zeros(self.estimator.z0_dim, dtype=torch.float64, device=self.device)
+        zero = torch.zeros(self.estimator.z0_dim, dtype=torch.float64, device=self.device)
+        if cfg.start_yaws > 1:
+            P = self._best_yaw(frame, mask, P, zero, cls)
         obs = observe(frame.depth, frame.K, mask, cfg.estimator, P, seed=self.frame_count + 1)
         if obs is None:
             return None
         with self.timer("coarse"):
-            P, z0, info = self.estimator.coarse(P, z0, obs, pose_dof=7)
+            P, z0, info = self.estimator.coarse(P, zero, obs, pose_dof=7)
         if bool(info.failed) or not (torch.isfinite(P).all() and torch.isfinite(z0).all()):
             log.info(
                 "frame %d: a %s detection: coarse solve failed (%s); not mapped",
@@ -475,6 +502,75 @@ class ObjectMapper:
             )
             return None
         return T_wc @ T_co, float(s), z0
+
+    def _best_yaw(self, frame, mask: torch.Tensor, P: torch.Tensor, z0: torch.Tensor, cls: str) -> torch.Tensor:
+        """The start of a new object's coarse solve (``start_yaws``): from F_n's pose ``P`` and from it turned
+        about the canonical up axis, a coarse solve each with F_n's scale (so that their costs compare: with the
+        scale free a larger scale lowers the cost), and the solved pose whose cost is lowest."""
+        cfg, best = self.cfg, (math.inf, P, 0)
+        for k in range(cfg.start_yaws):
+            P_k = _yaw(2 * math.pi * k / cfg.start_yaws, P) @ P if k else P
+            obs = observe(frame.depth, frame.K, mask, cfg.estimator, P_k, seed=self.frame_count + 1)
+            if obs is None:
+                continue
+            with self.timer("coarse"):
+                P_c, z_c, info = self.estimator.coarse(P_k, z0, obs, pose_dof=6)
+            ok = not bool(info.failed) and bool(torch.isfinite(P_c).all() and torch.isfinite(z_c).all())
+            if ok and float(info.cost) < best[0]:
+                best = (float(info.cost), P_c, k)
+        if best[2]:
+            log.debug("frame %d: a %s detection: the start turned by %.0f degrees fits best", self.frame_count, cls,
+                      360.0 * best[2] / cfg.start_yaws)  # fmt: skip
+        return best[1]
+
+    def _settle_new(self, obj: MappedObject, T_wc: torch.Tensor, frame, mask: torch.Tensor) -> bool:
+        """A new object's first frame solved again as the next frame would solve it (coarse with the scale
+        fixed, then dense against the volume just fused) and re-fused at that pose (``settle_new``). The start's
+        pose is coarse alone, without the completion; the next frame's solve moved static chairs by 1-11 cm
+        from it, a jump at the first step of every trajectory. Where a solve fails the start's pose stays
+        (``False``)."""
+        cfg = self.cfg
+        P = self._P(obj, T_wc)
+        obs = observe(frame.depth, frame.K, mask, cfg.estimator, P, seed=self.frame_count * 1000 + obj.id + 500)
+        if obs is None:
+            return False
+        with self.timer("coarse"):
+            P_c, z0, info = self.estimator.coarse(P, obj.z0, obs, pose_dof=6)
+        if bool(info.failed) or not (torch.isfinite(P_c).all() and torch.isfinite(z0).all()):
+            return False
+        with self.timer("completion"):
+            feats = self._features(obj)
+        with self.timer("dense"):
+            P_d, z1, info = self.estimator.refine(P_c, obj.z1, feats, obs)
+        if bool(info.failed) or not (torch.isfinite(P_d).all() and torch.isfinite(z1).all()):
+            return False
+        T_co, _ = sim3_to_pose(P_d)
+        obj.T_world_object, obj.z0, obj.z1 = orthonormalise(T_wc @ T_co), z0, z1
+        obj.anchor = obj.T_world_object[:3, 3].clone()
+        obj.volume = self._new_volume()
+        with self.timer("fusion"):
+            obj.volume.integrate(frame.depth, self._f64(frame.K), self._P(obj, T_wc), mask=mask)
+        obj.features = None
+        log.debug("frame %d: object %d: its first pose solved again (%.1f cm from the start's)",
+                  self.frame_count, obj.id, 100 * float((T_co[:3, 3] - sim3_to_pose(P)[0][:3, 3]).norm()))  # fmt: skip
+        return True
+
+    def _first_reference(self, obj: MappedObject, T_wc: torch.Tensor, frame, mask: torch.Tensor) -> None:
+        """A settled new object's first frame as its reference view (the motion evidence test's), where its
+        model there explains its detection (mask IoU at least ``iou_threshold``, as association asks): the
+        next frames then hold it unless its points show motion. A model that does not (a chair mostly hidden
+        behind a table: its completed model covers much more than the detection) needs the next frame's solve,
+        as before (held there, it would fail verification and be lost)."""
+        H, W = frame.depth.shape
+        rendered, z = self._render_masks([obj], T_wc, frame.K, H, W, depth=True)
+        depth_ok = torch.isfinite(frame.depth) & (frame.depth > 0)
+        seen = rendered[0] & ~self._hidden_by_depth(frame.depth, z, depth_ok)
+        iou = float(mask_iou(mask[None], seen[None])[0, 0]) if bool(seen.any()) else 0.0
+        log.debug("frame %d: object %d: its model overlaps its detection by %.2f", self.frame_count, obj.id, iou)
+        if iou >= self.cfg.iou_threshold:
+            obj.reference = reference_view(
+                frame.depth, frame.K, mask, T_wc, obj.T_world_object, REFERENCE_POINTS, self.frame_count
+            )
 
     def _at_border(self, mask: torch.Tensor) -> bool:
         """:func:`~objmap.pipeline.relocalisation.at_border` with this mapper's ``border_pixels``."""
@@ -648,9 +744,12 @@ class ObjectMapper:
                 # lost objects too, where they were last tracked: a static object that failed while leaving
                 # the view is found again where it stands
                 visible = [o for o in self.objects.values() if self._visible(o, T_wc, frame.K, H, W)]
-                model_masks = self._render_masks(visible, T_wc, frame.K, H, W)
+                model_masks, model_depth = self._render_masks(visible, T_wc, frame.K, H, W, depth=True)
+                # where the frame's surface lies well in front of the models' (a table, clutter: not
+                # detections) they are hidden: those pixels are neither compared with a detection nor seen empty
+                unseen = self._hidden_by_depth(frame.depth, model_depth, depth_ok)
                 iou = (
-                    mask_iou(det_masks, model_masks)
+                    mask_iou(det_masks, model_masks & ~unseen)
                     if len(visible) and len(keep)
                     else torch.zeros(len(keep), len(visible))
                 )
@@ -705,7 +804,7 @@ class ObjectMapper:
                     others |= det.masks[i]
             hit = {mi for _, mi in assoc.matches}
             for mi, o in enumerate(visible):
-                if mi not in hit and self._seen_empty(model_masks[mi] & depth_ok, dets_any, others):
+                if mi not in hit and self._seen_empty(model_masks[mi] & depth_ok & ~unseen, dets_any, others):
                     o.vanished = True
             for di in assoc.unmatched_dets:
                 est = self._start_object(frame, T_wc, det_masks[di], det_classes[di])
@@ -770,9 +869,12 @@ class ObjectMapper:
                 with self.timer("fusion"):
                     obj.volume.integrate(frame.depth, self._f64(frame.K), self._P(obj, T_wc), mask=det_masks[di])
                     obj.n_fused = 1
-                obj.history.append(T_wo.clone())
+                settled = cfg.settle_new and self._settle_new(obj, T_wc, frame, det_masks[di])
+                obj.history.append(obj.T_world_object.clone())
                 self.objects[obj.id] = obj
                 self._update_meshes(obj)
+                if settled and cfg.motion_evidence > 0:
+                    self._first_reference(obj, T_wc, frame, det_masks[di])
                 taken.add(obj.id)
                 created.append(obj.id)
                 log.info("frame %d: new object %d (%s, scale %.2f m)", self.frame_count, obj.id, obj.cls, s)

@@ -333,14 +333,15 @@ def motion_verdict(ev: MotionEvidence, tol: float, min_motion: float = 0.0) -> b
     return not (ev.ratio > 1.0 + tol and ev.motion > min_motion)
 
 
-def blend_poses(T_a: torch.Tensor, T_b: torch.Tensor, w: float) -> torch.Tensor:
+def blend_poses(T_a: torch.Tensor, T_b: torch.Tensor, w: float, w_rotation: float | None = None) -> torch.Tensor:
     r"""The rigid pose a fraction ``w`` of the way from ``T_a`` to ``T_b`` (4, 4): the translations
-    interpolated linearly, the rotation :math:`R_a \exp(w \log(R_a^\top R_b))` (the geodesic). ``w = 0``:
-    ``T_a``; ``w = 1``: ``T_b``."""
+    interpolated linearly, the rotation :math:`R_a \exp(w_R \log(R_a^\top R_b))` (the geodesic), with
+    :math:`w_R` = ``w_rotation`` (default ``w``). ``w = 0``: ``T_a``; ``w = 1``: ``T_b``."""
+    w_r = w if w_rotation is None else w_rotation
     out = T_a.clone()
     out[:3, 3] = (1 - w) * T_a[:3, 3] + w * T_b[:3, 3]
     dR = T_a[:3, :3].T @ T_b[:3, :3]
-    out[:3, :3] = T_a[:3, :3] @ so3_exp(w * so3_log(dR.cpu()).to(dR)).to(dR)
+    out[:3, :3] = T_a[:3, :3] @ so3_exp(w_r * so3_log(dR.cpu()).to(dR)).to(dR)
     return orthonormalise(out)
 
 

@@ -78,6 +78,17 @@ class MaskCaster:
     ) -> torch.Tensor:
         """Instance masks :math:`(M, H, W)` bool of ``items``, each ``(key, canonical mesh or None, A)`` with
         ``A`` :math:`(4, 4)` its camera-to-canonical Sim(3); a pixel belongs to the nearest mesh it sees."""
+        return self.masks_and_depth(items, K, H, W)[0]
+
+    def masks_and_depth(
+        self,
+        items: Sequence[tuple[Hashable, trimesh.Trimesh | None, torch.Tensor | np.ndarray]],
+        K: torch.Tensor | np.ndarray,
+        H: int,
+        W: int,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """:meth:`masks` and the depth of the nearest surface at each pixel :math:`(H, W)` (camera z,
+        metres; inf where no mesh is hit): the ray parameter along a direction of unit camera z."""
         Kn = np.asarray(K.detach().cpu() if isinstance(K, torch.Tensor) else K, np.float64)
         K64 = torch.from_numpy(Kn)
         zbuf = np.full((H, W), np.inf)
@@ -108,4 +119,5 @@ class MaskCaster:
             zbuf[hv[nearer], hu[nearer]] = t[nearer]
             label[hv[nearer], hu[nearer]] = i
         lab = torch.as_tensor(label)
-        return torch.stack([lab == i for i in range(len(items))]) if items else torch.zeros(0, H, W, dtype=torch.bool)
+        masks = torch.stack([lab == i for i in range(len(items))]) if items else torch.zeros(0, H, W, dtype=torch.bool)
+        return masks, torch.as_tensor(zbuf)

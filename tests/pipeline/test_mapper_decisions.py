@@ -55,9 +55,11 @@ def test_an_empty_rendered_model_is_not_evidence(compose_infer, sequence):
     before = _snapshot(mapper)
     render = mapper._render_masks
 
-    def empty_when_verifying(objs, T_wc, K, H, W, poses=None):
-        out = render(objs, T_wc, K, H, W, poses)
-        return torch.zeros_like(out) if poses is not None else out
+    def empty_when_verifying(objs, T_wc, K, H, W, poses=None, depth=False):
+        out = render(objs, T_wc, K, H, W, poses, depth=depth)
+        if poses is None:
+            return out
+        return (torch.zeros_like(out[0]), out[1]) if depth else torch.zeros_like(out)
 
     mapper._render_masks = empty_when_verifying
     r = mapper.step(seq[2])
@@ -715,3 +717,69 @@ def test_a_moving_object_follows_its_points_not_a_biased_solve(compose_infer, se
     follows = float((mover(run(0.0, True)[0]).T_world_object[:3, 3] - ref).norm())
     solve = float((mover(run(1.0, True)[0]).T_world_object[:3, 3] - ref).norm())
     assert follows < 0.01 < 0.02 < solve, (follows, solve)
+
+
+def test_a_start_turned_from_f_n_is_caught_by_the_yaw_starts(compose_infer, sequence):
+    """``start_yaws``: F_n's pose turned by 180 degrees about the up axis (a chair's front taken for its back)
+    starts the new objects turned with one start (the coarse solve does not turn them back); with four starts
+    the solve from the turned-back start ends at the lower cost, and every object starts within 20 degrees of
+    where it starts from F_n's own pose."""
+    from objmap.geometry.lie import so3_log
+    from objmap.pipeline.mapper import _yaw
+
+    def first_poses(overrides, turn):
+        mapper, seq = _mapper(compose_infer, sequence, overrides)
+        init = mapper.estimator.initialise
+
+        def turned(*a, **k):
+            P = init(*a, **k)
+            return _yaw(math.pi, P) @ P if turn else P
+
+        mapper.estimator.initialise = turned
+        mapper.step(seq[0])
+        return {oid: o.T_world_object.clone() for oid, o in mapper.objects.items()}
+
+    def angle_deg(Ta, Tb):
+        return math.degrees(float(so3_log((Ta[:3, :3].T @ Tb[:3, :3]).cpu()).norm()))
+
+    ref = first_poses(["mapper.start_yaws=1"], turn=False)
+    one = first_poses(["mapper.start_yaws=1"], turn=True)
+    four = first_poses(["mapper.start_yaws=4"], turn=True)
+    assert len(ref) == len(one) == len(four) == 3
+
+    def nearest(poses, T):
+        return min(poses.values(), key=lambda P: float((P[:3, 3] - T[:3, 3]).norm()))
+
+    assert all(angle_deg(nearest(one, T), T) > 120 for T in ref.values())
+    assert all(angle_deg(nearest(four, T), T) < 20 for T in ref.values())
+
+
+def test_a_new_object_settles_on_its_first_frame(compose_infer, sequence):
+    """``settle_new``: a new object's first frame is solved again (coarse, then dense against the volume just
+    fused) and becomes its reference view, so a static chair keeps that pose at the next frame (its points show
+    no motion); without it the next frame's solve is taken and moves every static chair (by 3-7 mm here)."""
+
+    def first_two(settle):
+        mapper, seq = _mapper(compose_infer, sequence, [f"mapper.settle_new={settle}"])
+        poses: dict[int, list[torch.Tensor]] = {}
+        for i in range(2):
+            mapper.step(seq[i])
+            for oid, o in mapper.objects.items():
+                poses.setdefault(oid, []).append(o.T_world_object.clone())
+        return mapper, seq, poses
+
+    mapper, seq, on = first_two("true")
+    C0 = seq.gt_poses[0].double()
+    gt = {g: torch.linalg.inv(C0) @ o.T_world_object.double() for g, o in seq.objects.items() if o.cls == "chair"}
+    still = [T[0] for T in gt.values() if float((T[-1, :3, 3] - T[0, :3, 3]).norm()) < 0.01]
+    assert len(still) == 2 and len(on) == 3
+
+    def static_ids(poses):
+        return [min(poses, key=lambda i: float((poses[i][0][:3, 3] - T[:3, 3]).norm())) for T in still]
+
+    for oid in static_ids(on):
+        assert mapper.objects[oid].reference is not None
+        assert torch.equal(on[oid][1], on[oid][0]), oid
+    _, _, off = first_two("false")
+    steps = [float((off[oid][1][:3, 3] - off[oid][0][:3, 3]).norm()) for oid in static_ids(off)]
+    assert all(s > 1e-3 for s in steps), steps

@@ -183,6 +183,11 @@ def test_blend_poses_follows_the_geodesic():
         T = blend_poses(Ta, Tb, w)
         ref = _pose(tuple(((1 - w) * Ta[:3, 3] + w * Tb[:3, 3]).tolist()), yaw_deg=10.0 + w * 40.0)
         assert torch.allclose(T, ref, atol=1e-12), w
+    # a rotation fraction of its own: the translation as before, the yaw by that fraction
+    for w, w_r in ((0.1, 0.3), (0.5, 0.0), (0.0, 1.0)):
+        T = blend_poses(Ta, Tb, w, w_rotation=w_r)
+        ref = _pose(tuple(((1 - w) * Ta[:3, 3] + w * Tb[:3, 3]).tolist()), yaw_deg=10.0 + w_r * 40.0)
+        assert torch.allclose(T, ref, atol=1e-12), (w, w_r)
 
 
 def test_blend_poses_matches_scipy_slerp():

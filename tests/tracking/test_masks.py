@@ -97,3 +97,23 @@ def test_mask_equals_a_cast_of_the_whole_inverse_intrinsics_grid(chairs):
     ref[hit] = ray_plane_hit(V[F[tri[hit]]], A[None, :3, 3], d[hit])[0] > 0
     assert ref.sum() > 150
     assert torch.equal(mask, torch.as_tensor(ref.reshape(H, W)))
+
+
+def test_the_cast_depth_is_the_renderers(chairs):
+    """``masks_and_depth``: the depth of the nearest model surface at each pixel is the scene renderer's
+    noise-free depth there (two chairs, one hiding part of the other), and inf where no model is hit."""
+    K = default_intrinsics(W, H)
+    T_wc = np.eye(4)
+    poses = [_T(30, [0.1, 0.05, 2.2]), _T(-60, [-0.25, 0.0, 3.0])]
+    scene = [
+        SceneObject(m, T, scale=s, instance_id=i + 1) for i, (m, T, s) in enumerate(zip(chairs, poses, [1.0, 1.2]))
+    ]
+    out = render(None, scene, [], K, T_wc, W, H)
+    ref = torch.as_tensor(np.asarray(out.depth), dtype=torch.float64)
+    items = [(i, m, pose_to_sim3(torch.as_tensor(T), s)) for i, (m, T, s) in enumerate(zip(chairs, poses, [1.0, 1.2]))]
+    masks, z = MaskCaster().masks_and_depth(items, K, H, W)
+    hit = masks.any(0)
+    both = hit & torch.as_tensor(np.asarray(out.instance) > 0)
+    assert int(both.sum()) > 300
+    assert float((z[both] - ref[both]).abs().median()) < 1e-4
+    assert bool(torch.isinf(z[~hit]).all())
