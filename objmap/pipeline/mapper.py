@@ -12,7 +12,9 @@ For each frame :meth:`ObjectMapper.step`:
    mapped nor ignored (a table, a screen) are part of the background;
 3. finds the **visible objects** (their canonical cube, under the predicted pose, tested against the view by the
    ray–AABB test of its projected box) and **renders their masks** from their current meshes;
-4. **associates** detections with them by mask IoU (Hungarian, same class, threshold ``iou_threshold``);
+4. **associates** detections with them by mask IoU (Hungarian, same class, threshold ``iou_threshold``; a
+   model's pixels where the frame's surface lies ``OCCLUSION_MARGIN`` in front of it are hidden and left out,
+   here, in the verification of step 7 and in the "seen empty" test of step 6);
    a detection left over that lies mostly inside a left-over object's projection (``partial_containment``)
    is that object seen in part (hidden or cut) and goes to it;
 5. for each matched object runs **coarse estimation** (pose and :math:`z_0` with :math:`F_0`) and **dense
