@@ -296,10 +296,10 @@ class ObjectMapper:
         return (masks.to(self.device), z.to(self.device)) if depth else masks.to(self.device)
 
     @staticmethod
-    def _hidden_by_depth(depth: torch.Tensor, model_depth: torch.Tensor, depth_ok: torch.Tensor) -> torch.Tensor:
-        """Pixels :math:`(H, W)` where the frame's surface lies more than ``OCCLUSION_MARGIN`` in front of the
-        models' nearest surface (``model_depth``, inf where none): something in front hides the models there."""
-        return depth_ok & (depth < model_depth.to(depth) - OCCLUSION_MARGIN)
+    def _hidden_by_depth(depth: torch.Tensor, model_depth: torch.Tensor) -> torch.Tensor:
+        """Pixels :math:`(H, W)` where the frame's surface (valid depth only) lies more than ``OCCLUSION_MARGIN``
+        in front of the models' nearest surface (``model_depth``, inf where none): something hides them there."""
+        return torch.isfinite(depth) & (depth > 0) & (depth < model_depth.to(depth) - OCCLUSION_MARGIN)
 
     def _update_static(self, obj: MappedObject) -> None:
         """The static test (:func:`~objmap.pipeline.objects.update_static`) with this mapper's settings."""
@@ -385,8 +385,7 @@ class ObjectMapper:
             rendered = rendered[0]
             if not bool(rendered.any()):
                 return False, "the refined model renders no pixel"
-            depth_ok = torch.isfinite(frame.depth) & (frame.depth > 0)
-            seen = rendered & ~self._hidden_by_depth(frame.depth, z, depth_ok)  # what is not hidden of it
+            seen = rendered & ~self._hidden_by_depth(frame.depth, z)  # what is not hidden of it
             iou = float(mask_iou(mask[None], seen[None])[0, 0])
         if iou < cfg.lost_iou:
             return False, f"the refined model overlaps its detection by {iou:.2f} < lost_iou {cfg.lost_iou}"
@@ -565,8 +564,7 @@ class ObjectMapper:
         as before (held there, it would fail verification and be lost)."""
         H, W = frame.depth.shape
         rendered, z = self._render_masks([obj], T_wc, frame.K, H, W, depth=True)
-        depth_ok = torch.isfinite(frame.depth) & (frame.depth > 0)
-        seen = rendered[0] & ~self._hidden_by_depth(frame.depth, z, depth_ok)
+        seen = rendered[0] & ~self._hidden_by_depth(frame.depth, z)
         iou = float(mask_iou(mask[None], seen[None])[0, 0]) if bool(seen.any()) else 0.0
         log.debug("frame %d: object %d: its model overlaps its detection by %.2f", self.frame_count, obj.id, iou)
         if iou >= self.cfg.iou_threshold:
@@ -749,7 +747,7 @@ class ObjectMapper:
                 model_masks, model_depth = self._render_masks(visible, T_wc, frame.K, H, W, depth=True)
                 # where the frame's surface lies well in front of the models' (a table, clutter: not
                 # detections) they are hidden: those pixels are neither compared with a detection nor seen empty
-                unseen = self._hidden_by_depth(frame.depth, model_depth, depth_ok)
+                unseen = self._hidden_by_depth(frame.depth, model_depth)
                 iou = (
                     mask_iou(det_masks, model_masks & ~unseen)
                     if len(visible) and len(keep)
