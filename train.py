@@ -73,10 +73,17 @@ def build_trainer(trainer_cfg: DictConfig, **kwargs):
     return instantiate(trainer_cfg, precision=precision, **kwargs)
 
 
+#: Network settings that :func:`init_net` lets differ from the weights' (none of the tensors' shapes depends on
+#: them): the volume resolution of the completion networks.
+FREE_SETTINGS = frozenset({"resolution"})
+
+
 def init_net(model, weights: str) -> None:
     """Start ``model.net`` from a weights file or a ``train.py`` checkpoint (``shipped``: the file shipped in
     :mod:`objmap.weights`) for fine-tuning; the latent table and the optimiser start afresh. The file must hold
-    the task's network with the same config (:class:`~objmap.networks.io.WeightsError` naming the difference)."""
+    the task's network with the same config (:class:`~objmap.networks.io.WeightsError` naming the difference),
+    except for the settings in :data:`FREE_SETTINGS`, which no tensor's shape depends on: a fully convolutional
+    network trained on 32^3 volumes starts one for 64^3 volumes (its kernels then span half the distance)."""
     from objmap.networks.io import WeightsError, load_weights, net_spec
 
     name = getattr(model, "net_name", None)
@@ -84,7 +91,7 @@ def init_net(model, weights: str) -> None:
         raise ValueError(f"init_weights: the task's model ({type(model).__name__}) has no network to start from")
     net = load_weights(None if str(weights) == "shipped" else weights, name)
     ours, theirs = net_spec(model.net)["config"], net_spec(net)["config"]
-    diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+    diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k) and k not in FREE_SETTINGS)
     if diff:
         raise WeightsError(
             f"init_weights={weights}: the {name} network there differs from model.net in "
@@ -92,6 +99,9 @@ def init_net(model, weights: str) -> None:
         )
     model.net.load_state_dict(net.state_dict())
     log.info("init_weights: %s network started from %s", name, weights)
+    for k in sorted(FREE_SETTINGS & (set(ours) | set(theirs))):
+        if ours.get(k) != theirs.get(k):
+            log.info("init_weights: %s %r there, %r here", k, theirs.get(k), ours.get(k))
 
 
 def train(cfg: DictConfig) -> dict:

@@ -249,3 +249,13 @@ def test_init_weights_starts_the_network_from_a_file(tmp_path):
         train.init_net(other, str(path))
     with pytest.raises(WeightsError, match="holds the 'completion' network, expected 'conet'"):
         train.init_net(ConvONetModule(ConvONet(**CONET)), str(path))
+    # the volume resolution is free (no tensor depends on it): the same weights start a network of twice the
+    # resolution, which then reads volumes of that size only
+    finer = CompletionModule(CompletionNet(**{**F1, "resolution": 2 * F1["resolution"]}), n_shapes=2)
+    train.init_net(finer, str(path))
+    assert all(torch.equal(a, b) for a, b in zip(finer.net.state_dict().values(), src.state_dict().values()))
+    r, p = F1["resolution"], torch.rand(1, 50, 3) - 0.5
+    with torch.no_grad():
+        assert finer.net(torch.zeros(1, 2 * r, 2 * r, 2 * r), torch.ones(1, 2 * r, 2 * r, 2 * r), p).isfinite().all()
+        with pytest.raises(ValueError, match="tsdf"):
+            finer.net(torch.zeros(1, r, r, r), torch.ones(1, r, r, r), p)
