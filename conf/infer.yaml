@@ -47,6 +47,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   motion_solve_weight_rotation: 0.3  # the same for the rotation (null: motion_solve_weight's)
   start_yaws: 4  # a new object's coarse solve from F_n's pose turned about up by k*360/n degrees; the lowest cost is taken
   settle_new: true  # a new object's first pose solved again (coarse, then dense) before the next frame
+  reorient_margin: 0.2  # at the end, a static object turned by k*90 deg about up where F0 fits its fused surface 20% better (null: never)
   min_visible: 0.5        # a static object whose detection covers less than this of what it usually covers of its model is mostly hidden: pose kept
   partial_containment: 0.8  # a left-over detection this much inside a left-over object's projection is that object, seen in part
   volume_resolution: 32   # each object's canonical TSDF: must match the completion network's training volume

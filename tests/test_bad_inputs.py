@@ -337,6 +337,11 @@ SETTING_CASES = [
         ["mapper.motion_solve_weight_rotation=-0.5"],
         r"mapper\.motion_solve_weight_rotation: expected a number in \[0, 1\], got -0\.5",
     ),
+    (
+        "reorient-margin-of-one",
+        ["mapper.reorient_margin=1"],
+        r"mapper\.reorient_margin: expected a fraction in \[0, 1\) or null, got 1",
+    ),
     ("unset-env-interpolation", ["data.root=${oc.env:OBJMAP_NO_SUCH_VARIABLE}"], r"OBJMAP_NO_SUCH_VARIABLE"),
 ]
 

@@ -145,6 +145,20 @@ class TSDFVolume(nn.Module):
         """Same as :meth:`sample`."""
         return self.sample(points)
 
+    @torch.no_grad()
+    def turn_about_y_(self, quarter_turns: int) -> TSDFVolume:
+        r"""Turn the volume's contents in place by ``quarter_turns`` :math:`\times 90°` about its y axis
+        (right-handed: a quarter turn takes +z to +x), so that the value at :math:`p` moves to :math:`R_y p`.
+        Exact: the grid is centred on the origin, so a quarter turn maps voxel centres onto voxel centres
+        (an index permutation, no resampling). Returns the volume."""
+        for _ in range(int(quarter_turns) % 4):
+            # V'[i, j, k] = V[R-1-k, j, i]: the value at R_y^-1 (x, y, z) = (-z, y, x)
+            self.tsdf = self.tsdf.flip(0).permute(2, 1, 0).contiguous()
+            self.weight = self.weight.flip(0).permute(2, 1, 0).contiguous()
+            if self.color is not None:
+                self.color = self.color.flip(0).permute(2, 1, 0, 3).contiguous()
+        return self
+
     def extract_mesh(self) -> trimesh.Trimesh:
         """The zero level set as a ``trimesh.Trimesh`` in the volume frame; see
         :func:`~objmap.fusion.meshing.tsdf_extract_mesh`.

@@ -109,6 +109,12 @@ class MapperConfig:
             solve from the one that ends at the lowest cost (eq. coarse_loss); 1: F_n's pose alone. F_n confuses
             a chair's front with its back or side on some views, and a static object keeps the orientation it
             starts with.
+        reorient_margin: at the end of a sequence, a static object's canonical frame is turned by the multiple
+            of 90 degrees about up whose turn :math:`F_0` fits its fused surface best, where that fit is better
+            than the unturned one's by more than this fraction (``ObjectMapper._reorient``; its volume turned
+            exactly, its trajectory re-expressed: positions unchanged); ``None``: never. The start yaws choose
+            the orientation from one view; the fused surface of all its views (a backrest seen from behind
+            and from the side) tells front from back more often.
         static_in_camera: track the camera against the static objects' pixels too (else: against the
             background only, every detection of a mapped class excluded).
         volume_resolution, volume_size, truncation_voxels: each object's canonical TSDF (must match the
@@ -163,6 +169,7 @@ class MapperConfig:
     motion_solve_weight: float = 0.1
     motion_solve_weight_rotation: float | None = 0.3
     settle_new: bool = True
+    reorient_margin: float | None = 0.2
     min_visible: float = 0.5
     partial_containment: float = 0.8
     volume_resolution: int = 32
@@ -224,6 +231,9 @@ class MapperConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"mapper.{name}: expected a number >= 0, got {v!r}")
+        v = self.reorient_margin
+        if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < 1):
+            raise ValueError(f"mapper.reorient_margin: expected a fraction in [0, 1) or null, got {v!r}")
         for name in ("motion_solve_weight", "motion_solve_weight_rotation"):
             v = getattr(self, name)
             if v is None and name == "motion_solve_weight_rotation":

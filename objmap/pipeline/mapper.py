@@ -102,6 +102,7 @@ from objmap.pipeline.objects import (
     MappedObject,  # re-export
     MotionEvidence,
     blend_poses,
+    frame_motion,
     mostly_hidden,
     motion_evidence,
     motion_verdict,
@@ -117,12 +118,21 @@ from objmap.segmentation.base import Detections, Segmenter, canonical_class
 from objmap.tracking.association import associate_iou, associate_partial, mask_iou
 from objmap.tracking.camera import CameraTracker
 from objmap.tracking.masks import MaskCaster
-from objmap.tracking.objects import CANONICAL_HALF, ObjectEstimator, observe, pose_to_sim3, sim3_to_pose
+from objmap.tracking.objects import (
+    CANONICAL_HALF,
+    ObjectEstimator,
+    ObjectObservation,
+    observe,
+    pose_to_sim3,
+    sim3_to_pose,
+)
 
 __all__ = ["MapperConfig", "MappedObject", "ObjectMapper", "StepResult"]
 
 log = logging.getLogger("objmap.mapper")
 
+#: points of an object's fused surface that :meth:`ObjectMapper._reorient` fits F0 to
+REORIENT_POINTS = 1000
 #: points of an object's reference view (the motion evidence test): a random subset of its mask's depths
 REFERENCE_POINTS = 4000
 #: metres: where the frame's depth is this much nearer than a model's surface, the model is hidden there
@@ -410,11 +420,16 @@ class ObjectMapper:
         # static_translation since its reference view, a tighter bound than the poses' static_translation
         self._update_static(obj)
         # the motion from the last tracked pose: the velocity the prediction used, times its correction
-        # (held: the velocity stays, so that the next solve starts where a moving object would be)
+        # (held: the velocity stays, so that the next solve starts where a moving object would be). After
+        # frames held at the reference pose, that motion spans them too: a frame's is its fraction (a slow chair,
+        # held every other frame, was otherwise predicted at twice its speed; the solves and the points'
+        # alignment followed the prediction along the seat plane: 11 cm ahead after 40 frames, seed 0)
         if obj.static:
             obj.velocity = self._eye()
         elif not held:
-            obj.velocity = orthonormalise(obj.velocity @ torch.linalg.inv(pred) @ T_wo)
+            step = orthonormalise(obj.velocity @ torch.linalg.inv(pred) @ T_wo)
+            obj.velocity = frame_motion(step, obj.held + 1)
+        obj.held = obj.held + 1 if held else 0
         if cfg.motion_evidence > 0 and not held and (solve or obj.reference is None):
             # this frame's view is the reference of the next motion evidence tests
             obj.reference = reference_view(frame.depth, frame.K, mask, T_wc, T_wo, REFERENCE_POINTS, self.frame_count)
@@ -645,12 +660,57 @@ class ObjectMapper:
                 self.cfg.confirm_frames,
             )
 
+    def _reorient(self, obj: MappedObject) -> bool:
+        """Turn a static object's canonical frame by the multiple of 90 degrees about up that :math:`F_0` fits
+        its fused surface best at (``reorient_margin``); ``True`` where it was turned. The surface is the
+        observed TSDF's zero level (all its views, canonical units), turned by each of the four quarter turns;
+        :math:`F_0` is fitted to each (the coarse solve's SDF term, the shape code from zero and the pose
+        free to settle, no rays), and the mean distance of the points to its surface compared. Turning
+        changes the volume exactly (:meth:`~objmap.fusion.TSDFVolume.turn_about_y_`) and every pose of its
+        trajectory by the inverse turn, :math:`T' = T R_y^{-1}`: where it stands (positions) is unchanged."""
+        mesh = obj.volume.extract_mesh()
+        if len(mesh.vertices) < 50:
+            return False
+        g = torch.Generator().manual_seed(obj.id)
+        pts = torch.as_tensor(mesh.vertices, dtype=torch.float64)
+        pts = pts[torch.randperm(len(pts), generator=g)[:REORIENT_POINTS]].to(self.device)
+        empty = pts.new_zeros(0, 3)
+        zero = torch.zeros(self.estimator.z0_dim, dtype=torch.float64, device=self.device)
+        costs = []
+        for k in range(4):
+            R = _yaw(math.pi / 2 * k, self._eye())
+            x = pts @ R[:3, :3].T
+            obs = ObjectObservation(x, empty, pts.new_zeros(0), empty)
+            with self.timer("reorient"):
+                P, z0, info = self.estimator.coarse(self._eye(), zero, obs, pose_dof=6)
+            ok = not bool(info.failed) and bool(torch.isfinite(P).all() and torch.isfinite(z0).all())
+            costs.append((self.estimator.sdf_misfit(P, z0, x) if ok else math.inf, z0))
+        k = min(range(4), key=lambda i: costs[i][0])
+        log.info("object %d: F0 fits its fused surface turned by 0/90/180/270 deg at %s", obj.id,
+                 " / ".join(f"{c:.4f}" for c, _ in costs))  # fmt: skip
+        if k == 0 or not costs[k][0] < (1 - self.cfg.reorient_margin) * costs[0][0]:
+            return False
+        R = _yaw(math.pi / 2 * k, self._eye())
+        obj.volume.turn_about_y_(k)
+        turn = R.T.cpu().numpy()
+        obj.T_world_object = obj.T_world_object @ R.T
+        obj.history = type(obj.history)((T @ R.T for T in obj.history), maxlen=obj.history.maxlen)
+        obj.reference, obj.features, obj.z0 = None, None, costs[k][1]
+        rec = self.state.objects.get(obj.id)
+        if rec is not None:
+            rec.trajectory = {f: (t, T @ turn) for f, (t, T) in rec.trajectory.items()}
+        log.info("object %d: its canonical frame turned by %d degrees about up (its fused surface fits F0 %.0f%% "
+                 "better)", obj.id, 90 * k, 100 * (1 - costs[k][0] / costs[0][0]))  # fmt: skip
+        return True
+
     def finish(self) -> None:
         """Extract every object's meshes now (call at the end of a sequence, before writing); the completed
-        mesh is decoded with ``mesh_code``'s code on the ``final_mesh_resolution`` grid."""
+        mesh is decoded with ``mesh_code``'s code on the ``final_mesh_resolution`` grid. Static objects are
+        turned first where their fused surface says so (``reorient_margin``, :meth:`_reorient`)."""
         final = self.cfg.final_mesh_resolution
         for obj in self.objects.values():
-            stale = obj.mesh_frame != self.frame_count and obj.mesh_fused != obj.n_fused
+            turned = self.cfg.reorient_margin is not None and obj.static and self._reorient(obj)
+            stale = turned or (obj.mesh_frame != self.frame_count and obj.mesh_fused != obj.n_fused)
             if stale:
                 with self.timer("meshing"):
                     obj.mesh_tsdf = obj.volume.extract_mesh()

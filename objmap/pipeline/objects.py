@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 
 from objmap.fusion import TSDFVolume
 from objmap.geometry.camera import backproject_depth
-from objmap.geometry.lie import orthonormalise, so3_exp, so3_log
+from objmap.geometry.lie import orthonormalise, se3_exp, se3_log, so3_exp, so3_log
 from objmap.geometry.umeyama import umeyama
 from objmap.pipeline.config import MapperConfig
 
@@ -27,6 +27,7 @@ __all__ = [
     "ReferenceView",
     "align_to_reference",
     "blend_poses",
+    "frame_motion",
     "mostly_hidden",
     "motion_evidence",
     "motion_verdict",
@@ -46,7 +47,10 @@ class MappedObject:
         id, cls: the mapper's id (from 1) and the class.
         scale: metric size (bounding-box diagonal), fixed after the object is started.
         T_world_object: rigid pose at the last frame it was tracked.
-        velocity: ``T_world_object`` of the last frame relative to the one before (constant-velocity prediction).
+        velocity: the motion of a frame (constant-velocity prediction): ``T_world_object`` of the last frame its
+            pose changed relative to the one before, over the frames between (see ``held``).
+        held: frames in a row its pose was held at its reference view's (no evidence of motion); the next
+            change of its pose spans ``held + 1`` frames of its motion.
         z0, z1: latent codes of the prior and the posterior node.
         volume: the canonical TSDF.
         status: ``"tracked"``, ``"relocalised"``, ``"untracked"`` (no usable estimate in the last frame it
@@ -99,6 +103,7 @@ class MappedObject:
     vanished: bool = False
 
     static: bool = False
+    held: int = 0
     last_solve: int = -(10**9)
     tracked_frames: int = 1
 
@@ -331,6 +336,16 @@ def motion_verdict(ev: MotionEvidence, tol: float, min_motion: float = 0.0) -> b
     if 4 * ev.overlap < 1:
         return None
     return not (ev.ratio > 1.0 + tol and ev.motion > min_motion)
+
+
+def frame_motion(step: torch.Tensor, frames: int) -> torch.Tensor:
+    r"""The constant motion of one frame :math:`(4, 4)` whose ``frames``-th power is the rigid ``step``
+    :math:`(4, 4)`: :math:`\exp(\log(\text{step}) / n)` on SE(3) (a constant twist). ``frames = 1``: ``step``."""
+    if int(frames) < 1:
+        raise ValueError(f"frames: expected an integer >= 1, got {frames}")
+    if frames == 1:
+        return step
+    return orthonormalise(se3_exp(se3_log(step.cpu()) / int(frames)).to(step))
 
 
 def blend_poses(T_a: torch.Tensor, T_b: torch.Tensor, w: float, w_rotation: float | None = None) -> torch.Tensor:

@@ -547,3 +547,28 @@ class TestAgainstOpen3D:
         seen = (vol.weight > 0).numpy()
         err = np.abs(col[seen] / 255.0 - vol.color.numpy()[seen])
         assert np.percentile(err, 99) < 1e-3
+
+
+@pytest.mark.parametrize("quarter_turns", [1, 2, 3, 4, -1])
+def test_turn_about_y_moves_values_by_the_rotation(quarter_turns):
+    """A turned volume read at :math:`p` equals the original read at :math:`R_y^{-1} p` (trilinear reads at
+    random points, colour too), with :math:`R_y` the closed-form rotation; and a quarter turn takes +z to +x."""
+    g = torch.Generator().manual_seed(quarter_turns % 7)
+    vol = TSDFVolume(8, 1.1, 0.2, color=True, dtype=torch.float64)
+    vol.tsdf.copy_(torch.rand(8, 8, 8, generator=g, dtype=torch.float64) * 2 - 1)
+    vol.weight.copy_(torch.rand(8, 8, 8, generator=g, dtype=torch.float64))
+    vol.color.copy_(torch.rand(8, 8, 8, 3, generator=g, dtype=torch.float64))
+    before = (vol.tsdf.clone(), vol.weight.clone(), vol.color.clone())
+    a = math.pi / 2 * quarter_turns
+    R = torch.tensor([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]], dtype=torch.float64)
+    p = (torch.rand(200, 3, generator=g, dtype=torch.float64) - 0.5) * 1.2
+    assert vol.turn_about_y_(quarter_turns) is vol
+    t1, w1 = tsdf_sample(vol.tsdf, vol.weight, p, 1.1)
+    t0, w0 = tsdf_sample(before[0], before[1], p @ R, 1.1)  # R^-1 p = (p^T R)^T
+    torch.testing.assert_close(t1, t0, atol=1e-12, rtol=0)
+    torch.testing.assert_close(w1, w0, atol=1e-12, rtol=0)
+    c1 = tsdf_sample(vol.color[..., 0], vol.weight, p, 1.1)[0]
+    c0 = tsdf_sample(before[2][..., 0], before[1], p @ R, 1.1)[0]
+    torch.testing.assert_close(c1, c0, atol=1e-12, rtol=0)
+    if quarter_turns % 4 == 1:  # the voxels at +z (k = 7) are now at +x (i = 7): (i, j, k) -> (k, j, R-1-i)
+        assert torch.equal(vol.tsdf[7, :, 4], before[0][3, :, 7])

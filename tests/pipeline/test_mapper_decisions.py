@@ -786,3 +786,52 @@ def test_a_new_object_settles_on_its_first_frame(compose_infer, sequence):
     _, _, off = first_two("false")
     steps = [float((off[oid][1][:3, 3] - off[oid][0][:3, 3]).norm()) for oid in static_ids(off)]
     assert all(s > 1e-3 for s in steps), steps
+
+
+@pytest.mark.parametrize("seed,quarter_turns", [(100001, 0), (100001, 2), (100004, 1)])
+def test_a_static_object_is_turned_to_where_its_fused_surface_fits_the_prior(compose_infer, sequence, seed,
+                                                                             quarter_turns):  # fmt: skip
+    """A static object whose canonical frame is a procedural chair turned by k quarter turns about up (its
+    volume filled from the chair's exact SDF, turned) is turned back at the end: its volume then holds the
+    unturned chair (to round-off), its trajectory's rotations are turned by the inverse and its positions kept.
+    Unturned (k = 0), nothing changes."""
+    from objmap.fusion import voxel_centers
+    from objmap.pipeline.mapper import _yaw
+    from objmap.pipeline.objects import MappedObject
+    from objmap.pipeline.outputs import ObjectRecord
+    from objmap.world.shapes import make_chair
+
+    mapper, _ = _mapper(compose_infer, sequence)
+    chair = make_chair(seed)
+
+    def filled(k):
+        vol = mapper._new_volume()
+        a = voxel_centers(vol.resolution, vol.size, dtype=torch.float64)
+        c = torch.stack(torch.meshgrid(a, a, a, indexing="ij"), -1).reshape(-1, 3)
+        R = _yaw(math.pi / 2 * k, torch.eye(4, dtype=torch.float64))[:3, :3]
+        sdf = chair.sdf(c @ R)  # the chair turned by R: the value at p is the SDF at R^-1 p
+        vol.tsdf.copy_((sdf / vol.truncation).clamp(-1, 1).reshape(vol.tsdf.shape).to(vol.tsdf))
+        vol.weight.fill_(1.0)
+        return vol
+
+    T = torch.eye(4, dtype=torch.float64)
+    T[:3, :3] = _yaw(0.4, T)[:3, :3]
+    T[:3, 3] = torch.tensor([0.5, -0.2, 2.0], dtype=torch.float64)
+    z0 = torch.zeros(mapper.estimator.z0_dim, dtype=torch.float64)
+    z1 = torch.zeros(mapper.estimator.z1_dim, dtype=torch.float64)
+    obj = MappedObject(1, "chair", 0.9, T.clone(), z0, z1, filled(quarter_turns), static=True)
+    mapper.objects[1] = obj
+    rec = mapper.state.add_object(ObjectRecord(1, "chair", 0.9))
+    rec.add_pose(0, 0.0, T)
+    rec.add_pose(1, 0.1, T)
+    before = obj.volume.tsdf.clone()
+    turned = mapper._reorient(obj)
+    assert turned == (quarter_turns != 0)
+    if not turned:
+        assert torch.equal(obj.volume.tsdf, before) and torch.equal(obj.T_world_object, T)
+        return
+    torch.testing.assert_close(obj.volume.tsdf, filled(0).tsdf, atol=1e-5, rtol=0)
+    R = _yaw(math.pi / 2 * quarter_turns, T)  # the turn that the volume undid
+    for pose in (obj.T_world_object, *(torch.from_numpy(p) for _, p in rec.trajectory.values())):
+        torch.testing.assert_close(pose[:3, 3], T[:3, 3], atol=1e-12, rtol=0)
+        torch.testing.assert_close(pose[:3, :3], T[:3, :3] @ R[:3, :3], atol=1e-9, rtol=0)

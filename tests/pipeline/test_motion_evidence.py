@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 from scipy.spatial import cKDTree
 
@@ -17,6 +18,7 @@ from objmap.pipeline.objects import (
     ReferenceView,
     align_to_reference,
     blend_poses,
+    frame_motion,
     motion_evidence,
     no_motion_evidence,
     reference_view,
@@ -188,6 +190,25 @@ def test_blend_poses_follows_the_geodesic():
         T = blend_poses(Ta, Tb, w, w_rotation=w_r)
         ref = _pose(tuple(((1 - w) * Ta[:3, 3] + w * Tb[:3, 3]).tolist()), yaw_deg=10.0 + w_r * 40.0)
         assert torch.allclose(T, ref, atol=1e-12), (w, w_r)
+
+
+def test_frame_motion_is_the_root_of_a_step_of_several_frames():
+    """A motion that spans n frames (an object held for n - 1) gives back the one-frame motion whose n-fold
+    composition it is: a screw (turn about y while translating, the chair on the floor) and a general one."""
+    from scipy.spatial.transform import Rotation
+
+    M1 = _pose((0.012, 0.0, -0.008), yaw_deg=2.5)
+    M2 = torch.eye(4, dtype=torch.float64)
+    M2[:3, :3] = torch.from_numpy(Rotation.from_rotvec([0.03, -0.05, 0.02]).as_matrix())
+    M2[:3, 3] = torch.tensor([0.004, -0.02, 0.011], dtype=torch.float64)
+    for M in (M1, M2):
+        for n in (1, 2, 3, 5):
+            step = torch.linalg.matrix_power(M, n)
+            assert torch.allclose(frame_motion(step, n), M, atol=1e-10), n
+        # the naive reading of a two-frame step as one frame's motion doubles the speed
+        assert not torch.allclose(M @ M, M, atol=1e-3)
+    with pytest.raises(ValueError, match="frames"):
+        frame_motion(M1, 0)
 
 
 def test_blend_poses_matches_scipy_slerp():
