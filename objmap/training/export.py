@@ -185,7 +185,7 @@ def model_card(net: str, spec: dict, meta: dict, out: Path) -> str:
         "## Training",
         f"- command: `{meta.get('command') or 'python train.py ...'}`",
         f"- epochs {meta['epoch'] + 1}, steps {meta['global_step']}, wall time {meta['train_seconds'] / 60:.1f} min "
-        "(2-core CPU machine, one thread per job)",
+        "(on the machine that trained it: see the README)",
         f"- torch {meta['torch_version']}, lightning {meta['lightning_version']}",
     ]
     for c in meta.get("caches", []):
