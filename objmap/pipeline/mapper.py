@@ -688,8 +688,8 @@ class ObjectMapper:
         k = min(range(4), key=lambda i: costs[i][0])
         log.info("object %d: F0 fits its fused surface turned by 0/90/180/270 deg at %s", obj.id,
                  " / ".join(f"{c:.4f}" for c, _ in costs))  # fmt: skip
-        if k == 0 or not costs[k][0] < (1 - self.cfg.reorient_margin) * costs[0][0]:
-            return False
+        if k == 0 or not math.isfinite(costs[0][0]) or not costs[k][0] < (1 - self.cfg.reorient_margin) * costs[0][0]:
+            return False  # (no turn without the unturned fit to compare with)
         R = _yaw(math.pi / 2 * k, self._eye())
         obj.volume.turn_about_y_(k)
         turn = R.T.cpu().numpy()
