@@ -241,13 +241,20 @@ def run_main(prog: str, fn: Callable[..., Any], *args: Any, **kwargs: Any) -> in
     composition errors (unknown keys, missing config options, malformed overrides) here instead of printing
     them itself. A bug (an exception :func:`error_message` does not recognise) propagates with its traceback,
     and so does every error under ``OBJMAP_DEBUG=1`` or a ``HYDRA_FULL_ERROR=1`` that the user set.
-    An integer ``SystemExit`` (``--help``, argparse, :func:`guard`) becomes the returned status.
+    An integer ``SystemExit`` (``--help``, argparse, :func:`guard`) becomes the returned status. Before ``fn``,
+    :func:`objmap.runtime.keep_freed_memory` sets up the allocator (``OBJMAP_MALLOC``).
 
     Example::
 
         if __name__ == "__main__":
             sys.exit(run_main("objmap.eval.nets", main))
     """
+    from objmap.runtime import keep_freed_memory
+
+    try:
+        keep_freed_memory()
+    except ValueError as e:
+        return fail(prog, e)
     user_full_error = _env_flag(_HYDRA_ENV) and not _env_flag(_OWNED_ENV)
     saved = {k: os.environ.get(k) for k in (_HYDRA_ENV, _OWNED_ENV)}
     if not user_full_error:

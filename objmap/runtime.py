@@ -17,12 +17,15 @@ hard-coded for one machine: every ``"auto"`` setting asks :func:`native_bf16`.
   quota allows are slower, not faster).
 - :func:`describe` — the machine and the choices, for ``timing.json`` and the logs.
 - :func:`rss_mb` / :func:`peak_rss_mb` — the process's resident memory now and at its peak (long runs).
+- :func:`keep_freed_memory` — glibc's allocator told to reuse freed memory instead of mapping and unmapping
+  every large block (every command of objmap calls it first, through :func:`objmap.cli.run_main`).
 
 This module imports nothing of the project's, so every stage may use it.
 """
 
 from __future__ import annotations
 
+import ctypes
 import math
 import os
 import platform
@@ -37,6 +40,7 @@ __all__ = [
     "available_cpus",
     "cpu_name",
     "describe",
+    "keep_freed_memory",
     "native_bf16",
     "peak_rss_mb",
     "resolve_autocast",
@@ -45,6 +49,13 @@ __all__ = [
     "resolve_trainer_precision",
     "rss_mb",
 ]
+
+MALLOC_ENV = "OBJMAP_MALLOC"
+"""``heap`` (the default): :func:`keep_freed_memory` applies; ``system``: the C library's own settings."""
+
+_M_TRIM_THRESHOLD, _M_MMAP_MAX = -1, -4  # glibc's mallopt parameters (malloc.h)
+_TRIM_THRESHOLD = 1 << 30  # free memory at the top of the heap returned to the system beyond 1 GiB
+_malloc = "system"  # what keep_freed_memory chose (describe's "malloc")
 
 #: torch's own thread count when this module was imported (before anything lowered it)
 _DEFAULT_THREADS = torch.get_num_threads()
@@ -230,12 +241,49 @@ def describe(device: str | torch.device = "cpu", **choices) -> dict:
         "native_bf16": native_bf16(dev),
         "threads": torch.get_num_threads(),
         "available_cpus": available_cpus(),
+        "malloc": _malloc,
         "torch": torch.__version__,
     }
     if dev.type == "cuda" and torch.cuda.is_available():
         out["gpu"] = torch.cuda.get_device_name(dev)
     out.update(choices)
     return out
+
+
+def keep_freed_memory() -> str:
+    """Make glibc's ``malloc`` serve large blocks from its heap and keep freed ones for reuse.
+
+    By default glibc maps every block above a threshold (at most 32 MiB) with ``mmap`` and unmaps it when it
+    is freed, so each new tensor of that size costs a system call and a page fault per 4 KiB page, which the
+    kernel fills with zeros. F1 on 64^3 volumes allocates and frees hundreds of MiB a training step: there
+    60% of the CPU time was system time. ``mallopt(M_MMAP_MAX, 0)`` (no ``mmap`` for blocks; glibc still falls
+    back to it where the heap cannot grow) and a 1 GiB ``M_TRIM_THRESHOLD`` keep that memory in the process:
+    40 training steps of ``experiment=completion_real64`` took 128 s instead of 293 s, system time 1.3 s
+    instead of 32 s (2-core AMD EPYC Zen 4, README). The resident memory stays near its peak instead of
+    falling back after each step.
+
+    ``OBJMAP_MALLOC=system`` leaves the C library's settings alone; so does any other C library than glibc.
+
+    Returns:
+        ``"heap"`` where the settings were applied, else ``"system"``.
+
+    Raises:
+        ValueError: ``OBJMAP_MALLOC`` is neither ``heap`` nor ``system``.
+    """
+    choice = os.environ.get(MALLOC_ENV, "heap").strip().lower() or "heap"
+    if choice not in ("heap", "system"):
+        raise ValueError(f"{MALLOC_ENV}: expected 'heap' or 'system', got {os.environ[MALLOC_ENV]!r}")
+    if choice == "system" or not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc":
+        return "system"
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return "system"
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    global _malloc
+    ok = mallopt(_M_MMAP_MAX, 0) == 1 and mallopt(_M_TRIM_THRESHOLD, _TRIM_THRESHOLD) == 1
+    _malloc = "heap" if ok else "system"
+    return _malloc
 
 
 def rss_mb() -> float:

@@ -615,6 +615,16 @@ class TestCommands:
         code = main(["net=resnet"])
         assert_one_line_error(code, capsys.readouterr().err, "objmap.eval.nets", r"need net= one of .*got net='resnet'")
 
+    def test_bad_allocator_setting_is_one_line(self, monkeypatch, capsys):
+        """``OBJMAP_MALLOC`` is read by every command before its work (``run_main``)."""
+        from objmap.cli import run_main
+
+        monkeypatch.setenv("OBJMAP_MALLOC", "jemalloc")
+        ran = []
+        code = run_main("infer.py", lambda: ran.append(1))
+        assert_one_line_error(code, capsys.readouterr().err, "infer.py", r"OBJMAP_MALLOC: expected 'heap' or 'system'")
+        assert not ran
+
     @pytest.mark.parametrize("env", ["OBJMAP_DEBUG", "HYDRA_FULL_ERROR"])
     def test_debug_variables_give_the_traceback(self, env):
         r = subprocess.run(

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import platform
+import subprocess
+import sys
+
 import pytest
 import torch
 
@@ -132,3 +137,46 @@ def test_resolve_device():
             runtime.resolve_device("cuda")
     with pytest.raises(ValueError, match="device: expected auto, cpu or cuda"):
         runtime.resolve_device("gpu0")
+
+
+_HEAP_PROBE = r"""
+import sys
+import numpy as np
+from objmap import runtime
+
+def in_heap(a):
+    addr = a.ctypes.data
+    for line in open("/proc/self/maps"):
+        if line.rstrip().endswith("[heap]"):
+            lo, hi = (int(x, 16) for x in line.split()[0].split("-"))
+            if lo <= addr < hi:
+                return True
+    return False
+
+before = in_heap(np.ones(2**23))  # 64 MiB: above glibc's largest mmap threshold
+choice = runtime.keep_freed_memory()
+after = in_heap(np.ones(2**23))
+print(before, choice, after, runtime.describe("cpu")["malloc"])
+"""
+
+
+@pytest.mark.skipif(
+    not sys.platform.startswith("linux") or platform.libc_ver()[0] != "glibc", reason="glibc's allocator only"
+)
+@pytest.mark.parametrize(
+    ("env", "expected"), [("heap", "False heap True heap"), ("system", "False system False system")]
+)
+def test_keep_freed_memory_serves_large_blocks_from_the_heap(env, expected):
+    """A 64 MiB array is mapped on its own by default and lies in the process's [heap] once the allocator keeps
+    freed memory (``/proc/self/maps``), unless ``OBJMAP_MALLOC=system``."""
+    out = subprocess.run(
+        [sys.executable, "-c", _HEAP_PROBE], env={**os.environ, runtime.MALLOC_ENV: env},
+        capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    assert out.stdout.strip() == expected
+
+
+def test_keep_freed_memory_refuses_an_unknown_setting(monkeypatch):
+    monkeypatch.setenv(runtime.MALLOC_ENV, "tcmalloc")
+    with pytest.raises(ValueError, match="OBJMAP_MALLOC: expected 'heap' or 'system', got 'tcmalloc'"):
+        runtime.keep_freed_memory()
