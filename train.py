@@ -77,13 +77,19 @@ def build_trainer(trainer_cfg: DictConfig, **kwargs):
 #: them): the volume resolution of the completion networks.
 FREE_SETTINGS = frozenset({"resolution"})
 
+#: Settings that add layers which start as the identity (zero-initialised residuals): weights trained without
+#: them start a network with them; the new layers' tensors start as built.
+GROWN_SETTINGS = frozenset({"context_channels"})
+
 
 def init_net(model, weights: str) -> None:
     """Start ``model.net`` from a weights file or a ``train.py`` checkpoint (``shipped``: the file shipped in
     :mod:`objmap.weights`) for fine-tuning; the latent table and the optimiser start afresh. The file must hold
     the task's network with the same config (:class:`~objmap.networks.io.WeightsError` naming the difference),
     except for the settings in :data:`FREE_SETTINGS`, which no tensor's shape depends on: a fully convolutional
-    network trained on 32^3 volumes starts one for 64^3 volumes (its kernels then span half the distance)."""
+    network trained on 32^3 volumes starts one for 64^3 volumes (its kernels then span half the distance); and
+    the settings in :data:`GROWN_SETTINGS` where the weights have none: their layers start as built (an
+    identity) and every other tensor comes from the file."""
     from objmap.networks.io import WeightsError, load_weights, net_spec
 
     name = getattr(model, "net_name", None)
@@ -91,14 +97,24 @@ def init_net(model, weights: str) -> None:
         raise ValueError(f"init_weights: the task's model ({type(model).__name__}) has no network to start from")
     net = load_weights(None if str(weights) == "shipped" else weights, name)
     ours, theirs = net_spec(model.net)["config"], net_spec(net)["config"]
-    diff = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k) and k not in FREE_SETTINGS)
+    grown = sorted(k for k in GROWN_SETTINGS if ours.get(k) and not theirs.get(k))
+    diff = sorted(
+        k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k) and k not in FREE_SETTINGS and k not in grown
+    )
     if diff:
         raise WeightsError(
             f"init_weights={weights}: the {name} network there differs from model.net in "
             + ", ".join(f"{k} ({theirs.get(k)!r} vs {ours.get(k)!r})" for k in diff[:5])
         )
-    model.net.load_state_dict(net.state_dict())
+    missing, unexpected = model.net.load_state_dict(net.state_dict(), strict=not grown)
+    stray = [k for k in missing if ".context_" not in k]  # strict=False lets only the grown layers' tensors miss
+    if unexpected or stray:
+        raise WeightsError(
+            f"init_weights={weights}: tensors do not match: missing {stray[:5]}, unexpected {unexpected[:5]}"
+        )
     log.info("init_weights: %s network started from %s", name, weights)
+    for k in grown:
+        log.info("init_weights: %s %r added (%d tensors start as built)", k, ours.get(k), len(missing))
     for k in sorted(FREE_SETTINGS & (set(ours) | set(theirs))):
         if ours.get(k) != theirs.get(k):
             log.info("init_weights: %s %r there, %r here", k, theirs.get(k), ours.get(k))

@@ -261,6 +261,10 @@ class CompletionNet(nn.Module):
             fused with estimated poses) its completions fell below the raw TSDF on two of three demo chairs, so
             the shipped weights keep it off.
         norm: normalisation of the UNets (``"group"``, ``"batch"``, ``"none"``).
+        context_channels: coarser context levels of the TSDF UNet below its deepest (see
+            :class:`~objmap.networks.unet3d.UNet3D`; empty: none). Their output enters through a
+            zero-initialised convolution, so weights trained without them start a net with them unchanged
+            (``train.py init_weights=...`` allows adding them).
 
     Example:
         >>> net = CompletionNet()
@@ -287,6 +291,7 @@ class CompletionNet(nn.Module):
         weight_max: float = 10.0,
         observed_channel: bool = False,
         norm: str = "group",
+        context_channels: Sequence[int] = (),
     ) -> None:
         super().__init__()
         if not volume_size > 0:
@@ -318,6 +323,8 @@ class CompletionNet(nn.Module):
             observed_channel=bool(observed_channel),
             norm=str(norm),
         )
+        if context_channels:  # recorded only where used, so weights files written before it read the same
+            self.config["context_channels"] = [int(c) for c in context_channels]
         self.resolution, self.volume_size = int(resolution), float(volume_size)
         self.latent_dim, self.weight_max, self.observed_channel = int(latent_dim), float(weight_max), observed_channel
         self.tsdf_unet = UNet3D(
@@ -328,6 +335,7 @@ class CompletionNet(nn.Module):
             norm,
             decoder_convs_per_level=decoder_convs_per_level,
             patch=patch,
+            context_channels=context_channels,
         )
         self.weight_unet = UNet3D(1, confidence_dim, weight_channels, weight_convs_per_level, norm, patch=patch)
         for unet in (self.tsdf_unet, self.weight_unet):

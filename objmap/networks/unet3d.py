@@ -3,7 +3,10 @@ r"""A small 3D UNet (Çiçek et al., MICCAI 2016) for feature volumes over a TSD
 ``L`` levels with ``channels[l]`` feature maps each; every level is ``convs_per_level`` blocks of
 ``Conv3d(3x3x3) -> norm -> ReLU``; max-pooling by 2 between levels, up-sampling by 2 (nearest or
 trilinear) and concatenation with the encoder's features on the way back, a final ``1x1x1`` convolution to
-``out_channels``; optionally a space-to-depth stem (``patch``) that runs the whole net on a coarser grid.
+``out_channels``; optionally a space-to-depth stem (``patch``) that runs the whole net on a coarser grid, and
+optionally coarser *context* levels below the deepest one whose output is added to the deepest level's
+features through a zero-initialised ``1x1x1`` convolution, so that a net grown by context levels starts as
+the net without them (a trained UNet gains a wider receptive field without losing what it learnt).
 The output has the input's spatial size, so its voxels are the input's voxels (the layout of
 :mod:`objmap.fusion.tsdf` is kept: the first spatial axis runs along x).
 
@@ -71,6 +74,12 @@ class UNet3D(nn.Module):
             ``"batch"`` or ``"none"``.
         groups: GroupNorm groups (at most the channels of the layer).
         up_mode: ``"nearest"`` or ``"trilinear"`` up-sampling (nearest is several times cheaper on the CPU).
+        context_channels: feature maps of extra levels below the deepest one (finest first; empty: none).
+            Each is max-pooling by 2 and ``convs_per_level[-1]`` convolutions; on the way back each is
+            up-sampled, concatenated with the level above and convolved, and the result enters the deepest
+            level as a residual, ``h + conv1x1(context)``, with the ``1x1x1`` weights starting at zero. At 64^3
+            behind ``patch=2``, three levels end at 8^3 voxels, where a 3x3x3 kernel spans an eighth of the
+            cube; one context level of 4^3 sees all of it.
         patch: side ``p`` of a space-to-depth stem: the input's ``p x p x p`` blocks of voxels become the
             ``p^3 C_in`` channels of one voxel of the first level, and the head's ``p^3 C_out`` channels are put
             back into ``p x p x p`` output voxels (pixel shuffle), so the output keeps the input's resolution
@@ -91,6 +100,7 @@ class UNet3D(nn.Module):
         decoder_convs_per_level: int | Sequence[int] | None = None,
         up_mode: str = "nearest",
         patch: int = 1,
+        context_channels: Sequence[int] = (),
     ) -> None:
         super().__init__()
         channels = [int(c) for c in channels]
@@ -131,11 +141,26 @@ class UNet3D(nn.Module):
                 self.up.append(conv_block(c_in, channels[lvl], dec[lvl], norm, groups))
                 c_prev = channels[lvl]
         self.head = nn.Conv3d(c_prev, out_channels * self.patch**3, 1)
+        context = [int(c) for c in context_channels]
+        if context and min(context) < 1:
+            raise ValueError(f"context_channels: expected positive channel counts, got {context}")
+        self.context_down, self.context_up = nn.ModuleList(), nn.ModuleList()
+        self.context_out = None
+        if context:
+            widths = [channels[-1], *context]
+            for c_in, c in zip(widths[:-1], widths[1:]):
+                self.context_down.append(conv_block(c_in, c, convs[-1], norm, groups))
+            for lvl in range(len(context) - 1, 0, -1):  # back up to the finest context level
+                self.context_up.append(conv_block(context[lvl] + context[lvl - 1], context[lvl - 1], 1, norm, groups))
+            self.context_out = nn.Conv3d(context[0], channels[-1], 1)
+            nn.init.zeros_(self.context_out.weight)
+            nn.init.zeros_(self.context_out.bias)
+        self.context_levels = len(context)
 
     @property
     def divisor(self) -> int:
-        """The spatial sizes must be multiples of this (``patch * 2 ** (levels - 1)``)."""
-        return self.patch * 2 ** (self.levels - 1)
+        """The spatial sizes must be multiples of this (``patch * 2 ** (levels - 1 + context levels)``)."""
+        return self.patch * 2 ** (self.levels - 1 + self.context_levels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         r""":math:`(B, C_{in}, D, H, W) \to (B, C_{out}, D, H, W)`, ``D, H, W`` multiples of :attr:`divisor`."""
@@ -157,6 +182,16 @@ class UNet3D(nn.Module):
                 h = F.max_pool3d(h, 2)
             h = block(h)
             skips.append(h)
+        if self.context_out is not None:
+            ctx = [h]
+            for block in self.context_down:
+                ctx.append(block(F.max_pool3d(ctx[-1], 2)))
+            c = ctx[-1]
+            for j, block in enumerate(self.context_up):
+                skip = ctx[-2 - j]
+                c = block(torch.cat([F.interpolate(c, size=skip.shape[2:], mode="nearest"), skip], 1))
+            c = F.interpolate(c, size=h.shape[2:], mode="nearest")
+            h = h + self.context_out(c)
         for j, block in enumerate(self.up):
             skip = skips[-2 - j]
             if self.up_mode == "nearest":

@@ -138,6 +138,34 @@ class TestUNet3D:
                 assert axis.min() >= 2 * max(c - 1, 0) and axis.max() <= 2 * min(c + 1, 7) + 1
             assert support[i, j, k]
 
+    def test_context_levels_start_as_the_net_without_them_and_then_see_the_whole_volume(self):
+        # norm="none": an output voxel depends only on the inputs inside its receptive field, which the context
+        # level (pooled to 2^3 cells of an 8^3 grid behind the stem, 3x3x3 kernels) widens to the whole volume
+        torch.manual_seed(0)
+        kw = dict(channels=(4, 8), convs_per_level=1, norm="none", patch=2)
+        plain = UNet3D(1, 1, **kw).double()
+        grown = UNet3D(1, 1, **kw, context_channels=(8,)).double()
+        missing, unexpected = grown.load_state_dict(plain.state_dict(), strict=False)
+        assert not unexpected and missing and all(k.startswith("context_") for k in missing)
+        assert grown.divisor == 8 and plain.divisor == 4
+        x = torch.randn(1, 1, 16, 16, 16, dtype=torch.float64, requires_grad=True)
+        torch.testing.assert_close(grown(x), plain(x), rtol=0, atol=0)
+
+        def far_gradient(net):
+            (g,) = torch.autograd.grad(net(x)[0, 0, 0, 0, 0], x)
+            return g[0, 0, 8:, 8:, 8:].abs().sum()  # the far octant of the cube from voxel (0, 0, 0)
+
+        assert far_gradient(plain) == 0
+        with torch.no_grad():
+            grown.context_out.weight.normal_()
+        assert far_gradient(grown) > 0
+        assert not torch.allclose(grown(x), plain(x))
+
+    @pytest.mark.parametrize("bad", [dict(context_channels=(0,)), dict(context_channels=(-4, 8))])
+    def test_bad_context_channels_are_clear_errors(self, bad):
+        with pytest.raises(ValueError, match="context_channels"):
+            UNet3D(1, 1, channels=(4, 8), **bad)
+
 
 class TestCompletionNet:
     def _inputs(self, B=2, R=16, N=50, seed=0):

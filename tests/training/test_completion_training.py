@@ -259,3 +259,32 @@ def test_init_weights_starts_the_network_from_a_file(tmp_path):
         assert finer.net(torch.zeros(1, 2 * r, 2 * r, 2 * r), torch.ones(1, 2 * r, 2 * r, 2 * r), p).isfinite().all()
         with pytest.raises(ValueError, match="tsdf"):
             finer.net(torch.zeros(1, r, r, r), torch.ones(1, r, r, r), p)
+
+
+def test_init_weights_grows_a_network_by_context_levels(tmp_path):
+    import sys
+
+    from objmap.networks.io import WeightsError, save_weights
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    import train
+
+    torch.manual_seed(0)
+    src = CompletionNet(**F1)
+    path = save_weights(tmp_path / "f1.pt", src, "completion")
+    grown = CompletionModule(CompletionNet(**F1, context_channels=(16,)), n_shapes=2)
+    train.init_net(grown, str(path))
+    theirs = src.state_dict()
+    new = [k for k in grown.net.state_dict() if k not in theirs]
+    assert new and all(".context_" in k for k in new)
+    assert all(torch.equal(v, theirs[k]) for k, v in grown.net.state_dict().items() if k in theirs)
+    g = torch.Generator().manual_seed(1)
+    r = F1["resolution"]
+    tsdf, weight = torch.rand(2, r, r, r, generator=g) * 2 - 1, torch.rand(2, r, r, r, generator=g) * 5
+    p = torch.rand(2, 40, 3, generator=g) - 0.5
+    with torch.no_grad():  # the added level starts as the identity: the same occupancy as the file's network
+        torch.testing.assert_close(grown.net(tsdf, weight, p), src(tsdf, weight, p), rtol=0, atol=0)
+    # the other way round (a file with context levels, a network without) is a difference, not a growth
+    path2 = save_weights(tmp_path / "f1_ctx.pt", grown.net, "completion")
+    with pytest.raises(WeightsError, match=r"differs from model.net in context_channels \(\[16\] vs None\)"):
+        train.init_net(CompletionModule(CompletionNet(**F1), n_shapes=2), str(path2))
