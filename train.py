@@ -77,9 +77,26 @@ def build_trainer(trainer_cfg: DictConfig, **kwargs):
 #: them): the volume resolution of the completion networks.
 FREE_SETTINGS = frozenset({"resolution"})
 
-#: Settings that add layers which start as the identity (zero-initialised residuals): weights trained without
-#: them start a network with them; the new layers' tensors start as built.
-GROWN_SETTINGS = frozenset({"context_channels"})
+#: Settings that add layers which start as the identity (zero-initialised residuals) or inputs whose kernels
+#: start at zero: weights trained without them start a network with them that computes what the weights did;
+#: the new layers' tensors start as built, the new input channels' kernels at zero.
+GROWN_SETTINGS = frozenset({"context_channels", "mirror_input"})
+
+
+def _widen_inputs(theirs: dict, ours: dict) -> tuple[dict, list[str]]:
+    """``theirs`` with every tensor that has fewer input channels (dim 1) than ``ours``'s of the same name padded
+    with zeros at the end of dim 1 (new inputs are appended after the old ones); the names widened."""
+    import torch
+
+    out, widened = dict(theirs), []
+    for k, v in theirs.items():
+        w = ours.get(k)
+        if w is not None and v.dim() > 1 and w.dim() == v.dim() and w.shape[1] > v.shape[1]:
+            if w.shape[:1] + w.shape[2:] == v.shape[:1] + v.shape[2:]:
+                pad = torch.zeros_like(w)
+                pad[:, : v.shape[1]] = v
+                out[k], widened = pad, widened + [k]
+    return out, widened
 
 
 def init_net(model, weights: str) -> None:
@@ -106,12 +123,15 @@ def init_net(model, weights: str) -> None:
             f"init_weights={weights}: the {name} network there differs from model.net in "
             + ", ".join(f"{k} ({theirs.get(k)!r} vs {ours.get(k)!r})" for k in diff[:5])
         )
-    missing, unexpected = model.net.load_state_dict(net.state_dict(), strict=not grown)
+    state, widened = _widen_inputs(net.state_dict(), model.net.state_dict()) if grown else (net.state_dict(), [])
+    missing, unexpected = model.net.load_state_dict(state, strict=not grown)
     stray = [k for k in missing if ".context_" not in k]  # strict=False lets only the grown layers' tensors miss
     if unexpected or stray:
         raise WeightsError(
             f"init_weights={weights}: tensors do not match: missing {stray[:5]}, unexpected {unexpected[:5]}"
         )
+    if widened:
+        log.info("init_weights: %d tensors widened by inputs starting at zero: %s", len(widened), ", ".join(widened))
     log.info("init_weights: %s network started from %s", name, weights)
     for k in grown:
         log.info("init_weights: %s %r added (%d tensors start as built)", k, ours.get(k), len(missing))

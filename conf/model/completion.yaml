@@ -20,6 +20,7 @@ net:
   observed_channel: false  # the paper's split (true: +0.02 IoU at one view, worse in the mapper; see completion_ship)
   norm: group
   context_channels: []     # coarser TSDF UNet levels below the deepest, added through a zero-initialised 1x1x1 conv
+  mirror_input: false      # also the input mirrored in x (chairs are mostly left-right symmetric) as a second channel
 optimizer:
   _target_: torch.optim.Adam
   _partial_: true          # called with two parameter groups (network, codes), lr set per group below

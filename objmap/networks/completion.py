@@ -265,6 +265,11 @@ class CompletionNet(nn.Module):
             :class:`~objmap.networks.unet3d.UNet3D`; empty: none). Their output enters through a
             zero-initialised convolution, so weights trained without them start a net with them unchanged
             (``train.py init_weights=...`` allows adding them).
+        mirror_input: also give both UNets the input mirrored in x (the canonical frame's left-right axis,
+            the first array axis) as a second channel: most chairs are symmetric about the plane ``x = 0`` of
+            the canonical frame (bounding-box centre, front +z), so one view's far side is often its near
+            side mirrored; the UNets learn where to trust it. Weights trained without it start a net with it
+            unchanged (``train.py init_weights=...`` starts the mirrored channels' kernels at zero).
 
     Example:
         >>> net = CompletionNet()
@@ -292,6 +297,7 @@ class CompletionNet(nn.Module):
         observed_channel: bool = False,
         norm: str = "group",
         context_channels: Sequence[int] = (),
+        mirror_input: bool = False,
     ) -> None:
         super().__init__()
         if not volume_size > 0:
@@ -325,10 +331,14 @@ class CompletionNet(nn.Module):
         )
         if context_channels:  # recorded only where used, so weights files written before it read the same
             self.config["context_channels"] = [int(c) for c in context_channels]
+        if mirror_input:  # the same
+            self.config["mirror_input"] = True
+        self.mirror_input = bool(mirror_input)
+        copies = 2 if mirror_input else 1
         self.resolution, self.volume_size = int(resolution), float(volume_size)
         self.latent_dim, self.weight_max, self.observed_channel = int(latent_dim), float(weight_max), observed_channel
         self.tsdf_unet = UNet3D(
-            2 if observed_channel else 1,
+            (2 if observed_channel else 1) * copies,
             feature_dim,
             channels,
             convs_per_level,
@@ -337,7 +347,7 @@ class CompletionNet(nn.Module):
             patch=patch,
             context_channels=context_channels,
         )
-        self.weight_unet = UNet3D(1, confidence_dim, weight_channels, weight_convs_per_level, norm, patch=patch)
+        self.weight_unet = UNet3D(copies, confidence_dim, weight_channels, weight_convs_per_level, norm, patch=patch)
         for unet in (self.tsdf_unet, self.weight_unet):
             if self.resolution % unet.divisor:
                 raise ValueError(f"resolution: expected a multiple of {unet.divisor} for the UNets, got {resolution}")
@@ -361,7 +371,10 @@ class CompletionNet(nn.Module):
         w = w.to(t.dtype)
         wn = w.clamp(0, self.weight_max) / self.weight_max
         x_t = torch.stack([t, (w > 0).to(t.dtype)], 1) if self.observed_channel else t[:, None]
-        return CompletionFeatures(self.tsdf_unet(x_t), self.weight_unet(wn[:, None]))
+        x_w = wn[:, None]
+        if self.mirror_input:  # (B, C, X, Y, Z): x -> -x is a flip of axis 2 (the grid is centred at the origin)
+            x_t, x_w = torch.cat([x_t, x_t.flip(2)], 1), torch.cat([x_w, x_w.flip(2)], 1)
+        return CompletionFeatures(self.tsdf_unet(x_t), self.weight_unet(x_w))
 
     def decode(
         self, features: CompletionFeatures, points: torch.Tensor, z1: torch.Tensor | None = None

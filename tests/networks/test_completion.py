@@ -190,6 +190,29 @@ class TestCompletionNet:
             else:
                 torch.testing.assert_close(a, b)  # the paper's split: only theta_c sees the weights
 
+    def test_mirror_input_lets_a_voxel_see_its_mirror_image_in_x(self):
+        # norm="none", two levels behind the stem: an output voxel's receptive field is a few voxels wide, so a
+        # point near x = -size/2 cannot depend on the input near x = +size/2 unless the mirrored channel carries
+        # it there; y and z are not mirrored
+        torch.manual_seed(0)
+        kw = dict(SMALL_F1, norm="none")
+        tsdf, weight, _ = self._inputs(B=1)
+        R = tsdf.shape[-1]
+        p = torch.tensor([[-0.45, -0.45, 0.05]]) * SIZE
+
+        def gradient(net):
+            t = tsdf.clone().double().requires_grad_(True)
+            (g,) = torch.autograd.grad(net.double()(t, weight.double(), p.double()).sum(), t)
+            return g[0]
+
+        plain, mirrored = CompletionNet(**kw).eval(), CompletionNet(**kw, mirror_input=True).eval()
+        assert mirrored.config["mirror_input"] and "mirror_input" not in plain.config
+        g_plain, g_mirror = gradient(plain), gradient(mirrored)
+        i = int((p[0, 0] / SIZE + 0.5) * R)  # the query's voxel along x and its mirror image R - 1 - i
+        assert g_plain[i].abs().sum() > 0 and g_plain[R - 1 - i].abs().sum() == 0
+        assert g_mirror[R - 1 - i].abs().sum() > 0
+        assert g_mirror[R - 1 - i, R - 1 - i].abs().sum() == 0  # y is not mirrored: the far end in y stays unseen
+
     def test_config_rebuilds_the_same_network(self):
         net = CompletionNet(**SMALL_F1)
         other = CompletionNet(**net.config)

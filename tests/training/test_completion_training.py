@@ -288,3 +288,36 @@ def test_init_weights_grows_a_network_by_context_levels(tmp_path):
     path2 = save_weights(tmp_path / "f1_ctx.pt", grown.net, "completion")
     with pytest.raises(WeightsError, match=r"differs from model.net in context_channels \(\[16\] vs None\)"):
         train.init_net(CompletionModule(CompletionNet(**F1), n_shapes=2), str(path2))
+
+
+def test_init_weights_grows_a_network_by_mirrored_inputs(tmp_path):
+    # mirror_input widens the first convolution of both UNets; the mirrored channels' kernels start at zero, so
+    # the grown network computes what the file's did, and then sees the mirror image once they are trained
+    import sys
+
+    from objmap.networks.io import save_weights
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+    import train
+
+    torch.manual_seed(0)
+    src = CompletionNet(**F1, context_channels=(16,))
+    path = save_weights(tmp_path / "f1.pt", src, "completion")
+    grown = CompletionModule(CompletionNet(**F1, context_channels=(16,), mirror_input=True), n_shapes=2)
+    train.init_net(grown, str(path))
+    theirs, ours = src.state_dict(), grown.net.state_dict()
+    assert set(ours) == set(theirs)
+    widened = sorted(k for k in ours if ours[k].shape != theirs[k].shape)
+    assert widened == ["tsdf_unet.down.0.0.weight", "weight_unet.down.0.0.weight"]
+    for k in widened:  # the old inputs' kernels first, then zeros for the mirrored ones
+        c = theirs[k].shape[1]
+        assert ours[k].shape[1] == 2 * c
+        assert torch.equal(ours[k][:, :c], theirs[k]) and not ours[k][:, c:].any()
+    g = torch.Generator().manual_seed(1)
+    r = F1["resolution"]
+    tsdf, weight = torch.rand(2, r, r, r, generator=g) * 2 - 1, torch.rand(2, r, r, r, generator=g) * 5
+    p = torch.rand(2, 40, 3, generator=g) - 0.5
+    with torch.no_grad():
+        torch.testing.assert_close(grown.net(tsdf, weight, p), src(tsdf, weight, p), rtol=0, atol=0)
+        grown.net.tsdf_unet.down[0][0].weight[:, 8:].normal_()
+        assert not torch.allclose(grown.net(tsdf, weight, p), src(tsdf, weight, p))
