@@ -304,6 +304,8 @@ class CompletionNet(nn.Module):
             raise ValueError(f"volume_size: expected > 0, got {volume_size}")
         if not weight_max > 0:
             raise ValueError(f"weight_max: expected > 0, got {weight_max}")
+        if not isinstance(mirror_input, bool):
+            raise ValueError(f"mirror_input: expected true or false, got {mirror_input!r}")
         if latent_dim < 0 or feature_dim < 1 or confidence_dim < 1:
             raise ValueError(
                 f"feature_dim, confidence_dim, latent_dim: expected >= 1, >= 1, >= 0, got "

@@ -269,6 +269,8 @@ class TestCompletionNet:
             net.encode(tsdf, weight[:1])
         with pytest.raises(ValueError, match="resolution"):
             CompletionNet(**{**SMALL_F1, "resolution": 14})
+        with pytest.raises(ValueError, match="mirror_input: expected true or false, got 'yes'"):
+            CompletionNet(**SMALL_F1, mirror_input="yes")
 
 
 class TestConvONet:
