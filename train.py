@@ -39,16 +39,23 @@ def check_choices(argv: list[str]) -> None:
             raise ValueError(f"unknown {key} {value!r}; expected one of: {', '.join(available(key))}")
 
 
-def _save_config(cfg: DictConfig) -> None:
-    """Write the resolved config to ``<run_dir>/config.yaml`` (the model card of an export reads it)."""
+def _save_config(cfg: DictConfig) -> dict | None:
+    """Write the resolved config to ``<run_dir>/config.yaml`` and return it as a dict (the model card of an
+    export reads it; the checkpoints carry it too, so a copied checkpoint still says what data it saw)."""
     from omegaconf import OmegaConf
 
     try:
+        resolved = OmegaConf.to_container(cfg, resolve=True)
+    except Exception as e:  # an unresolvable interpolation must not stop training
+        log.warning("could not resolve the run config: %s", e)
+        return None
+    try:
         run_dir = Path(cfg.run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
-        OmegaConf.save(cfg, run_dir / "config.yaml", resolve=True)
-    except Exception as e:  # an unresolvable interpolation must not stop training
+        OmegaConf.save(OmegaConf.create(resolved), run_dir / "config.yaml")
+    except Exception as e:
         log.warning("could not save the run config: %s", e)
+    return resolved
 
 
 def describe_machine() -> str:
@@ -149,9 +156,11 @@ def train(cfg: DictConfig) -> dict:
     if cfg.ckpt_path is not None and not Path(cfg.ckpt_path).is_file():
         raise FileNotFoundError(f"ckpt_path: no checkpoint at {cfg.ckpt_path}")
     L.seed_everything(cfg.seed, workers=True)
-    _save_config(cfg)
+    run_config = _save_config(cfg)
     datamodule = instantiate(cfg.data)
     model = instantiate(cfg.model)
+    if hasattr(model, "run_config"):
+        model.run_config = run_config
     logger = instantiate(cfg.logger) if cfg.get("logger") else None
     callbacks = [instantiate(c) for c in (cfg.get("callbacks") or {}).values()]
     if logger is None:

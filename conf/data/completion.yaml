@@ -13,6 +13,11 @@ val_batch_size: 4
 val_limit: null          # validation observations (null: the whole val cache)
 num_workers: 0
 mirror_prob: 0.0          # probability of mirroring a training item across x = 0 (the chairs are symmetric)
+pose_jitter:              # a random similarity of the canonical frame per training item (the mapper's pose errors)
+  prob: 0.0               # probability of jittering an item (0: never)
+  rotation_deg: 3.0       # std of the angle about a random axis, degrees
+  translation: 0.02       # std of each translation component (the chair's diagonal is 1)
+  scale: 0.03             # std of log scale
 extra_train_roots: []     # more caches trained on too (same split): a root, or {root, cache_shapes, cache_settings} to have it built
 cache_shapes: 400         # shapes of the training cache, the first of the split (null: the cache as it is, never built)
 val_cache_shapes: 20      # shapes of the validation cache

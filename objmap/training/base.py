@@ -1,6 +1,6 @@
 r"""What every network's LightningModule shares: an injected network, optimizer and scheduler from config,
-and a checkpoint that records which network it trains so that :func:`objmap.networks.io.load_weights` and
-``python -m objmap.training.export`` can read it.
+and a checkpoint that records which network it trains (and the run's config, when ``train.py`` gives it) so
+that :func:`objmap.networks.io.load_weights` and ``python -m objmap.training.export`` can read it.
 
 Optimizer and scheduler arrive as Hydra partials (``_partial_: true``) and are kept out of
 ``save_hyperparameters``: torch's ``weights_only`` checkpoint loading rejects pickled partials, and resuming
@@ -56,6 +56,8 @@ class NetModule(L.LightningModule):
         self.scheduler_interval = scheduler_interval
         self._train_seconds_before = 0.0
         self._fit_t0: float | None = None
+        #: the resolved run config (``train.py`` sets it), written into every checkpoint for the model card
+        self.run_config: dict | None = None
 
     def parameter_groups(self) -> Iterable:
         """What the optimizer trains; default: every parameter of the module."""
@@ -92,6 +94,8 @@ class NetModule(L.LightningModule):
             "train_seconds": self.train_seconds(),
             "metrics": metrics,
         }
+        if self.run_config is not None:
+            checkpoint["objmap"]["run_config"] = self.run_config
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         spec = checkpoint.get("objmap")

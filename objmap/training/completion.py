@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
@@ -42,6 +43,7 @@ from torch.utils.data import ConcatDataset, DataLoader
 
 from objmap.data.training_sets import CompletionDataset
 from objmap.fusion.sampling import tsdf_sample
+from objmap.geometry.lie import so3_exp
 from objmap.geometry.meshing import occupancy_mesh
 from objmap.metrics.surface import occupancy_iou
 from objmap.training.base import LatentTable, NetModule, make_grid_image
@@ -52,6 +54,8 @@ __all__ = [
     "ResidentCompletionDataset",
     "CompletionQueries",
     "mirror_item",
+    "PoseJitter",
+    "jitter_item",
     "CompletionDataModule",
     "SHARED_SETTINGS",
     "CompletionModule",
@@ -73,16 +77,30 @@ class ResidentCompletionDataset(CompletionDataset):
     mirrored cameras: twice the distinct observations for free, the same latent code.
     """
 
-    def __init__(self, root, split, n_points, config=None, mirror_prob: float = 0.0, shapes: int | None = None):
+    def __init__(
+        self,
+        root,
+        split,
+        n_points,
+        config=None,
+        mirror_prob: float = 0.0,
+        shapes: int | None = None,
+        pose_jitter: PoseJitter | Mapping[str, float] | None = None,
+    ):
         super().__init__(root, split, n_points, config, shapes)
         if not 0.0 <= mirror_prob <= 1.0:
             raise ValueError(f"mirror_prob: expected a probability in [0, 1], got {mirror_prob}")
         self.mirror_prob = float(mirror_prob)
+        self.pose_jitter = PoseJitter.make(pose_jitter)
+        self.volume_size = float(self.manifest["config"]["volume_size"])
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
         item = super().__getitem__(i)
         if self.mirror_prob > 0 and torch.rand(()).item() < self.mirror_prob:
             item = mirror_item(item)
+        jitter = self.pose_jitter
+        if jitter.prob > 0 and torch.rand(()).item() < jitter.prob:
+            item = jitter_item(item, *jitter.draw(), self.volume_size)
         return item
 
     def _arrays(self, name: str) -> dict:
@@ -99,6 +117,80 @@ def mirror_item(item: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     out["tsdf"], out["weight"] = item["tsdf"].flip(0), item["weight"].flip(0)
     flip = torch.tensor([-1.0, 1.0, 1.0])
     out["points"], out["cloud"] = item["points"] * flip, item["cloud"] * flip
+    return out
+
+
+@dataclass(frozen=True)
+class PoseJitter:
+    r"""A random similarity :math:`p' = s R p + t` of the canonical frame, drawn per training item: the errors
+    of the mapper's object poses, under which its volumes are fused (issue 13: F1 meets, in the mapper, volumes
+    fused with estimated poses, not with the truth).
+
+    Args:
+        prob: probability that an item is jittered (0: never).
+        rotation_deg: standard deviation of the rotation angle about a uniformly random axis, degrees.
+        translation: standard deviation of each translation component, canonical units (the chair's diagonal
+            is 1).
+        scale: standard deviation of :math:`\log s`.
+    """
+
+    prob: float = 0.0
+    rotation_deg: float = 3.0
+    translation: float = 0.02
+    scale: float = 0.03
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.prob <= 1.0:
+            raise ValueError(f"pose_jitter.prob: expected a probability in [0, 1], got {self.prob}")
+        for key in ("rotation_deg", "translation", "scale"):
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"pose_jitter.{key}: expected a finite number >= 0, got {value!r}")
+
+    @classmethod
+    def make(cls, value: PoseJitter | Mapping[str, float] | None) -> PoseJitter:
+        """From a mapping (a Hydra node) or ``None`` (no jitter); unknown keys are a ``ValueError``."""
+        if value is None or isinstance(value, PoseJitter):
+            return value or cls()
+        if not isinstance(value, Mapping):
+            raise ValueError(f"pose_jitter: expected a mapping of {list(cls.__dataclass_fields__)}, got {value!r}")
+        unknown = sorted(set(value) - set(cls.__dataclass_fields__))
+        if unknown:
+            raise ValueError(f"pose_jitter: unknown keys {unknown}; expected some of {list(cls.__dataclass_fields__)}")
+        fields = {}
+        for key, v in value.items():
+            try:
+                fields[key] = float(v)
+            except (TypeError, ValueError):
+                raise ValueError(f"pose_jitter.{key}: expected a number, got {v!r}") from None
+        return cls(**fields)
+
+    def draw(self, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """One draw: ``(R (3, 3), t (3,), s)``."""
+        axis = F.normalize(torch.randn(3, generator=generator), dim=0)
+        angle = math.radians(self.rotation_deg) * torch.randn((), generator=generator)
+        t = self.translation * torch.randn(3, generator=generator)
+        s = math.exp(self.scale * torch.randn((), generator=generator).item())
+        return so3_exp(axis * angle), t, s
+
+
+def jitter_item(
+    item: dict[str, torch.Tensor], R: torch.Tensor, t: torch.Tensor, s: float, size: float
+) -> dict[str, torch.Tensor]:
+    r"""The item in the frame :math:`p' = s R p + t`: the volumes resampled at the voxel centres :math:`c`
+    (``tsdf'(c) = s * tsdf(R^T (c - t) / s)``, clipped to 1, the weight alike, by the volume sampler
+    :func:`~objmap.fusion.sampling.tsdf_sample`: unobserved beyond the cube), ``points`` and ``cloud`` moved,
+    ``occ`` kept (other entries unchanged). ``size``: the cube's side."""
+    out = dict(item)
+    res = item["tsdf"].shape[0]
+    axis = (torch.arange(res, dtype=torch.float32) + 0.5) * (size / res) - size / 2
+    centres = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    back = ((centres - t) @ R) / s  # row vectors: (c - t) @ R = R^T (c - t)
+    tsdf, weight = tsdf_sample(item["tsdf"], item["weight"], back, size)
+    out["tsdf"] = (tsdf * s).clamp(-1.0, 1.0).view(res, res, res)
+    out["weight"] = weight.view(res, res, res)
+    out["points"] = s * item["points"] @ R.T + t
+    out["cloud"] = s * item["cloud"] @ R.T + t
     return out
 
 
@@ -164,6 +256,8 @@ class CompletionDataModule(CachedDataModule):
         num_workers: DataLoader workers (0: in the training process, one core).
         mirror_prob: probability that a training item is mirrored across :math:`x = 0`
             (:class:`ResidentCompletionDataset`); validation items never are.
+        pose_jitter: a random similarity of the canonical frame per training item (:class:`PoseJitter`, or a
+            mapping of its fields; ``None``: none), after the mirroring; validation items never are.
         extra_train_roots: further caches whose ``completion/<split>`` observations are trained on too, e.g.
             a cache of few-view observations of the same shapes
             (``python -m objmap.data.prepare task=completion out=ROOT/few_views seed=1 views=1,1,2,3``). The split is
@@ -202,6 +296,7 @@ class CompletionDataModule(CachedDataModule):
         overwrite_cache: bool = False,
         val_root: str | os.PathLike | None = None,
         val_cache_settings: Mapping[str, Any] | None = None,
+        pose_jitter: PoseJitter | Mapping[str, float] | None = None,
     ) -> None:
         super().__init__(build_missing, overwrite_cache)
         if n_points < 1 or batch_size < 1 or val_batch_size < 1 or num_workers < 0:
@@ -215,6 +310,7 @@ class CompletionDataModule(CachedDataModule):
         if not 0.0 <= mirror_prob <= 1.0:
             raise ValueError(f"mirror_prob: expected a probability in [0, 1], got {mirror_prob}")
         self.mirror_prob = float(mirror_prob)
+        self.pose_jitter = PoseJitter.make(pose_jitter)
         self.train_caches = [CacheSpec("completion", root, split, cache_shapes, cache_settings, "cache_shapes")]
         self.train_caches += [
             extra_spec(e, "completion", split, i, cache_settings) for i, e in enumerate(extra_train_roots or ())
@@ -252,7 +348,12 @@ class CompletionDataModule(CachedDataModule):
         if self.train_set is None:
             parts = [
                 ResidentCompletionDataset(
-                    spec.root, self.split, self.n_points, mirror_prob=self.mirror_prob, **spec.dataset_args()
+                    spec.root,
+                    self.split,
+                    self.n_points,
+                    mirror_prob=self.mirror_prob,
+                    pose_jitter=self.pose_jitter,
+                    **spec.dataset_args(),
                 )
                 for spec in self.train_caches
             ]

@@ -3,12 +3,16 @@ r"""Turn a ``train.py`` checkpoint into a shipped weights file with its model ca
 ::
 
     python -m objmap.training.export ckpt=outputs/train/nocs/RUN/checkpoints/last.ckpt net=nocs \
-        [out=objmap/weights/nocs.pt] [eval=EVAL.json] [command="python train.py experiment=nocs_ship"]
+        [out=objmap/weights/nocs.pt] [eval=EVAL.json] [command="python train.py experiment=nocs_ship"] \
+        [config=RUN/config.yaml]
 
 Writes ``out`` (the network only, see :mod:`objmap.networks.io`) and ``out`` with suffix ``.md``: the model
-card (network and config, training command and run config, data caches with their seeds, wall time, the
-validation metrics at the checkpoint, and the test metrics of ``python -m objmap.eval.nets`` when ``eval=``
-names its JSON).
+card (network and config, training command and run config, data caches with their seeds and the real models'
+licences, wall time, the validation metrics at the checkpoint, and the test metrics of ``python -m
+objmap.eval.nets`` when ``eval=`` names its JSON). The run config comes from the checkpoint itself (``train.py``
+writes it into every checkpoint), else from the checkpoint's run folder; a checkpoint with neither (one copied
+out of an older run) needs ``config=``, and without it is refused, naming the places looked in: a card that
+does not know the data would claim the procedural world only.
 """
 
 from __future__ import annotations
@@ -26,19 +30,36 @@ from objmap.networks.io import NETS, WeightsError, build_net, default_weights, l
 __all__ = ["export_checkpoint", "model_card", "main"]
 
 
-def _run_config(ckpt: Path) -> dict:
-    """The config of the run that wrote ``ckpt``: ``<run_dir>/config.yaml`` (written by ``train.py``), or
-    ``<run_dir>/.hydra/config.yaml``, or a Hydra output folder under ``outputs/train`` whose ``run_dir`` is the
-    checkpoint's run folder."""
+def _run_config(ckpt: Path, spec: dict, config: str | Path | None = None) -> dict:
+    """The config of the run that wrote ``ckpt``: the file ``config`` if given, else the one the checkpoint
+    carries (``train.py`` writes it into every checkpoint), else ``<run_dir>/config.yaml`` or
+    ``<run_dir>/.hydra/config.yaml``, else a Hydra output folder under ``outputs/train`` whose ``run_dir`` is the
+    checkpoint's run folder. None of them: a :class:`WeightsError` (the card would not know what data the
+    weights saw, nor under which licences)."""
+    if config is not None:
+        f = Path(config)
+        if not f.is_file():
+            raise WeightsError(f"config: no run config at {f} (train.py writes <run_dir>/config.yaml)")
+        cfg = yaml.safe_load(f.read_text())
+        if not isinstance(cfg, dict):
+            raise WeightsError(f"config: {f} is not a YAML mapping (train.py writes <run_dir>/config.yaml)")
+        return cfg
+    if isinstance(spec.get("run_config"), dict):
+        return spec["run_config"]
     run_dir = ckpt.resolve().parent.parent
-    for f in (run_dir / "config.yaml", run_dir / ".hydra" / "config.yaml"):
+    looked = [run_dir / "config.yaml", run_dir / ".hydra" / "config.yaml"]
+    for f in looked:
         if f.is_file():
             return yaml.safe_load(f.read_text())
     for f in sorted(Path("outputs/train").glob("*/*/.hydra/config.yaml")):
         cfg = yaml.safe_load(f.read_text())
         if cfg and str(Path(str(cfg.get("run_dir", ""))).resolve()) == str(run_dir):
             return cfg
-    return {}
+    raise WeightsError(
+        f"{ckpt}: no run config in the checkpoint, at {looked[0]} or {looked[1]}, nor a run under outputs/train "
+        "with this run folder (a copied checkpoint?); the model card needs it for the data the weights saw: pass "
+        "config=<run_dir>/config.yaml"
+    )
 
 
 _TASK_OF_NET = {"nocs": "nocs", "deepsdf": "deepsdf", "completion": "completion", "conet": "completion"}
@@ -99,8 +120,10 @@ def export_checkpoint(
     out: str | Path | None = None,
     eval_json: str | Path | None = None,
     command: str | None = None,
+    config: str | Path | None = None,
 ) -> Path:
-    """Write the weights file and model card of network ``net`` from a Lightning checkpoint; returns ``out``."""
+    """Write the weights file and model card of network ``net`` from a Lightning checkpoint; returns ``out``.
+    ``config``: the run's config file, for a checkpoint that neither carries it nor sits in its run folder."""
     ckpt = Path(ckpt)
     out = default_weights(net) if out is None else Path(out)
     model = load_weights(ckpt, net)  # checks the checkpoint is of `net` and its tensors fit
@@ -109,7 +132,7 @@ def export_checkpoint(
     part = (spec.get("parts") or {}).get(net)
     if net != spec.get("net") and isinstance(part, dict):  # another network the run trained (task=pipeline: nocs)
         spec = {**spec, **part, "net": net}
-    run_cfg = _run_config(ckpt)
+    run_cfg = _run_config(ckpt, spec, config)
     test_metrics = json.loads(Path(eval_json).read_text()) if eval_json else None
     if test_metrics and isinstance(test_metrics.get("metrics"), dict):  # the means; per-shape rows stay in the JSON
         test_metrics["metrics"] = {k: v for k, v in test_metrics["metrics"].items() if k != "per_shape"}
@@ -216,7 +239,9 @@ def model_card(net: str, spec: dict, meta: dict, out: Path) -> str:
 
 PROG = "objmap.training.export"
 _USAGE = (
-    "usage: python -m objmap.training.export ckpt=PATH net=" + "|".join(NETS) + " [out=PATH] [eval=JSON] [command=...]"
+    "usage: python -m objmap.training.export ckpt=PATH net="
+    + "|".join(NETS)
+    + " [out=PATH] [eval=JSON] [command=...] [config=YAML]"
 )
 
 
@@ -232,7 +257,7 @@ def main(argv: list[str] | None = None) -> int:
             return fail(PROG, f"argument {a!r}: expected key=value; {_USAGE}")
         k, v = a.split("=", 1)
         args[k] = v
-    unknown = sorted(set(args) - {"ckpt", "net", "out", "eval", "command"})
+    unknown = sorted(set(args) - {"ckpt", "net", "out", "eval", "command", "config"})
     if unknown:
         return fail(PROG, f"unknown key(s) {', '.join(unknown)}; {_USAGE}")
     if "ckpt" not in args or args.get("net") not in NETS:
@@ -240,7 +265,9 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(args["ckpt"]).is_file():
         return fail(PROG, f"ckpt: no checkpoint at {args['ckpt']} (train.py writes <run_dir>/checkpoints/last.ckpt)")
     try:
-        out = export_checkpoint(args["ckpt"], args["net"], args.get("out"), args.get("eval"), args.get("command"))
+        out = export_checkpoint(
+            args["ckpt"], args["net"], args.get("out"), args.get("eval"), args.get("command"), args.get("config")
+        )
     except WeightsError as e:
         return fail(PROG, e)
     print(f"wrote {out} and {out.with_suffix('.md')}")

@@ -73,7 +73,7 @@ def test_unknown_name_is_a_value_error(tmp_path):
         save_weights(tmp_path / "w.pt", _net(), "resnet")
 
 
-def _lightning_checkpoint(tmp_path, net, name="deepsdf"):
+def _lightning_checkpoint(tmp_path, net, name="deepsdf", run_config=None):
     from objmap.networks.io import net_spec
 
     payload = {
@@ -83,6 +83,8 @@ def _lightning_checkpoint(tmp_path, net, name="deepsdf"):
         "state_dict": {f"net.{k}": v for k, v in net.state_dict().items()} | {"latents.weight": torch.zeros(5, 4)},
         "objmap": {"net": name, **net_spec(net), "train_seconds": 90.0, "metrics": {"val/chamfer_l1": 0.0123}},
     }
+    if run_config is not None:
+        payload["objmap"]["run_config"] = run_config
     path = tmp_path / "run" / "checkpoints" / "last.ckpt"
     path.parent.mkdir(parents=True)
     torch.save(payload, path)
@@ -116,6 +118,35 @@ def test_export_writes_weights_and_a_model_card(tmp_path):
     card = (tmp_path / "deepsdf.md").read_text()
     assert "python train.py experiment=x" in card and "1.5 min" in card
     assert "| val/chamfer_l1 | 0.0123 |" in card and "0.0068" in card
+
+
+def test_export_of_a_copied_checkpoint_needs_its_run_config(tmp_path):
+    """A checkpoint copied out of its run folder, without the run config inside, is refused (its card would
+    not know the data the weights saw) until ``config=`` names the run's file; one written by a module given
+    its ``run_config`` (as ``train.py`` does) carries it and exports anywhere."""
+    import shutil
+
+    from objmap.training.export import export_checkpoint
+
+    net = _net()
+    ckpt = _lightning_checkpoint(tmp_path, net)
+    run_config = tmp_path / "run_config.yaml"
+    run_config.write_text("data:\n  root: null\nseed: 7\n")
+    moved = tmp_path / "copies" / "ckpts" / "last.ckpt"
+    moved.parent.mkdir(parents=True)
+    shutil.copy(ckpt, moved)
+    with pytest.raises(WeightsError, match="no run config in the checkpoint.*pass config="):
+        export_checkpoint(moved, "deepsdf", tmp_path / "a.pt")
+    assert not (tmp_path / "a.pt").exists() and not (tmp_path / "a.md").exists()
+    with pytest.raises(WeightsError, match="config: no run config at"):
+        export_checkpoint(moved, "deepsdf", tmp_path / "a.pt", config=tmp_path / "missing.yaml")
+    export_checkpoint(moved, "deepsdf", tmp_path / "a.pt", config=run_config)
+    assert "seed: 7" in (tmp_path / "a.md").read_text()
+
+    carried = _lightning_checkpoint(tmp_path / "carried", net, run_config={"data": {"root": None}, "seed": 11})
+    shutil.copy(carried, moved)
+    export_checkpoint(moved, "deepsdf", tmp_path / "b.pt")
+    assert "seed: 11" in (tmp_path / "b.md").read_text()
 
 
 def test_model_card_names_the_real_models_and_their_licence(tmp_path):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import lightning as L
@@ -191,6 +192,99 @@ def test_mirrored_items_are_observations_of_the_same_chair(root):
     assert dm.val_set.mirror_prob == 0.0
     with pytest.raises(ValueError, match="mirror_prob: expected a probability"):
         CompletionDataModule(root, mirror_prob=1.5)
+
+
+def _sphere_item(res: int, size: float, centre: torch.Tensor, radius: float, truncation: float, n: int = 3000):
+    """A completion item of an analytic sphere: normalised TSDF ``(|p - c| - r) / truncation`` (unclipped
+    within the cube), weight ``1 + p_x`` (linear: trilinear look-ups are exact), uniform query points with
+    their occupancy and a surface cloud."""
+    g = torch.Generator().manual_seed(3)
+    axis = (torch.arange(res, dtype=torch.float32) + 0.5) * (size / res) - size / 2
+    c = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1)
+    points = (torch.rand(n, 3, generator=g) - 0.5) * size
+    d = torch.nn.functional.normalize(torch.randn(500, 3, generator=g), dim=1)
+    return {
+        "tsdf": ((c - centre).norm(dim=-1) - radius) / truncation,
+        "weight": 1.0 + c[..., 0],
+        "points": points,
+        "occ": ((points - centre).norm(dim=-1) < radius).float(),
+        "cloud": centre + radius * d,
+        "cloud_valid": torch.ones(500, dtype=torch.bool),
+        "shape_index": torch.tensor(0),
+    }
+
+
+def test_pose_jitter_moves_volume_points_and_cloud_alike():
+    """The jittered item against the analytic sphere moved by the same similarity: the resampled TSDF is the
+    moved sphere's (distances scale with s, the same truncation), the weight is the linear weight at the
+    pre-image, the labels of the moved points are the moved sphere's occupancy, the cloud lies on it; the
+    identity leaves the volume as it is."""
+    from objmap.geometry.lie import so3_exp
+    from objmap.training.completion import PoseJitter, jitter_item
+
+    res, size, r, trunc = 32, 1.1, 0.3, 0.5
+    c0 = torch.tensor([0.05, -0.02, 0.03])
+    item = _sphere_item(res, size, c0, r, trunc)
+    same = jitter_item(item, torch.eye(3), torch.zeros(3), 1.0, size)
+    torch.testing.assert_close(same["tsdf"], item["tsdf"].clamp(-1, 1), atol=1e-5, rtol=0)
+    torch.testing.assert_close(same["weight"], item["weight"], atol=1e-5, rtol=0)
+
+    R = so3_exp(torch.tensor([0.1, -0.15, 0.05]))  # 10.7 degrees
+    t, s = torch.tensor([0.03, -0.02, 0.01]), 1.05
+    j = jitter_item(item, R, t, s, size)
+    c1 = s * R @ c0 + t
+    torch.testing.assert_close(j["occ"], ((j["points"] - c1).norm(dim=-1) < s * r).float())
+    torch.testing.assert_close((j["cloud"] - c1).norm(dim=-1), torch.full((500,), s * r), atol=1e-5, rtol=0)
+    axis = (torch.arange(res, dtype=torch.float32) + 0.5) * (size / res) - size / 2
+    c = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1)
+    back = ((c - t) @ R) / s
+    inner = (back.abs() < size / 2 - size / res).all(-1)  # pre-images inside the outermost voxel centres
+    assert inner.float().mean() > 0.7
+    expected = ((c - c1).norm(dim=-1) - s * r) / trunc
+    band = inner & (expected.abs() < 0.2)  # near the surface: away from the centre (a cone) and the clipping
+    assert (j["tsdf"] - expected)[band].abs().max() < 0.006  # trilinear error of |p - c| there: < 0.0045
+    torch.testing.assert_close(j["weight"][inner], 1.0 + back[..., 0][inner], atol=1e-5, rtol=0)
+    # beyond the cube the volume is unobserved
+    outer = (back.abs() > size / 2 + size / res).any(-1)
+    assert outer.any() and (j["weight"][outer] == 0).all() and (j["tsdf"][outer] == 1).all()
+
+    # the draws have the configured spread
+    g = torch.Generator().manual_seed(0)
+    cfg = PoseJitter(prob=1.0, rotation_deg=4.0, translation=0.02, scale=0.05)
+    draws = [cfg.draw(g) for _ in range(2000)]
+    angles = torch.stack([torch.arccos(((torch.trace(d[0]) - 1) / 2).clamp(-1, 1)) for d in draws])
+    assert abs(angles.square().mean().sqrt().rad2deg().item() - 4.0) < 0.3
+    assert abs(torch.stack([d[1] for d in draws]).std().item() - 0.02) < 0.002
+    assert abs(torch.tensor([math.log(d[2]) for d in draws]).std().item() - 0.05) < 0.005
+
+
+def test_pose_jitter_in_the_data_module(root):
+    """With prob 1 every training item is jittered (its volume differs from the cache's, its labels are the
+    chair's exact occupancy at the moved-back points); validation items never are; bad settings are one
+    clear error each."""
+    from objmap.training.completion import PoseJitter
+    from objmap.world.shapes.chairs import make_chair
+
+    plain = _dm(root)
+    dm = _dm(root, pose_jitter={"prob": 1.0, "rotation_deg": 5.0, "translation": 0.03, "scale": 0.05})
+    assert dm.pose_jitter == PoseJitter(1.0, 5.0, 0.03, 0.05)
+    a, b = plain.train_set[0], dm.train_set[0]
+    assert not torch.allclose(a["tsdf"], b["tsdf"])
+    assert torch.equal(dm.val_set[0]["tsdf"], plain.val_set[0]["tsdf"])
+    # a jittered item's points are moved chair points: the chair's occupancy fits better unmoved than moved
+    part = dm.train_parts[0]
+    seed = int(part._arrays(part.index[0][0])["shape_seed"])
+    occ_here = make_chair(seed).occupancy(b["points"].double()).float()
+    assert (occ_here != b["occ"]).any()
+    for bad, match in [
+        ({"prob": 2.0}, "pose_jitter.prob"),
+        ({"translation": -1}, "pose_jitter.translation"),
+        ({"rotaton_deg": 3}, "unknown keys"),
+        ({"scale": "big"}, "pose_jitter.scale"),
+        (3, "expected a mapping"),
+    ]:
+        with pytest.raises(ValueError, match=match):
+            CompletionDataModule(root, pose_jitter=bad)
 
 
 def test_extra_train_roots_join_the_training_set(root, tmp_path):

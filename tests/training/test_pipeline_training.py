@@ -4,6 +4,7 @@ two DDP ranks on CPU), export of both trained networks."""
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -94,9 +95,13 @@ def test_train_py_fast_dev_run_checkpoints_and_exports_both_networks(cache, tmp_
     shipped = load_weights(None, "nocs")
     moved = sum(float((a - b).abs().sum()) for a, b in zip(fn.state_dict().values(), shipped.state_dict().values()))
     assert moved > 0  # one step trained F_n
-    out = export_checkpoint(ckpt, "nocs", tmp_path / "nocs.pt", command="python train.py task=pipeline")
+    # the checkpoint carries its run config: a copy out of the run folder exports with the same card
+    copy = tmp_path / "copied" / "ckpts" / "last.ckpt"
+    copy.parent.mkdir(parents=True)
+    shutil.copy(ckpt, copy)
+    out = export_checkpoint(copy, "nocs", tmp_path / "nocs.pt", command="python train.py task=pipeline")
     card = out.with_suffix(".md").read_text()
-    assert "NocsNet" in card and "pipeline" in card
+    assert "NocsNet" in card and "pipeline" in card and f"run_dir: {run}" in card
     assert sum(p.numel() for p in f1.parameters()) > 0
 
 
