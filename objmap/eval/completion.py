@@ -151,6 +151,7 @@ def evaluate_completion(
     extra: dict[str, Callable[[dict], Callable[[torch.Tensor], torch.Tensor]]] | None = None,
     rows_path: str | os.PathLike | None = None,
     settings: dict | None = None,
+    pose_jitter: tuple[float, float, float] | None = None,
 ) -> dict:
     r"""IoU, Chamfer-L1 and completeness of :math:`F_1`, the ConvONet baseline and the raw TSDF per view count.
 
@@ -178,6 +179,13 @@ def evaluate_completion(
             asked for, is not evaluated again. The file also holds the evaluation's settings (the
             arguments above and ``settings``); a file written with other settings is an error.
         settings: what else decides the results, for ``rows_path`` (e.g. the weights files).
+        pose_jitter: ``(rotation_deg, translation, scale)``: also evaluate ``completion_jittered``, :math:`F_1`
+            on each volume as the mapper fuses it, in a canonical frame off by a random similarity
+            :math:`J: p \mapsto s R p + t` (:class:`~objmap.training.completion.PoseJitter` with these standard
+            deviations, drawn per shape and view count from ``seed``; the volume resampled by
+            :func:`~objmap.training.completion.jitter_item`), read back at :math:`J p`: the shape it completes
+            there, scored against the truth at :math:`p` (the pose error itself undone). The mapper's own
+            errors are of this size (F_n + Umeyama: a median 5-6 degrees, 2-2.5% of the size, 2% in scale).
 
     Returns:
         ``{"views_<n>": {method: {"iou", "chamfer_l1", "completeness", "accuracy", "n_empty", "n_shapes"}}}``
@@ -208,6 +216,15 @@ def evaluate_completion(
     clash = sorted(set(extra) & set(METHODS))
     if clash:
         raise ValueError(f"extra: {clash} are built-in methods; give the extra methods other names")
+    if pose_jitter is not None:
+        from objmap.training.completion import PoseJitter, jitter_item
+
+        if completion_net is None:
+            raise ValueError("pose_jitter: needs the completion network")
+        if len(pose_jitter) != 3:
+            raise ValueError(f"pose_jitter: expected (rotation_deg, translation, scale), got {pose_jitter!r}")
+        jitter = PoseJitter(1.0, *(float(v) for v in pose_jitter))
+        extra["completion_jittered"] = None  # built per observation below (its draw is the shape's)
     methods = [m for m in METHODS if m == "tsdf" or nets[m] is not None] + list(extra)
     keyed = {
         "root": str(root), "split": split, "views": list(views), "methods": methods, "n_iou": int(n_iou),
@@ -249,6 +266,23 @@ def evaluate_completion(
                 if m == "tsdf":
                     pred = tsdf_occupancy(tsdf, weight, q, size)
                     mesh = tsdf_extract_mesh(tsdf, weight, size)
+                elif m == "completion_jittered":
+                    net = nets["completion"]
+                    dev = device if device is not None else next(net.parameters()).device
+                    draw_seed = int(np.random.default_rng([seed, entry_seed(f), n]).integers(2**62))
+                    g = torch.Generator().manual_seed(draw_seed)
+                    rot, shift, scale = jitter.draw(g)
+                    moved = jitter_item(
+                        {"tsdf": tsdf, "weight": weight, "points": q[:1], "cloud": q[:1]}, rot, shift, scale, size
+                    )
+                    feats = net.encode(moved["tsdf"].to(dev)[None], moved["weight"].to(dev)[None])
+                    rot, shift = rot.to(dev), shift.to(dev)
+
+                    def fn(p, net=net, feats=feats, dev=dev, rot=rot, shift=shift, scale=scale):
+                        return net.decode(feats, (scale * p.to(dev) @ rot.T + shift)[None])[0]
+
+                    pred = torch.cat([fn(c).cpu() > 0 for c in q.split(65536)])
+                    mesh = occupancy_mesh(fn, size, mesh_resolution, device=dev)
                 elif m in extra:
                     obs = {
                         "tsdf": tsdf,

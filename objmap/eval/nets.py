@@ -24,12 +24,18 @@ Metrics (as the paper defines them, Sec. IV): F_n + weighted Umeyama: rotation e
 error (fraction of the object's size, its bbox diagonal), scale error, success at 10 degrees / 5 cm, with 0%
 and 10% outliers. F0: Chamfer-L1 of shapes reconstructed by latent optimisation from full SDF samples and from
 one partial view. F1: IoU (100k uniform points in the box), Chamfer-L1 and completeness (100k surface points
-each way, KD-tree) at 1, 2, 5, 10 views, beside the raw TSDF and the ConvONet-style baseline.
+each way, KD-tree) at 1, 2, 5, 10 views, beside the raw TSDF and the ConvONet-style baseline. With
+``pose_jitter=DEG,TRANS,SCALE`` (e.g. ``4,0.015,0.03``, the spread the mapper's poses have) F1 is also scored on
+each volume resampled in a canonical frame off by a random similarity of those standard deviations, read back
+where the truth is (``completion_jittered``,
+:func:`objmap.eval.completion.evaluate_completion`): how much of F1's offline accuracy survives the mapper's pose
+errors.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import os
 import sys
 import time
@@ -154,6 +160,7 @@ def evaluate(
     limit: int | None = None,
     partial: bool = True,
     device: str = "cpu",
+    pose_jitter: tuple[float, float, float] | None = None,
 ) -> dict:
     """Metrics of ``net`` on ``root/<task>/<split>`` (see the module docstring)."""
     if net == "nocs":
@@ -173,14 +180,15 @@ def evaluate(
 
         f1 = load_weights(weights, "completion", device)
         conet = load_weights(conet_weights, "conet", device)
-        return evaluate_completion(f1, conet, root, split=split, limit=limit)
+        return evaluate_completion(f1, conet, root, split=split, limit=limit, pose_jitter=pose_jitter)
     raise ValueError(f"net: expected one of {', '.join(TEST_CACHES)}, got {net!r}")
 
 
 PROG = "objmap.eval.nets"
 _USAGE = (
     "usage: python -m objmap.eval.nets net=nocs|deepsdf|completion [weights=PATH] [conet_weights=PATH] "
-    "[root=DIR] [split=test] [limit=N] [partial=true|false] [out=JSON] [shapes=DIR[,DIR...]] [shapes_up=auto|y|z]"
+    "[root=DIR] [split=test] [limit=N] [partial=true|false] [out=JSON] [shapes=DIR[,DIR...]] [shapes_up=auto|y|z] "
+    "[pose_jitter=DEG,TRANS,SCALE]"
 )
 
 
@@ -198,6 +206,7 @@ def main(argv: list[str] | None = None) -> int:
         k, v = a.split("=", 1)
         args[k] = v
     allowed = {"net", "weights", "conet_weights", "root", "split", "limit", "partial", "out", "shapes", "shapes_up"}
+    allowed.add("pose_jitter")
     bad = sorted(set(args) - allowed)
     if bad:
         return fail(PROG, f"unknown key(s) {', '.join(bad)}; valid keys: {', '.join(sorted(allowed))}; {_USAGE}")
@@ -214,6 +223,20 @@ def main(argv: list[str] | None = None) -> int:
     if limit is not None and limit < 1:
         return fail(PROG, f"limit: expected an integer >= 1, got {limit}")
     partial = args.get("partial", "true").lower() not in ("false", "0", "no")
+    pose_jitter = None
+    if "pose_jitter" in args:
+        try:
+            pose_jitter = tuple(float(v) for v in args["pose_jitter"].split(","))
+            if len(pose_jitter) != 3 or not all(math.isfinite(v) and v >= 0 for v in pose_jitter):
+                raise ValueError
+        except ValueError:
+            return fail(
+                PROG,
+                "pose_jitter: expected three numbers >= 0, DEG,TRANS,SCALE (e.g. 4,0.015,0.03), got "
+                f"{args['pose_jitter']!r}",
+            )
+        if net != "completion":
+            return fail(PROG, f"pose_jitter: only for net=completion, got net={net}")
     out = Path(args.get("out", f"outputs/eval/{net}.json"))
     torch.manual_seed(0)
     t0 = time.perf_counter()
@@ -226,7 +249,9 @@ def main(argv: list[str] | None = None) -> int:
                 net, root, shapes, args.get("shapes_up", "auto"), None if net == "nocs" else limit
             )
             split = "test"
-        metrics = evaluate(net, root, split, args.get("weights"), args.get("conet_weights"), limit, partial)
+        metrics = evaluate(
+            net, root, split, args.get("weights"), args.get("conet_weights"), limit, partial, pose_jitter=pose_jitter
+        )
     except DataError as e:
         if shapes is not None:
             return fail(PROG, str(e))

@@ -43,6 +43,7 @@ from torch.utils.data import ConcatDataset, DataLoader
 
 from objmap.data.training_sets import CompletionDataset
 from objmap.fusion.sampling import tsdf_sample
+from objmap.fusion.tsdf import voxel_centers
 from objmap.geometry.lie import so3_exp
 from objmap.geometry.meshing import occupancy_mesh
 from objmap.metrics.surface import occupancy_iou
@@ -179,14 +180,15 @@ def jitter_item(
 ) -> dict[str, torch.Tensor]:
     r"""The item in the frame :math:`p' = s R p + t`: the volumes resampled at the voxel centres :math:`c`
     (``tsdf'(c) = s * tsdf(R^T (c - t) / s)``, clipped to 1, the weight alike, by the volume sampler
-    :func:`~objmap.fusion.sampling.tsdf_sample`: unobserved beyond the cube), ``points`` and ``cloud`` moved,
+    :func:`~objmap.fusion.sampling.tsdf_sample` over the observed voxels only, so that thin observed parts are
+    not eaten by the unobserved space beside them; unobserved beyond the cube), ``points`` and ``cloud`` moved,
     ``occ`` kept (other entries unchanged). ``size``: the cube's side."""
     out = dict(item)
     res = item["tsdf"].shape[0]
-    axis = (torch.arange(res, dtype=torch.float32) + 0.5) * (size / res) - size / 2
+    axis = voxel_centers(res, size)
     centres = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
     back = ((centres - t) @ R) / s  # row vectors: (c - t) @ R = R^T (c - t)
-    tsdf, weight = tsdf_sample(item["tsdf"], item["weight"], back, size)
+    tsdf, weight = tsdf_sample(item["tsdf"], item["weight"], back, size, observed_only=True)
     out["tsdf"] = (tsdf * s).clamp(-1.0, 1.0).view(res, res, res)
     out["weight"] = weight.view(res, res, res)
     out["points"] = s * item["points"] @ R.T + t

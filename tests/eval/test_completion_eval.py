@@ -167,3 +167,40 @@ def test_paired_difference_against_a_hand_computed_one():
     assert d["iou_mean"] == pytest.approx(0.1) and d["iou_se"] == pytest.approx(0.2 / 3**0.5)
     assert d["wins"] == 2 and d["n"] == 3
     assert out["completion_minus_tsdf"]["iou_mean"] == pytest.approx(0.6) and out["completion_minus_tsdf"]["wins"] == 3
+
+
+class _VolumeOracle(torch.nn.Module):
+    """A stand-in for F1 that completes nothing: its logit is minus the volume's own TSDF (trilinear)."""
+
+    def __init__(self):
+        super().__init__()
+        self.volume_size = SIZE
+        self.dummy = torch.nn.Parameter(torch.zeros(()))
+
+    def encode(self, tsdf, weight):
+        return tsdf[0], weight[0]
+
+    def decode(self, feats, points, z1=None):
+        from objmap.fusion.sampling import tsdf_sample
+
+        t, _ = tsdf_sample(*feats, points.reshape(-1, 3), SIZE)
+        return -t.reshape(points.shape[:-1])
+
+
+def test_jittered_completion_is_read_back_where_the_truth_is(root):
+    """``pose_jitter``: a net that follows its volume scores the same on the moved volume read back at J p
+    (exactly for the identity, up to the resampling otherwise), a net that ignores the volume (the exact
+    chair) loses what the frame moved; the draws are the same on a second run."""
+    kw = dict(views=(1,), n_iou=20000, n_surface=5000, mesh_resolution=32)
+    ident = evaluate_completion(_VolumeOracle(), None, root, pose_jitter=(0.0, 0.0, 0.0), **kw)["views_1"]
+    assert ident["completion_jittered"]["iou"] == pytest.approx(ident["completion"]["iou"], abs=1e-9)
+    moved = evaluate_completion(_VolumeOracle(), None, root, pose_jitter=(4.0, 0.015, 0.03), **kw)
+    m = moved["views_1"]
+    assert 0.2 < m["completion"]["iou"] and abs(m["completion_jittered"]["iou"] - m["completion"]["iou"]) < 0.03
+    assert "completion_minus_completion_jittered" in moved["paired"]["views_1"]
+    exact = evaluate_completion(_Oracle(SEED), None, root, pose_jitter=(4.0, 0.015, 0.03), **kw)["views_1"]
+    assert exact["completion"]["iou"] == 1.0 and exact["completion_jittered"]["iou"] < 0.95
+    again = evaluate_completion(_Oracle(SEED), None, root, pose_jitter=(4.0, 0.015, 0.03), **kw)["views_1"]
+    assert again["completion_jittered"]["iou"] == exact["completion_jittered"]["iou"]
+    with pytest.raises(ValueError, match="pose_jitter: needs the completion network"):
+        evaluate_completion(None, None, root, pose_jitter=(4.0, 0.015, 0.03), **kw)

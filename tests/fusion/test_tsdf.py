@@ -572,3 +572,27 @@ def test_turn_about_y_moves_values_by_the_rotation(quarter_turns):
     torch.testing.assert_close(c1, c0, atol=1e-12, rtol=0)
     if quarter_turns % 4 == 1:  # the voxels at +z (k = 7) are now at +x (i = 7): (i, j, k) -> (k, j, R-1-i)
         assert torch.equal(vol.tsdf[7, :, 4], before[0][3, :, 7])
+
+
+def test_observed_only_sampling_keeps_thin_observed_parts():
+    """``tsdf_sample(observed_only=True)``: a one-voxel observed slab (tsdf -0.5) beside unobserved space
+    (tsdf 1, weight 0) reads -0.5 halfway to the unobserved voxel (plain trilinear: the mean, 0.25); where
+    most of the stencil is unobserved, and everywhere in a fully observed volume, it is the plain lookup."""
+    R, size = 8, 1.0
+    tsdf, weight = torch.ones(R, R, R), torch.zeros(R, R, R)
+    tsdf[3], weight[3] = -0.5, 2.0
+    c = voxel_centers(R, size)
+    h = size / R
+    y = torch.full((3,), float(c[4]))
+    p = torch.stack([torch.tensor([c[3], c[3] + h / 2, c[3] + 0.75 * h]), y, y], -1)
+    plain, w_plain = tsdf_sample(tsdf, weight, p, size)
+    kept, w_kept = tsdf_sample(tsdf, weight, p, size, observed_only=True)
+    torch.testing.assert_close(plain, torch.tensor([-0.5, 0.25, 0.625]))
+    torch.testing.assert_close(kept, torch.tensor([-0.5, -0.5, 0.625]))  # 1/4 observed at 0.75: plain
+    torch.testing.assert_close(w_kept, w_plain)
+    g = torch.Generator().manual_seed(0)
+    full_t, full_w = torch.rand(R, R, R, generator=g) * 2 - 1, torch.rand(R, R, R, generator=g) + 0.1
+    q = (torch.rand(500, 3, generator=g) - 0.5) * (size - h)  # inside the outermost centres
+    torch.testing.assert_close(
+        tsdf_sample(full_t, full_w, q, size, observed_only=True)[0], tsdf_sample(full_t, full_w, q, size)[0]
+    )

@@ -198,8 +198,10 @@ def _sphere_item(res: int, size: float, centre: torch.Tensor, radius: float, tru
     """A completion item of an analytic sphere: normalised TSDF ``(|p - c| - r) / truncation`` (unclipped
     within the cube), weight ``1 + p_x`` (linear: trilinear look-ups are exact), uniform query points with
     their occupancy and a surface cloud."""
+    from objmap.fusion.tsdf import voxel_centers
+
     g = torch.Generator().manual_seed(3)
-    axis = (torch.arange(res, dtype=torch.float32) + 0.5) * (size / res) - size / 2
+    axis = voxel_centers(res, size)
     c = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1)
     points = (torch.rand(n, 3, generator=g) - 0.5) * size
     d = torch.nn.functional.normalize(torch.randn(500, 3, generator=g), dim=1)
@@ -219,6 +221,7 @@ def test_pose_jitter_moves_volume_points_and_cloud_alike():
     moved sphere's (distances scale with s, the same truncation), the weight is the linear weight at the
     pre-image, the labels of the moved points are the moved sphere's occupancy, the cloud lies on it; the
     identity leaves the volume as it is."""
+    from objmap.fusion.tsdf import voxel_centers
     from objmap.geometry.lie import so3_exp
     from objmap.training.completion import PoseJitter, jitter_item
 
@@ -235,7 +238,7 @@ def test_pose_jitter_moves_volume_points_and_cloud_alike():
     c1 = s * R @ c0 + t
     torch.testing.assert_close(j["occ"], ((j["points"] - c1).norm(dim=-1) < s * r).float())
     torch.testing.assert_close((j["cloud"] - c1).norm(dim=-1), torch.full((500,), s * r), atol=1e-5, rtol=0)
-    axis = (torch.arange(res, dtype=torch.float32) + 0.5) * (size / res) - size / 2
+    axis = voxel_centers(res, size)
     c = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1)
     back = ((c - t) @ R) / s
     inner = (back.abs() < size / 2 - size / res).all(-1)  # pre-images inside the outermost voxel centres
