@@ -615,6 +615,19 @@ class TestCommands:
         code = main(["net=resnet"])
         assert_one_line_error(code, capsys.readouterr().err, "objmap.eval.nets", r"need net= one of .*got net='resnet'")
 
+    @pytest.mark.parametrize(
+        "argv, match",
+        [
+            (["net=completion", "pose_jitter=4,0.015"], r"pose_jitter: expected three numbers >= 0, .*'4,0\.015'"),
+            (["net=completion", "pose_jitter=4,-1,0"], r"pose_jitter: expected three numbers >= 0"),
+            (["net=nocs", "pose_jitter=4,0.015,0.03"], r"pose_jitter: only for net=completion, got net=nocs"),
+        ],
+    )
+    def test_eval_nets_bad_pose_jitter_in_process(self, capsys, argv, match):
+        from objmap.eval.nets import main
+
+        assert_one_line_error(main(argv), capsys.readouterr().err, "objmap.eval.nets", match)
+
     def test_bad_allocator_setting_is_one_line(self, monkeypatch, capsys):
         """``OBJMAP_MALLOC`` is read by every command before its work (``run_main``)."""
         from objmap.cli import run_main
