@@ -6,8 +6,12 @@
 # coarse and dense solves leave part of it. The mirror weights learnt that a chair's symmetry plane is the plane
 # x = 0 of the volume, and lose in the mapper what they gained offline (session 21: demo IoU 0.531 -> 0.485 on one
 # chair, the rooms' mover 3.3 -> 11.5 cm). Here half the training items are seen in a frame moved by a random
-# similarity (data.pose_jitter: the volume resampled, query points and cloud moved alike), so the net learns to
-# complete a chair that is a few degrees and centimetres off the canonical frame.
+# similarity (data.pose_jitter: the volume resampled over its observed voxels, query points and cloud moved
+# alike), so the net learns to complete a chair that is a few degrees and centimetres off the canonical frame.
+# Measured before the run (python -m objmap.eval.nets ... pose_jitter=4,0.015,0.03 scores the same; here 40
+# ModelNet10 test chairs at one view): the ctx weights keep their IoU in a jittered frame (0.496 -> 0.501), the
+# mirror weights lose it (0.521 -> 0.490). A first run resampled with plain trilinear reads, which halved the
+# observed occupancy of one-view volumes (tsdf_sample's observed_only now keeps it); it was stopped.
 # Same data as completion_real64_all (the mix_real64 cache of 1297 shapes; its command is there).
 # ModelNet is for research use only (Princeton's terms): weights trained on it are too (see the model card).
 defaults:
@@ -24,7 +28,7 @@ data:
 model:
   lr_net: 3.0e-4
 trainer:
-  max_epochs: 2
-  max_steps: 1620          # 2 epochs of 810 steps
+  max_epochs: 2            # the cosine's length; the run was stopped after epoch 1 for time
+  max_steps: 810           # 1 epoch of 810 steps: what the shipped weights saw
   check_val_every_n_epoch: 1
   max_time: "00:01:10:00"
