@@ -155,9 +155,8 @@ def render_partial_view(shape_seed: int, mesh: trimesh.Trimesh, width: int = 160
     eye = dist * torch.tensor([math.cos(el) * math.sin(az), math.sin(el), math.cos(el) * math.cos(az)])
     T = look_at(eye.double(), torch.zeros(3, dtype=torch.float64), torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64))
     K = default_intrinsics(width, height, 60.0)
-    out = render(
-        None, [SceneObject(mesh, np.eye(4), scale=1.0, instance_id=1, cls="chair")], [], K, T.numpy(), width, height
-    )
+    out = render(None, [SceneObject(mesh, np.eye(4), scale=1.0, instance_id=1, cls="chair")], [], K, T.numpy(),
+                 width, height)
     depth = torch.as_tensor(out.depth, dtype=torch.float64)
     mask = torch.as_tensor(out.instance == 1) & (depth > 0)
     return depth, mask, torch.as_tensor(K, dtype=torch.float64), T
@@ -253,24 +252,11 @@ def evaluate_deepsdf(
         from objmap.runtime import native_bf16
 
         bf16 = native_bf16(device)
-    result: dict = {
-        "split": split,
-        "n_shapes": n,
-        "settings": dict(
-            n_iters=n_iters,
-            lr=lr,
-            code_reg=code_reg,
-            partial_code_reg=partial_code_reg,
-            delta=delta,
-            samples_per_shape=samples_per_shape,
-            points_per_iter=points_per_iter,
-            partial_points_per_iter=partial_points_per_iter,
-            resolution=resolution,
-            chamfer_points=chamfer_points,
-            bf16=bf16,
-            seed=seed,
-        ),
-    }
+    result: dict = {"split": split, "n_shapes": n, "settings": dict(
+        n_iters=n_iters, lr=lr, code_reg=code_reg, partial_code_reg=partial_code_reg, delta=delta,
+        samples_per_shape=samples_per_shape, points_per_iter=points_per_iter,
+        partial_points_per_iter=partial_points_per_iter, resolution=resolution,
+        chamfer_points=chamfer_points, bf16=bf16, seed=seed)}
     full_cd, part_cd = [], []
     with torch.random.fork_rng():
         torch.manual_seed(seed)
@@ -295,30 +281,17 @@ def evaluate_deepsdf(
                 depth, mask, K, T = render_partial_view(view_seeds[i], gts[i], seed=seed)
                 s, f, m = partial_view_samples(depth, mask, K, T, 4096, 4096, generator=g)
                 surf.append(s), free.append(f), fmax.append(m)
-            z = fit_latent_partial(
-                net,
-                torch.stack(surf).to(device),
-                torch.stack(free).to(device),
-                torch.stack(fmax).to(device),
-                n_iters,
-                lr,
-                partial_code_reg,
-                delta,
-                points_per_iter=partial_points_per_iter,
-                bf16=bf16,
-                seed=seed + start,
-            )
+            z = fit_latent_partial(net, torch.stack(surf).to(device), torch.stack(free).to(device),
+                                   torch.stack(fmax).to(device), n_iters, lr, partial_code_reg, delta,
+                                   points_per_iter=partial_points_per_iter, bf16=bf16, seed=seed + start)
             for j, i in enumerate(block):
                 part_cd.append(_chamfer_or_inf(sdf_mesh(net, z[j], resolution, bf16=bf16), gts[i], chamfer_points))
         result["partial"] = {"chamfer_l1": _summary(part_cd)}
     result["seconds"] = {"full": t_full, "total": time.perf_counter() - t0}
     if per_shape:
         result["per_shape"] = [
-            {
-                "shape_seed": seeds[i],
-                "full": _finite_or_none(full_cd[i]),
-                **({"partial": _finite_or_none(part_cd[i])} if partial else {}),
-            }
+            {"shape_seed": seeds[i], "full": _finite_or_none(full_cd[i]),
+             **({"partial": _finite_or_none(part_cd[i])} if partial else {})}
             for i in range(n)
         ]
     return result
