@@ -229,6 +229,7 @@ def evaluate_completion(
     keyed = {
         "root": str(root), "split": split, "views": list(views), "methods": methods, "n_iou": int(n_iou),
         "n_surface": int(n_surface), "mesh_resolution": int(mesh_resolution), "seed": int(seed),
+        **({"pose_jitter": [float(v) for v in pose_jitter]} if pose_jitter is not None else {}),
         **(settings or {}),
     }  # fmt: skip
     checkpoint = _Checkpoint(rows_path, keyed) if rows_path is not None else None
