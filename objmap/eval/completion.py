@@ -183,7 +183,7 @@ def evaluate_completion(
             on each volume as the mapper fuses it, in a canonical frame off by a random similarity
             :math:`J: p \mapsto s R p + t` (:class:`~objmap.training.completion.PoseJitter` with these standard
             deviations, drawn per shape and view count from ``seed``; the volume resampled by
-            :func:`~objmap.training.completion.jitter_item`), read back at :math:`J p`: the shape it completes
+            :func:`~objmap.training.completion.jitter_volume`), read back at :math:`J p`: the shape it completes
             there, scored against the truth at :math:`p` (the pose error itself undone). The mapper's own
             errors are of this size (F_n + Umeyama: a median 5-6 degrees, 2-2.5% of the size, 2% in scale).
 
@@ -217,7 +217,7 @@ def evaluate_completion(
     if clash:
         raise ValueError(f"extra: {clash} are built-in methods; give the extra methods other names")
     if pose_jitter is not None:
-        from objmap.training.completion import PoseJitter, jitter_item
+        from objmap.training.completion import PoseJitter, jitter_volume
 
         if completion_net is None:
             raise ValueError("pose_jitter: needs the completion network")
@@ -273,10 +273,8 @@ def evaluate_completion(
                     draw_seed = int(np.random.default_rng([seed, entry_seed(f), n]).integers(2**62))
                     g = torch.Generator().manual_seed(draw_seed)
                     rot, shift, scale = jitter.draw(g)
-                    moved = jitter_item(
-                        {"tsdf": tsdf, "weight": weight, "points": q[:1], "cloud": q[:1]}, rot, shift, scale, size
-                    )
-                    feats = net.encode(moved["tsdf"].to(dev)[None], moved["weight"].to(dev)[None])
+                    moved_tsdf, moved_weight = jitter_volume(tsdf, weight, rot, shift, scale, size)
+                    feats = net.encode(moved_tsdf.to(dev)[None], moved_weight.to(dev)[None])
                     rot, shift = rot.to(dev), shift.to(dev)
 
                     def fn(p, net=net, feats=feats, dev=dev, rot=rot, shift=shift, scale=scale):

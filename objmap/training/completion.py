@@ -57,6 +57,7 @@ __all__ = [
     "mirror_item",
     "PoseJitter",
     "jitter_item",
+    "jitter_volume",
     "CompletionDataModule",
     "SHARED_SETTINGS",
     "CompletionModule",
@@ -184,16 +185,22 @@ def jitter_item(
     not eaten by the unobserved space beside them; unobserved beyond the cube), ``points`` and ``cloud`` moved,
     ``occ`` kept (other entries unchanged). ``size``: the cube's side."""
     out = dict(item)
-    res = item["tsdf"].shape[0]
-    axis = voxel_centers(res, size)
-    centres = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
-    back = ((centres - t) @ R) / s  # row vectors: (c - t) @ R = R^T (c - t)
-    tsdf, weight = tsdf_sample(item["tsdf"], item["weight"], back, size, observed_only=True)
-    out["tsdf"] = (tsdf * s).clamp(-1.0, 1.0).view(res, res, res)
-    out["weight"] = weight.view(res, res, res)
+    out["tsdf"], out["weight"] = jitter_volume(item["tsdf"], item["weight"], R, t, s, size)
     out["points"] = s * item["points"] @ R.T + t
     out["cloud"] = s * item["cloud"] @ R.T + t
     return out
+
+
+def jitter_volume(
+    tsdf: torch.Tensor, weight: torch.Tensor, R: torch.Tensor, t: torch.Tensor, s: float, size: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``(tsdf, weight)`` volumes of :func:`jitter_item` alone (the evaluation's ``pose_jitter`` uses it)."""
+    res = tsdf.shape[0]
+    axis = voxel_centers(res, size)
+    centres = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    back = ((centres - t) @ R) / s  # row vectors: (c - t) @ R = R^T (c - t)
+    moved, w = tsdf_sample(tsdf, weight, back, size, observed_only=True)
+    return (moved * s).clamp(-1.0, 1.0).view(res, res, res), w.view(res, res, res)
 
 
 class CompletionQueries(ResidentCompletionDataset):
