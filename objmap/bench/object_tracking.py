@@ -4,7 +4,7 @@ r"""Object tracking against five baselines at frame gaps 1, 2 and 4 (the paper's
 
     python -m objmap.bench.object_tracking [quick=true] [out=DIR] [seeds=0-9] [sequences=DIR[,DIR...]]
         [gaps=1,2,4] [methods=ours,prior,nocs,icp_point_to_plane,icp_colored,rgbd_odometry] [frames=N]
-        [threads=auto|N] [resume=true] [root=.cache/objmap] [mapper.KEY=VALUE ...]
+        [threads=auto|N] [resume=true] [root=.cache/objmap] [profile=NAME] [mapper.KEY=VALUE ...]
 
 Sequences: the ``tracking`` preset of the synthetic world (:func:`objmap.world.presets.tracking_preset`: one
 test-split chair moving in front of a static camera, 200 frames, four random lights, Kinect-like depth noise),
@@ -41,7 +41,8 @@ consecutive subsampled frames), R_err [deg], t_err [m], averaged over the chairs
 ``paper``: Table I of the paper (labelled).
 Every trajectory is written as TUM lines to ``<out>/trajectories/<sequence>/<object>/<method>_gap<g>.txt``
 (and ``gt_gap<g>.txt``), so any tool (evo) can re-score it; ``<out>/runs/`` holds the mapper's run folders.
-``mapper.KEY=VALUE`` settings go to the mapper of ``ours`` and ``prior`` (as ``infer.py``'s). ``resume=true``
+``mapper.KEY=VALUE`` settings and ``profile=NAME`` (``conf/profile/``) go to the mapper of ``ours`` and
+``prior`` (as ``infer.py``'s). ``resume=true``
 keeps the rows already in ``<out>/rows.json`` (written after every one) and runs the rest.
 """
 
@@ -68,7 +69,8 @@ __all__ = ["METHODS", "GAPS", "PAPER", "track_open3d", "track_nocs", "track_mapp
 PROG = "objmap.bench.object_tracking"
 _USAGE = (
     "usage: python -m objmap.bench.object_tracking [quick=true] [out=DIR] [seeds=0-9] [sequences=DIR[,DIR...]] "
-    "[gaps=1,2,4] [methods=...] [frames=N] [threads=auto|N] [resume=true] [root=DIR] [mapper.KEY=VALUE ...]"
+    "[gaps=1,2,4] [methods=...] [frames=N] [threads=auto|N] [resume=true] [root=DIR] [profile=NAME] "
+    "[mapper.KEY=VALUE ...]"
 )
 METHODS = ("ours", "prior", "nocs", "icp_point_to_plane", "icp_colored", "rgbd_odometry")
 GAPS = (1, 2, 4)
@@ -384,7 +386,7 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__)
         return 0
     keys = ["quick", "out", "seeds", "sequences", "gaps", "methods", "frames", "threads", "resume", "root"]
-    passthrough = [a for a in argv if a.startswith("mapper.") and "=" in a]
+    passthrough = [a for a in argv if a.startswith(("mapper.", "profile=")) and "=" in a]
     try:
         args = parse_args([a for a in argv if a not in passthrough], dict.fromkeys(keys, ""), _USAGE)
         quick = parse_bool(args.get("quick", "false"), "quick")

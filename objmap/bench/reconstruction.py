@@ -5,6 +5,7 @@ r"""Reconstruction against the number of views (the paper's Sec. IV-A): TSDF, De
     python -m objmap.bench.reconstruction [quick=true] [out=DIR] [shapes=DIR[,DIR...]] [shapes_up=auto|y|z]
         [limit=N] [views=1,2,3,5,10] [methods=tsdf,deepsdf,conet,ours] [root=.cache/objmap]
         [completion_weights=PATH] [conet_weights=PATH] [deepsdf_weights=PATH] [deepsdf_iters=300] [n_iou=100000]
+        [lambda_z1=1.0]
         [resume=true]
 
 Per shape, depth is rendered from a pool of viewpoints spread around the object (known poses; the ``completion``
@@ -15,8 +16,9 @@ the pool. The cache is built once (progress bar, resumable) under ``<root>/bench
 ``.off`` / ``.ply`` files or ShapeNet's ``<id>/models/model_normalized.obj``, :mod:`objmap.data.mesh_folders`: y
 up unless ``shapes_up`` says otherwise, turned about the up axis into the canonical frame by the backrest rule,
 centred, scaled to a unit diagonal, repaired where not watertight; unreadable files skipped and named), under
-``<root>/bench/reconstruction/views-<list>/shapes-<hash of the folders>``. Methods, each on the same
-observation:
+``<root>/bench/reconstruction/views-<list>/shapes-<hash of the folders>``; the volumes are fused at the
+completion network's resolution (``completion_weights`` at 64³: ``views-<list>_res64``). Methods, each on the
+same observation:
 
 - ``tsdf``: the fused volume (occupied where observed and ``tsdf < 0``; its mesh the observed zero level);
 - ``deepsdf``: the prior :math:`F_0` alone, its code fitted to the observation (the paper's DeepSDF baseline):
@@ -27,8 +29,9 @@ observation:
 - ``ours``: :math:`F_1` from the fused TSDF, its code :math:`z_1` optimised on the observation as the mapper's
   dense refinement does (the pose known here, so the code alone: Gauss–Newton on the occupancy residuals of eq.
   fine loss — observed surface points at 0.5, free points at 0 — with the :math:`z_1` prior, the estimator's
-  weights and iterations, :mod:`objmap.tracking.objects`); ``ours_z0`` is the same network with :math:`z_1 = 0`
-  (the offline evaluation's setting), reported beside it.
+  weights and iterations, :mod:`objmap.tracking.objects`; ``lambda_z1`` the weight of its prior, the
+  estimator's ``lambda_z1``, as ``mapper.estimator.lambda_z1``); ``ours_z0`` is the same network with
+  :math:`z_1 = 0` (the offline evaluation's setting), reported beside it.
 
 Metrics (:func:`objmap.eval.completion.evaluate_completion`, as the paper defines them): IoU from 100k uniform
 points in the ground truth's bounding box, Chamfer-L1 from 100k surface samples each way, completeness (ground
@@ -66,19 +69,24 @@ PROG = "objmap.bench.reconstruction"
 _USAGE = (
     "usage: python -m objmap.bench.reconstruction [quick=true] [out=DIR] [shapes=DIR] [limit=N] "
     "[views=1,2,3,5,10] [methods=tsdf,deepsdf,conet,ours] [root=DIR] [completion_weights=PATH] "
-    "[conet_weights=PATH] [deepsdf_weights=PATH] [shapes_up=auto|y|z] [n_iou=N] [deepsdf_iters=N] [resume=true]"
+    "[conet_weights=PATH] [deepsdf_weights=PATH] [shapes_up=auto|y|z] [n_iou=N] [deepsdf_iters=N] [lambda_z1=W] "
+    "[resume=true]"
 )
 METHODS = ("tsdf", "deepsdf", "conet", "ours")
 VIEWS = (1, 2, 3, 5, 10)
 _NAMES = {"completion": "ours_z0"}  # evaluate_completion's name -> the benchmark's
 
 
-def cache_root(root: str | os.PathLike, shapes: str | None, views: tuple[int, ...] = VIEWS) -> Path:
-    """Where the benchmark's observations are cached: ``<root>/bench/reconstruction/views-<k_k_...>[/shapes-<hash>]``
-    (the view counts are part of the cache's settings, so each list has its own folder)."""
+def cache_root(
+    root: str | os.PathLike, shapes: str | None, views: tuple[int, ...] = VIEWS, resolution: int = 32
+) -> Path:
+    """Where the benchmark's observations are cached:
+    ``<root>/bench/reconstruction/views-<k_k_...>[_res<n>][/shapes-<hash>]`` (the view counts and a volume
+    resolution other than 32 are part of the cache's settings, so each has its own folder)."""
     from objmap.eval.nets import shapes_root
 
-    base = Path(root) / "bench" / "reconstruction" / ("views-" + "_".join(map(str, views)))
+    name = "views-" + "_".join(map(str, views)) + ("" if resolution == 32 else f"_res{resolution}")
+    base = Path(root) / "bench" / "reconstruction" / name
     return shapes_root(base, shapes) if shapes else base
 
 
@@ -233,6 +241,16 @@ def _int(text: str, key: str) -> int:
     return int(text)
 
 
+def _positive(text: str, key: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{key}: expected a number > 0, got {text!r}")
+    return value
+
+
 def _ints(text: str, key: str) -> tuple[int, ...]:
     try:
         vals = tuple(int(v) for v in text.split(",") if v.strip())
@@ -248,9 +266,9 @@ def _weights_id(path: str | None, name: str) -> str:
     not given; a file that does not exist is left to :func:`~objmap.networks.io.load_weights` to name)."""
     import hashlib
 
-    from objmap.networks.io import default_weights
+    from objmap.networks.io import resolve_weights
 
-    p = Path(path) if path else default_weights(name)
+    p = resolve_weights(path or None, name)
     return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p.is_file() else str(p)
 
 
@@ -261,7 +279,7 @@ def main(argv: list[str] | None = None) -> int:
         print(__doc__)
         return 0
     keys = ["quick", "out", "shapes", "shapes_up", "limit", "views", "methods", "root"]
-    keys += ["completion_weights", "conet_weights", "deepsdf_weights", "n_iou", "deepsdf_iters", "resume"]
+    keys += ["completion_weights", "conet_weights", "deepsdf_weights", "n_iou", "deepsdf_iters", "lambda_z1", "resume"]
     try:
         args = parse_args(argv, dict.fromkeys(keys, ""), _USAGE)
         quick = parse_bool(args.get("quick", "false"), "quick")
@@ -270,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
         limit = _int(args["limit"], "limit") if "limit" in args else (5 if quick else None)
         n_iou = _int(args["n_iou"], "n_iou") if "n_iou" in args else (10_000 if quick else 100_000)
         iters = _int(args.get("deepsdf_iters", "300"), "deepsdf_iters")
+        lambda_z1 = _positive(args.get("lambda_z1", "1.0"), "lambda_z1")
         methods = [m.strip() for m in args.get("methods", ",".join(METHODS)).split(",") if m.strip()]
         bad = [m for m in methods if m not in METHODS]
         if bad or not methods:
@@ -284,26 +303,30 @@ def main(argv: list[str] | None = None) -> int:
         from objmap.data.prepare import ensure_cache
         from objmap.eval.completion import evaluate_completion
 
-        croot = cache_root(root, shapes, views)
+        f1 = load_weights(args.get("completion_weights"), "completion") if "ours" in methods else None
+        resolution = int(f1.resolution) if f1 is not None else 32  # the volumes F1 was trained on (64: real64)
+        croot = cache_root(root, shapes, views, resolution)
         n_shapes = limit if limit is not None else (None if shapes else 50)
         ensure_cache(
             "completion", croot, split="test", limit=n_shapes, views=",".join(map(str, views)),
+            **({"resolution": resolution} if resolution != 32 else {}),
             **({"shapes": shapes, "shapes_up": args.get("shapes_up", "auto")} if shapes else {}),
         )  # fmt: skip
-        f1 = load_weights(args.get("completion_weights"), "completion") if "ours" in methods else None
         conet = load_weights(args.get("conet_weights"), "conet") if "conet" in methods else None
         extra = {}
         if "deepsdf" in methods:
             extra["deepsdf"] = deepsdf_method(load_weights(args.get("deepsdf_weights"), "deepsdf").eval(), iters)
         if "ours" in methods:
-            extra["ours"] = ours_method(f1.eval())
+            from objmap.tracking.objects import ObjectEstimatorConfig
+
+            extra["ours"] = ours_method(f1.eval(), ObjectEstimatorConfig(lambda_z1=lambda_z1))
         rows_path = out / "rows.json"
         if not resume:
             rows_path.unlink(missing_ok=True)
         weights = {f"{m}_weights": _weights_id(args.get(f"{m}_weights"), m) for m in ("completion", "conet", "deepsdf")}
         metrics = evaluate_completion(
             f1, conet, croot, views=views, limit=n_shapes, n_iou=n_iou, n_surface=n_iou, extra=extra,
-            progress=True, rows_path=rows_path, settings={**weights, "deepsdf_iters": iters},
+            progress=True, rows_path=rows_path, settings={**weights, "deepsdf_iters": iters, "lambda_z1": lambda_z1},
         )  # fmt: skip
     except (DataError, WeightsError) as e:
         return fail(PROG, e)
@@ -325,7 +348,13 @@ def main(argv: list[str] | None = None) -> int:
         return {_NAMES.get(m, m): v for m, v in cell.items() if _NAMES.get(m, m) in shown}
 
     results["per_shape"] = [{k: renamed(v) for k, v in row.items()} for row in metrics.get("per_shape", [])]
-    n = {"shapes": int(metrics["meta"]["shapes"]), "views": list(views), "iou_points": n_iou, "deepsdf_iters": iters}
+    n = {
+        "shapes": int(metrics["meta"]["shapes"]),
+        "views": list(views),
+        "iou_points": n_iou,
+        "deepsdf_iters": iters,
+        "lambda_z1": lambda_z1,
+    }
     what = f"models of {shapes}" if shapes else "procedural test chairs"
     table = _table(results, views, shown, n["shapes"], what)
     paper = {"note": "the paper's reconstruction figure has no table of numbers; none is copied"}

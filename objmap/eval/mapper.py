@@ -3,14 +3,14 @@ r"""The mapper on whole sequences, judged chair by chair: ``python -m objmap.eva
 Usage::
 
     python -m objmap.eval.mapper [preset=cluttered] [seeds=0-9] [roots=DIR[,DIR...]] [out=DIR] [threads=1]
-                                 [stop=N] [resume=true] [mapper.KEY=VALUE ...]
+                                 [stop=N] [resume=true] [profile=NAME] [mapper.KEY=VALUE ...]
 
 Maps each sequence with ``python infer.py`` (one process per sequence, so one failure loses only its own row):
 the synthetic ``preset`` for every seed of ``seeds`` (``0-9``, ``0,3,5``; built once into
 ``$OBJMAP_CACHE/sequences/<preset>_seed<k>`` by ``infer.py``), or the TUM-layout folders of ``roots`` (with
 ``objects/`` ground truth). ``resume=true`` keeps the runs already finished in ``out`` (their ``metrics.json``)
 and maps only the others, so an interrupted evaluation goes on where it stopped. ``stop=N`` maps the first N
-frames; ``mapper.KEY=VALUE`` and
+frames; ``mapper.KEY=VALUE``, ``profile=NAME`` (``conf/profile/``: ``real64``) and
 ``segmentation=...`` are passed to ``infer.py``. Reads each run's ``metrics.json`` and ``timing.json`` and
 reports, per sequence and per ground-truth chair:
 
@@ -49,7 +49,7 @@ PROG = "objmap.eval.mapper"
 ROOT = Path(__file__).resolve().parents[2]
 _USAGE = (
     "usage: python -m objmap.eval.mapper [preset=cluttered] [seeds=0-9] [roots=DIR[,DIR...]] [out=DIR] "
-    "[threads=1] [stop=N] [resume=true] [mapper.KEY=VALUE ...] [segmentation=...]"
+    "[threads=1] [stop=N] [resume=true] [profile=NAME] [mapper.KEY=VALUE ...] [segmentation=...]"
 )
 TARGETS = {
     "mapped_once": "every chair mapped once (no duplicates, no extra objects)",
@@ -213,7 +213,7 @@ def main(argv: list[str] | None = None) -> int:
         if "=" not in a:
             return fail(PROG, f"argument {a!r}: expected key=value; {_USAGE}")
         k, v = a.split("=", 1)
-        if k.startswith(("mapper.", "segmentation")):
+        if k.startswith(("mapper.", "segmentation")) or k == "profile":
             passthrough.append(a)
         else:
             args[k] = v
@@ -221,7 +221,8 @@ def main(argv: list[str] | None = None) -> int:
     bad = sorted(set(args) - allowed)
     if bad:
         return fail(
-            PROG, f"unknown key(s) {', '.join(bad)}; valid keys: {', '.join(sorted(allowed))}, mapper.*; {_USAGE}"
+            PROG,
+            f"unknown key(s) {', '.join(bad)}; valid keys: {', '.join(sorted(allowed))}, profile, mapper.*; {_USAGE}",
         )
     from objmap.world.presets import PRESETS
 

@@ -24,7 +24,16 @@ from typing import Any
 import torch
 from torch import nn
 
-__all__ = ["WeightsError", "NETS", "net_spec", "save_weights", "load_weights", "default_weights", "build_net"]
+__all__ = [
+    "WeightsError",
+    "NETS",
+    "net_spec",
+    "save_weights",
+    "load_weights",
+    "default_weights",
+    "resolve_weights",
+    "build_net",
+]
 
 FORMAT = "objmap-weights"
 VERSION = 1
@@ -91,6 +100,18 @@ def default_weights(name: str) -> Path:
     return _WEIGHTS_DIR / f"{name}.pt"
 
 
+def resolve_weights(path: str | os.PathLike | None, name: str) -> Path:
+    """The weights file ``path`` names: the shipped ``objmap/weights/<name>.pt`` for ``None``; a bare file name
+    (no folder) that is not a file here but is one in ``objmap/weights/`` is that shipped file (so
+    ``mapper.weights.completion=completion_real64_jitter.pt`` works from any folder); any other path as given."""
+    if path is None:
+        return default_weights(name)
+    path = Path(path)
+    if not path.is_file() and path.parent == Path(".") and (_WEIGHTS_DIR / path).is_file():
+        return _WEIGHTS_DIR / path
+    return path
+
+
 def _read(path: Path) -> dict:
     if not path.is_file():
         raise WeightsError(f"{path}: no such weights file")
@@ -129,7 +150,8 @@ def _from_lightning(payload: dict, path: Path, name: str | None = None) -> dict:
 def load_weights(
     path: str | os.PathLike | None, name: str, device: str | torch.device = "cpu", with_meta: bool = False
 ) -> nn.Module | tuple[nn.Module, dict]:
-    """Load network ``name`` from a weights file or a ``train.py`` checkpoint (``None``: the shipped file).
+    """Load network ``name`` from a weights file or a ``train.py`` checkpoint (``None``: the shipped file; a bare
+    file name: one of the shipped files, :func:`resolve_weights`).
 
     The network is returned in eval mode with ``requires_grad`` off.
 
@@ -137,7 +159,7 @@ def load_weights(
         WeightsError: the file is missing or unreadable, holds another network than ``name``, or its tensors
             do not match the network its config builds (missing, unexpected or differently shaped keys).
     """
-    path = default_weights(name) if path is None else Path(path)
+    path = resolve_weights(path, name)
     payload = _read(path)
     if "state_dict" in payload and "pytorch-lightning_version" in payload:
         payload = _from_lightning(payload, path, name)

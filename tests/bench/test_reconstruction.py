@@ -83,6 +83,12 @@ def test_the_code_fit_lowers_its_cost(run):
     empty = {**obs, "cloud_valid": torch.zeros_like(obs["cloud_valid"])}
     z0, none = fit_code(net, feats, empty)
     assert none is None and (z0 == 0).all()  # nothing observed: no fit, the prior's code
+    # the estimator's prior weight (lambda_z1=...): a much heavier prior keeps the code near zero
+    from objmap.tracking.objects import ObjectEstimatorConfig
+
+    with torch.no_grad():
+        z_heavy, _ = fit_code(net, feats, obs, ObjectEstimatorConfig(lambda_z1=1e4))
+    assert 0 < z_heavy.norm() < 0.1 * z1.norm()
 
 
 def test_a_stopped_run_resumes_from_its_rows(run, capsys):
@@ -122,6 +128,8 @@ def test_a_stopped_run_resumes_from_its_rows(run, capsys):
         (["limit=x"], r"limit: expected an integer >= 1"),
         (["quick=ture"], r"quick: expected true or false"),
         (["colour=red"], r"unknown key 'colour'"),
+        (["lambda_z1=-1"], r"lambda_z1: expected a number > 0"),
+        (["lambda_z1=nan"], r"lambda_z1: expected a number > 0"),
     ],
 )
 def test_bad_arguments_are_one_line(argv, match, capsys):
@@ -129,3 +137,12 @@ def test_bad_arguments_are_one_line(argv, match, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("objmap.bench.reconstruction: error: ")
     assert __import__("re").search(match, err[0])
+
+
+def test_the_cache_folder_names_a_volume_resolution_other_than_32(tmp_path):
+    """A 64³ F1 is benchmarked on 64³ volumes, cached apart from the 32³ ones (whose folder is unchanged)."""
+    from objmap.bench.reconstruction import cache_root
+
+    assert cache_root(tmp_path, None, (1, 3)) == tmp_path / "bench/reconstruction/views-1_3"
+    assert cache_root(tmp_path, None, (1, 3), 64) == tmp_path / "bench/reconstruction/views-1_3_res64"
+    assert cache_root(tmp_path, "a/b", (1,), 64).parent == tmp_path / "bench/reconstruction/views-1_res64"

@@ -177,3 +177,19 @@ def test_model_card_names_the_real_models_and_their_licence(tmp_path):
     assert "2 real models from /data/chairs/modelnet10/train and 1 procedural chairs (seeds 4-4)" in card
     assert "research use only" in card and "real chair models and the procedural chair world" in card
     assert "`deepsdf/val` cache (proc), 1 shapes (seeds 7-7)" in card
+
+
+def test_a_bare_file_name_is_a_shipped_file_from_any_folder(tmp_path, monkeypatch):
+    """``mapper.weights.completion=completion.pt`` from another folder: the shipped file; a file of that name in
+    the working folder wins; a missing bare name and a path with a folder are left as they are (and named)."""
+    from objmap.networks.io import default_weights, resolve_weights
+
+    monkeypatch.chdir(tmp_path)
+    shipped = default_weights("deepsdf")
+    assert resolve_weights("deepsdf.pt", "deepsdf") == shipped
+    assert resolve_weights(None, "deepsdf") == shipped
+    assert resolve_weights("sub/deepsdf.pt", "deepsdf") == tmp_path.joinpath("sub/deepsdf.pt").relative_to(tmp_path)
+    local = save_weights(tmp_path / "deepsdf.pt", _net(), "deepsdf", {})
+    assert resolve_weights("deepsdf.pt", "deepsdf").resolve() == local.resolve()
+    with pytest.raises(WeightsError, match=r"^nope\.pt: no such weights file"):
+        load_weights("nope.pt", "deepsdf")

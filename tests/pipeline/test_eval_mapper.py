@@ -73,7 +73,7 @@ def test_chair_rows_read_a_metrics_file():
     [("seeds=x", "seeds="), ("roots=/nowhere/at/all", "not a folder"), ("preset=nope", "unknown preset"),
      ("speed=2", "unknown key"), ("stop=1", "stop="),
      ("mapper.motion_solve_weight_rotation=-1", "mapper.motion_solve_weight_rotation: expected a number in [0, 1]"),
-     ("mapper.no_such_setting=1", "no_such_setting")],
+     ("mapper.no_such_setting=1", "no_such_setting"), ("profile=nope", "profile/nope")],
 )  # fmt: skip
 def test_bad_arguments_are_one_line(tmp_path, arg, message):
     r = subprocess.run(
