@@ -3,18 +3,18 @@ r"""The mapper's time per component and per frame at 320x240, beside the paper's
 ::
 
     python -m objmap.bench.timing [quick=true] [out=DIR] [frames=N] [threads=auto|N] [device=cpu|cuda]
-                                  [data=demo|DIR]
+                                  [data=demo|DIR] [profile=NAME]
 
 Runs ``python infer.py`` (one process, as a user runs it; output summary and TensorBoard off) on the demo sequence
 of the synthetic world (``data=demo``: 60 frames at 320x240, three chairs, a person) or on a folder in the TUM
 layout (``data=DIR``, ground-truth masks), the first ``frames`` frames (all; ``quick=true``: 20), and reads its
-``timing.json``. Per component — segmentation, camera tracking, association, initialisation, coarse estimation,
-completion (F1's encoding of the volume), dense refinement, integration (TSDF fusion), verification, meshing —
-the median and the 90th percentile over the frames the component ran in, and how many; per frame the total
-(mean, median, p90), over the frames after the first (the first only starts the objects). ``results.json``
-(:mod:`objmap.bench.results`): ``results[component] = {"median_ms", "p90_ms", "frames"}`` and
-``results["total"] = {"mean_ms", "median_ms", "p90_ms", "frames"}``, plus ``results["runtime"]``: the
-device, CPU, threads and precision the run chose (``timing.json``'s ``runtime``).
+``timing.json``; ``profile=NAME`` maps with ``infer.py``'s profile (``conf/profile/``: ``real64``). Per component —
+segmentation, camera tracking, association, initialisation, coarse estimation, completion (F1's encoding of the
+volume), dense refinement, integration (TSDF fusion), verification, meshing — the median and the 90th percentile
+over the frames the component ran in, and how many; per frame the total (mean, median, p90), over the frames after
+the first (the first only starts the objects). ``results.json`` (:mod:`objmap.bench.results`): ``results[component]
+= {"median_ms", "p90_ms", "frames"}`` and ``results["total"] = {"mean_ms", "median_ms", "p90_ms", "frames"}``, plus
+``results["runtime"]``: the device, CPU, threads and precision the run chose (``timing.json``'s ``runtime``).
 
 ``paper``: the paper's table (an RTX 3090, 320x240): 1.337 s a frame; tracking 1.284 s, integration 0.003 s,
 completion (visualisation) 0.474 s; initialisation 0.643, coarse estimation 0.150, dense refinement 1.129 (the
@@ -42,7 +42,7 @@ __all__ = ["COMPONENTS", "PAPER", "summarise", "main"]
 PROG = "objmap.bench.timing"
 _USAGE = (
     "usage: python -m objmap.bench.timing [quick=true] [out=DIR] [frames=N] [threads=auto|N] [device=cpu|cuda] "
-    "[data=demo|DIR]"
+    "[data=demo|DIR] [profile=NAME]"
 )
 _ROOT = Path(__file__).resolve().parents[2]
 
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     if any(a in ("-h", "--help") for a in argv):
         print(__doc__)
         return 0
-    allowed = {"quick": "", "out": "", "frames": "", "threads": "", "device": "", "data": ""}
+    allowed = {"quick": "", "out": "", "frames": "", "threads": "", "device": "", "data": "", "profile": ""}
     try:
         args = parse_args(argv, allowed, _USAGE)
     except ValueError as e:
@@ -189,6 +189,8 @@ def main(argv: list[str] | None = None) -> int:
             cmd += [f"data.root={Path(data).resolve()}", "segmentation=gt"]
         if "device" in args:
             cmd.append(f"mapper.device={args['device']}")
+        if "profile" in args:
+            cmd.append(f"profile={args['profile']}")
         p = subprocess.run(cmd, cwd=_ROOT, capture_output=True, text=True, env=dict(os.environ))
         if p.returncode == USER_ERROR_EXIT:  # infer.py's own one line: a bad input
             tail = (p.stderr.strip().splitlines() or ["(no output)"])[-1]

@@ -80,3 +80,13 @@ def test_runs_on_a_tiny_sequence(tmp_path):
     assert "paper" in doc and doc["paper"]["total_s"] == 1.337
     assert (out / "plot.png").read_bytes().startswith(b"\x89PNG")
     assert "camera tracking" in (out / "results.md").read_text()
+
+
+def test_an_unknown_profile_is_infer_pys_one_line(tmp_path):
+    seq = build_sequence(tmp_path / "seq", n=2)
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-m", "objmap.bench.timing", f"data={seq}", "frames=2", f"out={out}", "profile=nope"]
+    r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    err = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(err) == 1 and "profile/nope" in err[0] and "Traceback" not in r.stderr, r.stderr
+    assert not (out / "results.json").exists()
