@@ -215,15 +215,32 @@ def resolve_threads(setting: int | str | None = "auto") -> int:
     return int(setting)
 
 
-def cpu_name() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), else :func:`platform.processor`."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+def cpu_name(cpuinfo: str | None = None) -> str:
+    """The CPU's model name with its family and model numbers, e.g. ``"AMD EPYC (family 25, model 1)"``.
+
+    Virtual machines often report a bare ``"AMD EPYC"``; the family and model numbers tell the generations apart
+    (AMD family 25 is Zen 3 / Zen 4, family 26 Zen 5), which matters for timings. Read from ``/proc/cpuinfo``
+    (or the text given), else :func:`platform.processor`.
+
+    Args:
+        cpuinfo: the text of a ``/proc/cpuinfo``; None reads this machine's.
+    """
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            cpuinfo = ""
+    fields: dict[str, str] = {}
+    for line in cpuinfo.strip().split("\n\n", 1)[0].splitlines():  # the first processor's block
+        key, sep, value = line.partition(":")
+        if sep:
+            fields.setdefault(key.strip(), value.strip())
+    name = fields.get("model name")
+    if not name:
+        return platform.processor() or platform.machine()
+    if "cpu family" in fields and "model" in fields:
+        name += f" (family {fields['cpu family']}, model {fields['model']})"
+    return name
 
 
 def describe(device: str | torch.device = "cpu", **choices) -> dict:

@@ -180,3 +180,26 @@ def test_keep_freed_memory_refuses_an_unknown_setting(monkeypatch):
     monkeypatch.setenv(runtime.MALLOC_ENV, "tcmalloc")
     with pytest.raises(ValueError, match="OBJMAP_MALLOC: expected 'heap' or 'system', got 'tcmalloc'"):
         runtime.keep_freed_memory()
+
+
+_CPUINFO = """processor\t: 0
+vendor_id\t: AuthenticAMD
+cpu family\t: 25
+model\t\t: 1
+model name\t: AMD EPYC
+flags\t\t: fpu avx2
+
+processor\t: 1
+vendor_id\t: AuthenticAMD
+cpu family\t: 26
+model\t\t: 2
+model name\t: Other CPU
+"""
+
+
+def test_cpu_name_gives_family_and_model_of_the_first_processor():
+    assert runtime.cpu_name(_CPUINFO) == "AMD EPYC (family 25, model 1)"
+    # no family/model lines (e.g. some ARM kernels): the bare name
+    assert runtime.cpu_name("processor\t: 0\nmodel name\t: Neoverse\n") == "Neoverse"
+    # no model name at all: platform's answer, never empty
+    assert runtime.cpu_name("processor\t: 0\nBogoMIPS\t: 50\n")
