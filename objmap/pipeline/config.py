@@ -25,7 +25,11 @@ class MapperConfig:
             in that frame.
         lost_after: frames in a row without a usable estimate (too few points, a failed solve, an empty or
             non-overlapping re-rendered model) after which an object is lost.
-        min_pixels: fewest mask pixels (with depth) to start or update an object.
+        min_pixels: fewest mask pixels (with depth) to start or update an object. A smaller detection of a
+            mapped class is not used, but it still shows its object is there (its place is not seen empty).
+            At 150 the two far chairs of the ``cluttered`` rooms that are never mapped at 300 (120-225 pixels
+            behind the table at 3 m) are mapped, but a static chair mostly hidden by the person on the demo is
+            then solved on 140-280 pixels and loses its place (README, session 24).
         confirm_frames: a new object is tentative until it has been tracked in this many frames (the frame that
             started it included); a tentative object in view and not tracked in a frame with usable detections is
             removed from the map and from the outputs (a frame without usable detections, e.g. no valid depth,

@@ -858,10 +858,13 @@ class ObjectMapper:
             # unmatched detections: relocalise an object of the map (by shape), or start a new one
             taken = set(matched) | set(relocalised)
             # the places of the visible objects that no detection took: seen empty there, they have vanished
-            dets_any = det_masks.any(0) if len(keep) else torch.zeros(H, W, dtype=torch.bool, device=self.device)
+            # (a detection too small to track from, under min_pixels, still shows that something is there)
+            dets_any = torch.zeros(H, W, dtype=torch.bool, device=self.device)
             others = torch.zeros(H, W, dtype=torch.bool, device=self.device)
             for i, c in enumerate(all_classes):
-                if c not in self.mapped:
+                if c in self.mapped:
+                    dets_any |= det.masks[i]
+                else:
                     others |= det.masks[i]
             hit = {mi for _, mi in assoc.matches}
             for mi, o in enumerate(visible):

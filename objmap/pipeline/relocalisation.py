@@ -96,9 +96,12 @@ def relocalisation_candidates(
     6), best first, at most ``reloc_max_candidates``: objects of ``cls`` not ``taken`` in this frame (and with a
     mesh to render) that either lie within ``duplicate_distance`` of their own scale from the estimate ``T_wo``
     (nearest first: a detection that failed association, an object lost where it stands), or are *displaced*
-    (:func:`displaced`), their scale agrees with ``s`` within ``reloc_scale_ratio`` and their model placed
-    alone at ``T_wo`` overlaps the detection by at least ``reloc_iou`` (``overlap(o)``, the mask IoU; by shape:
-    objects wherever they were, e.g. carried away while unseen)."""
+    (:func:`displaced`) and no longer tentative (tracked in ``confirm_frames`` frames), their scale agrees with
+    ``s`` within ``reloc_scale_ratio`` and their model placed alone at ``T_wo`` overlaps the detection by at
+    least ``reloc_iou`` (``overlap(o)``, the mask IoU; by shape: objects wherever they were, e.g. carried away
+    while unseen). A tentative object that vanished is not moved elsewhere by shape: it was started a frame or
+    two ago, from a view that may have been wrong, and is dropped if it is not tracked (on a room with a small
+    far chair, such objects were fitted onto other chairs' detections 1.4-1.8 m away)."""
     near, scored = [], []
     for o in objects:
         if o.id in taken or o.cls != cls or o.render_mesh() is None:
@@ -109,6 +112,8 @@ def relocalisation_candidates(
             continue
         if not displaced(o, cfg):
             continue  # object permanence: it is where it was, not here
+        if o.tracked_frames < cfg.confirm_frames:
+            continue  # a tentative object is not moved across the room by shape: it is dropped if it fails
         if max(o.scale, s) / max(min(o.scale, s), 1e-9) > cfg.reloc_scale_ratio:
             continue
         iou = overlap(o)

@@ -108,10 +108,14 @@ def test_a_failed_solve_is_not_evidence(compose_infer, sequence, failure):
         assert seq[2].index not in _frames_recorded(mapper, oid)
 
 
-def test_relocalisation_by_shape_keeps_the_id_far_from_where_it_was(compose_infer, sequence):
+@pytest.mark.parametrize("tentative", [False, True])
+def test_relocalisation_by_shape_keeps_the_id_far_from_where_it_was(compose_infer, sequence, tentative):
     """A lost object whose last pose is 2 m from where it is seen again (it was carried away while unseen) is
-    relocalised by its shape: same id, no new object, back where it is."""
-    mapper, seq = _mapper(compose_infer, sequence)
+    relocalised by its shape: same id, no new object, back where it is. Not a tentative one (tracked in fewer
+    than ``confirm_frames`` frames): the detection starts a new object instead and the tentative one stays
+    where it was (in a room, objects started from a small far chair's detection were fitted onto other
+    chairs' detections 1.4-1.8 m away)."""
+    mapper, seq = _mapper(compose_infer, sequence, ["mapper.confirm_frames=10"] if tentative else [])
     for i in range(3):
         mapper.step(seq[i])
     ids = sorted(mapper.objects)
@@ -122,9 +126,46 @@ def test_relocalisation_by_shape_keeps_the_id_far_from_where_it_was(compose_infe
     obj.T_world_object, obj.status = far, "lost"
     obj.vanished = True  # (carried away while unseen; the mapper has since seen its old place empty)
     r = mapper.step(seq[3])
+    if tentative:
+        assert obj.tracked_frames < 10
+        assert obj.id not in r.relocalised and len(r.created) == 1, r
+        assert torch.equal(obj.T_world_object, far)
+        return
     assert obj.id in r.relocalised and not r.created, r
     assert sorted(mapper.objects) == ids
     assert float((obj.T_world_object[:3, 3] - good[:3, 3]).norm()) < 0.06
+
+
+def test_a_detection_too_small_to_track_from_still_shows_its_object(compose_infer, sequence):
+    """A detection under ``min_pixels`` is not used to track its object, but it shows that the object is there:
+    the object's place is not "seen empty", so it does not become a relocalisation candidate by shape (in a
+    room, a far chair of 120-220 pixels behind a table was marked vanished this way and then fitted onto another
+    chair's detection 2.2 m away)."""
+    import dataclasses
+
+    import torch.nn.functional as F
+
+    mapper, seq = _mapper(compose_infer, sequence)
+    for i in range(3):
+        mapper.step(seq[i])
+    assert mapper.objects and not any(o.vanished for o in mapper.objects.values())
+    segment = mapper.segmenter
+
+    def eroded(frame):  # every detection shrunk by 4 pixels: still on its object, but small
+        det = segment(frame)
+        keep = -F.max_pool2d(-det.masks[:, None].float(), 9, stride=1, padding=4)[:, 0] > 0.5
+        return dataclasses.replace(det, masks=keep)
+
+    frame = seq[3]
+    small = eroded(frame.to(mapper.device))
+    with_depth = small.masks & torch.isfinite(frame.depth) & (frame.depth > 0)
+    n = int(with_depth.flatten(1).sum(1).max())
+    assert n > 0
+    mapper.cfg = dataclasses.replace(mapper.cfg, min_pixels=n + 1)  # every detection too small to track from
+    mapper.segmenter = eroded
+    r = mapper.step(frame)
+    assert not r.matched and not r.created and not r.relocalised, r
+    assert not any(o.vanished for o in mapper.objects.values())
 
 
 @pytest.mark.parametrize("mobile", [False, True])
