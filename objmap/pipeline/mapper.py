@@ -108,6 +108,7 @@ from objmap.pipeline.objects import (
     motion_verdict,
     reference_view,
     static_motion_test,
+    tentative,
     update_static,
 )
 from objmap.pipeline.outputs import MapState, ObjectRecord
@@ -643,8 +644,8 @@ class ObjectMapper:
         rec.extra.update({"n_fused": obj.n_fused, "z0_norm": float(obj.z0.norm()), "z1_norm": float(obj.z1.norm())})
 
     def tentative(self, obj: MappedObject) -> bool:
-        """Whether ``obj`` is still tentative (tracked in fewer than ``confirm_frames`` frames)."""
-        return obj.tracked_frames < self.cfg.confirm_frames
+        """:func:`~objmap.pipeline.objects.tentative` with this mapper's ``confirm_frames``."""
+        return tentative(obj, self.cfg)
 
     def _drop_tentative(self, tracked: set, in_view: set, reason: str = "in view and not tracked") -> None:
         """Remove the tentative objects ``in_view`` but not ``tracked`` from the map and from the outputs."""

@@ -125,6 +125,11 @@ class MappedObject:
         return m
 
 
+def tentative(obj: MappedObject, cfg: MapperConfig) -> bool:
+    """Whether ``obj`` is still tentative (tracked in fewer than ``confirm_frames`` frames)."""
+    return obj.tracked_frames < cfg.confirm_frames
+
+
 def pose_change(A: torch.Tensor, B: torch.Tensor) -> tuple[float, float]:
     """Translation (metres) and rotation (degrees) between two rigid poses."""
     dT = torch.linalg.inv(A) @ B

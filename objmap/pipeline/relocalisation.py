@@ -18,7 +18,7 @@ from collections.abc import Callable, Iterable
 import torch
 
 from objmap.pipeline.config import MapperConfig
-from objmap.pipeline.objects import MappedObject
+from objmap.pipeline.objects import MappedObject, tentative
 
 __all__ = ["at_border", "border_persists", "displaced", "relocalisation_candidates", "seen_empty"]
 
@@ -112,7 +112,7 @@ def relocalisation_candidates(
             continue
         if not displaced(o, cfg):
             continue  # object permanence: it is where it was, not here
-        if o.tracked_frames < cfg.confirm_frames:
+        if tentative(o, cfg):
             continue  # a tentative object is not moved across the room by shape: it is dropped if it fails
         if max(o.scale, s) / max(min(o.scale, s), 1e-9) > cfg.reloc_scale_ratio:
             continue
