@@ -86,6 +86,7 @@ import functools
 import logging
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import torch
 import trimesh
@@ -107,12 +108,19 @@ from objmap.pipeline.objects import (
     motion_evidence,
     motion_verdict,
     reference_view,
+    shows_small_part,
     static_motion_test,
     tentative,
     update_static,
 )
 from objmap.pipeline.outputs import MapState, ObjectRecord
-from objmap.pipeline.relocalisation import at_border, border_persists, relocalisation_candidates, seen_empty
+from objmap.pipeline.relocalisation import (
+    at_border,
+    border_persists,
+    displaced,
+    relocalisation_candidates,
+    seen_empty,
+)
 from objmap.pipeline.timing import Timer
 from objmap.runtime import resolve_device
 from objmap.segmentation.base import Detections, Segmenter, canonical_class
@@ -141,10 +149,21 @@ REFERENCE_POINTS = 4000
 OCCLUSION_MARGIN = 0.1
 
 
+class Tracked(NamedTuple):
+    """What :meth:`ObjectMapper._track_object` did with one object and its detection: ``ok`` (tracked,
+    fused), else ``why`` not; ``solved``: whether its pose was solved (else only verified where it was)."""
+
+    ok: bool
+    why: str
+    solved: bool
+
+
 @dataclass
 class StepResult:
     """What one :meth:`ObjectMapper.step` did (object ids; ``untracked``: matched but no usable estimate this
-    frame, not yet lost; ``static``: the static objects whose pixels joined camera tracking)."""
+    frame, not yet lost; ``held``: static objects mostly hidden this frame whose few visible pixels decided
+    nothing — held where they were, neither tracked nor missed; ``static``: the static objects whose pixels
+    joined camera tracking)."""
 
     frame: int
     T_world_camera: torch.Tensor
@@ -156,6 +175,7 @@ class StepResult:
     lost: list
     untracked: list = field(default_factory=list)
     static: list = field(default_factory=list)
+    held: list = field(default_factory=list)
 
 
 def _yaw(angle: float, like: torch.Tensor) -> torch.Tensor:
@@ -344,17 +364,17 @@ class ObjectMapper:
     # ------------------------------------------------------------------------------------------ objects
     def _track_object(
         self, obj, T_wc, frame, mask, coarse: bool, solve: bool = True, solve_if_moved: bool = False
-    ) -> tuple[bool, str]:
+    ) -> Tracked:
         """Coarse (``coarse``) + dense estimation (``solve``: else the pose is kept, unless ``solve_if_moved``
         and the motion evidence test says that the object moved since its reference view), verification and
         fusion of one matched object.
 
-        Returns ``(ok, reason)``; on failure nothing of the object changes (pose, codes, volume)."""
+        Returns :class:`Tracked`; on failure nothing of the object changes (pose, codes, volume)."""
         cfg = self.cfg
         P = self._P(obj, T_wc)
         obs = observe(frame.depth, frame.K, mask, cfg.estimator, P, seed=self.frame_count * 1000 + obj.id)
         if obs is None:
-            return False, "too few points with depth"
+            return Tracked(False, "too few points with depth", solve)
         if not solve and solve_if_moved:
             verdict, ev = self._no_motion_evidence(obj, T_wc, obj.T_world_object, obs)
             if verdict is False or (verdict is None and ev is not None):  # motion, or too far to tell
@@ -368,7 +388,7 @@ class ObjectMapper:
             with self.timer("coarse"):
                 P_c, z0_c, info = self.estimator.coarse(P, obj.z0, obs, pose_dof=6)
             if bool(info.failed) or not (torch.isfinite(P_c).all() and torch.isfinite(z0_c).all()):
-                return False, f"coarse solve failed ({info.status_names})"
+                return Tracked(False, f"coarse solve failed ({info.status_names})", solve)
             P, z0 = P_c, z0_c
         if solve:
             with self.timer("completion"):  # F1's encoding of the volume (once per fusion: cached)
@@ -376,7 +396,7 @@ class ObjectMapper:
             with self.timer("dense"):
                 P_d, z1, info = self.estimator.refine(P, obj.z1, feats, obs)
             if bool(info.failed) or not (torch.isfinite(P_d).all() and torch.isfinite(z1).all()):
-                return False, f"dense solve failed ({info.status_names})"
+                return Tracked(False, f"dense solve failed ({info.status_names})", solve)
         T_co, _ = sim3_to_pose(P_d)
         # kept exactly where no solve says otherwise; a solved pose is kept rigid (products of poses drift)
         T_wo = orthonormalise(T_wc @ T_co) if solve else obj.T_world_object
@@ -396,11 +416,12 @@ class ObjectMapper:
             rendered, z = self._render_masks([obj], T_wc, frame.K, *frame.depth.shape, poses=[T_wo], depth=True)
             rendered = rendered[0]
             if not bool(rendered.any()):
-                return False, "the refined model renders no pixel"
+                return Tracked(False, "the refined model renders no pixel", solve)
             seen = rendered & ~self._hidden_by_depth(frame.depth, z)  # what is not hidden of it
             iou = float(mask_iou(mask[None], seen[None])[0, 0])
         if iou < cfg.lost_iou:
-            return False, f"the refined model overlaps its detection by {iou:.2f} < lost_iou {cfg.lost_iou}"
+            why = f"the refined model overlaps its detection by {iou:.2f} < lost_iou {cfg.lost_iou}"
+            return Tracked(False, why, solve)
         pred = obj.T_world_object  # the prediction: the last tracked pose times the velocity
         if held:
             obj.suspect.clear()
@@ -439,7 +460,7 @@ class ObjectMapper:
             obj.volume.integrate(frame.depth, self._f64(frame.K), P_d, mask=mask)
             obj.features = None
             obj.n_fused += 1
-        return True, ""
+        return Tracked(True, "", solve)
 
     def _no_motion_evidence(self, obj, T_wc, T_wo: torch.Tensor, obs) -> tuple[bool | None, MotionEvidence | None]:
         """:func:`~objmap.pipeline.objects.no_motion_evidence` of the solved world pose ``T_wo`` against ``obj``
@@ -616,6 +637,19 @@ class ObjectMapper:
                 visible[mi].id,
             )
         return assoc
+
+    def _small_part_of(self, cands, det_mask, visible, model_masks, depth_ok) -> MappedObject | None:
+        """The first of the relocalisation candidates ``cands`` of a detection (``det_mask``) that is static,
+        not displaced (so it is a candidate for being near the estimate), in view, and of which the detection
+        shows only a small part (:func:`~objmap.pipeline.objects.shows_small_part`, against its model's
+        projection ``model_masks`` among the ``visible`` objects); else ``None``."""
+        index = {o.id: i for i, o in enumerate(visible)}
+        for o in cands:
+            if not o.static or displaced(o, self.cfg) or o.id not in index:
+                continue
+            if shows_small_part(o, det_mask & depth_ok, model_masks[index[o.id]] & depth_ok, self.cfg):
+                return o
+        return None
 
     def _seen_empty(self, rendered: torch.Tensor, dets: torch.Tensor, others: torch.Tensor) -> bool:
         """:func:`~objmap.pipeline.relocalisation.seen_empty` with this mapper's ``min_pixels``."""
@@ -818,22 +852,23 @@ class ObjectMapper:
                 assoc = associate_iou(iou, det_classes, [o.cls for o in visible], cfg.iou_threshold)
                 assoc = self._associate_partial(assoc, det_masks, det_classes, model_masks, visible)
 
-            matched, created, relocalised, lost, untracked = [], [], [], [], []
+            matched, created, relocalised, lost, untracked, held_hidden = [], [], [], [], [], []
             every = self.frame_count % max(cfg.coarse_every, 1) == 0
             for di, mi in assoc.matches:
                 obj = visible[mi]
                 was_lost = obj.status == "lost"
+                hidden = False
                 if obj.static and self._at_border(det_masks[di]):
                     solve = False  # a static object seen cut by the border keeps its pose (verified)
                 elif self._mostly_hidden(obj, det_masks[di], model_masks[mi] & depth_ok) and obj.static:
-                    solve = False  # ... and so does one mostly hidden (by a table, clutter, a person)
+                    solve, hidden = False, True  # ... and so does one mostly hidden (by a table, clutter, a person)
                 else:
                     due = self.frame_count - obj.last_solve >= cfg.static_solve_every
                     solve = not obj.static or obj.missed > 0 or due or bool(obj.suspect)
                 # ... unless its points show motion: a static object between its solves is solved at once where
                 # they do (a chair that starts to move; one moving out of its model's projection looks hidden)
-                ok, why = self._track_object(obj, T_wc, frame, det_masks[di], every or obj.missed > 0, solve,
-                                             solve_if_moved=not solve)  # fmt: skip
+                ok, why, solved = self._track_object(obj, T_wc, frame, det_masks[di], every or obj.missed > 0, solve,
+                                                     solve_if_moved=not solve)  # fmt: skip
                 if ok:
                     obj.tracked_frames += 1
                 if ok and was_lost:
@@ -848,6 +883,13 @@ class ObjectMapper:
                     self._record(obj, frame)
                     continue
                 obj.T_world_object = held[obj.id]  # no evidence: back where it was last tracked
+                if hidden and not solved and not was_lost:
+                    # its pose, held, checked against the few pixels a passer-by leaves of it: no evidence
+                    # either way (its legs, which its model lacks, under a person: overlap 0.17 on the demo)
+                    log.info("frame %d: object %d mostly hidden, not verified (%s): held",
+                             self.frame_count, obj.id, why)  # fmt: skip
+                    held_hidden.append(obj.id)
+                    continue
                 if self._miss(obj, why) == "lost":
                     lost.append(obj.id)
                 else:
@@ -877,10 +919,24 @@ class ObjectMapper:
                     continue
                 T_wo, s, z0 = est
                 cands = self._relocalisation_candidates(frame, T_wc, det_masks[di], det_classes[di], T_wo, s, taken)
+                part_of = self._small_part_of(cands, det_masks[di], visible, model_masks, depth_ok)
+                if part_of is not None:
+                    # a static object near the estimate that this detection shows too little of to re-solve
+                    # it on keeps its pose (object permanence); nothing is started from the detection either
+                    log.info(
+                        "frame %d: a %d-pixel %s detection near static object %d shows only a part of it: held",
+                        self.frame_count,
+                        int((det_masks[di] & depth_ok).sum()),
+                        det_classes[di],
+                        part_of.id,
+                    )
+                    if part_of.id not in held_hidden and part_of.status != "lost":
+                        held_hidden.append(part_of.id)
+                    continue
                 for obj in cands:
                     kept = (obj.T_world_object, obj.velocity)  # a failed fit changes nothing else of the object
                     obj.T_world_object, obj.velocity = T_wo, self._eye()
-                    ok, why = self._track_object(obj, T_wc, frame, det_masks[di], coarse=True)
+                    ok, why, _ = self._track_object(obj, T_wc, frame, det_masks[di], coarse=True)
                     if ok:
                         log.info(
                             "frame %d: object %d relocalised (last seen at frame %d, %.2f m away)",
@@ -947,7 +1003,7 @@ class ObjectMapper:
 
             if keep:  # evidence this frame: usable detections; a tentative object in view and not tracked goes
                 seen = {o.id for o in visible}
-                self._drop_tentative(set(matched) | set(relocalised) | set(created), seen)
+                self._drop_tentative(set(matched) | set(relocalised) | set(created) | set(held_hidden), seen)
             for obj in self.objects.values():
                 # (an object fused nothing since its last meshes, e.g. out of view, keeps them)
                 stale = obj.n_fused != obj.mesh_fused
@@ -956,5 +1012,6 @@ class ObjectMapper:
         self.frame_count += 1
         self._prev_index = frame.index
         return StepResult(
-            frame.index, T_wc, camera_lost, len(det), matched, created, relocalised, lost, untracked, static_ids
-        )
+            frame.index, T_wc, camera_lost, len(det), matched, created, relocalised, lost, untracked, static_ids,
+            held_hidden,
+        )  # fmt: skip

@@ -29,6 +29,7 @@ __all__ = [
     "blend_poses",
     "frame_motion",
     "mostly_hidden",
+    "shows_small_part",
     "motion_evidence",
     "motion_verdict",
     "no_motion_evidence",
@@ -380,3 +381,17 @@ def mostly_hidden(obj: MappedObject, det_mask: torch.Tensor, model_mask: torch.T
     if not hidden:
         obj.seen.append(frac)
     return hidden
+
+
+def shows_small_part(obj: MappedObject, det_mask: torch.Tensor, model_mask: torch.Tensor, cfg: MapperConfig) -> bool:
+    """Whether a detection that no association gave to ``obj`` is too small to be more than a part of it: its
+    pixels with depth (``det_mask``) number fewer than ``min_visible`` times the largest fraction of its
+    model's projection its detections covered lately (``obj.seen``, as :func:`mostly_hidden`) times that
+    projection (``model_mask``, with depth, where it is held). Such a detection near a static object — the
+    legs its model lacks, seen under a person walking by — is no evidence to re-solve it on (step 6); one of
+    its usual size is (a chair pushed aside). The detection's size, not its overlap with the model, is
+    compared: a detection beside the model overlaps it little either way. Records nothing."""
+    n = int(model_mask.sum())
+    if n == 0 or cfg.min_visible <= 0 or not obj.seen:
+        return False
+    return int(det_mask.sum()) < cfg.min_visible * max(obj.seen) * n

@@ -876,3 +876,121 @@ def test_a_static_object_is_turned_to_where_its_fused_surface_fits_the_prior(com
     for pose in (obj.T_world_object, *(torch.from_numpy(p) for _, p in rec.trajectory.values())):
         torch.testing.assert_close(pose[:3, 3], T[:3, 3], atol=1e-12, rtol=0)
         torch.testing.assert_close(pose[:3, :3], T[:3, :3] @ R[:3, :3], atol=1e-9, rtol=0)
+
+
+def test_shows_small_part():
+    """A detection with fewer pixels than ``min_visible`` times the fraction of its model's projection that the
+    object's detections covered lately, times that projection, shows only a part of it, wherever it lies; one of
+    its usual size does not; without a record of its views or a projection, or with ``min_visible`` 0, nothing
+    is decided."""
+    from collections import deque
+
+    from objmap.pipeline.mapper import MappedObject, MapperConfig
+    from objmap.pipeline.objects import shows_small_part
+
+    cfg = MapperConfig(min_visible=0.5)
+    obj = MappedObject.__new__(MappedObject)
+    obj.seen = deque([0.3, 0.6], maxlen=10)
+    model = torch.zeros(40, 60, dtype=torch.bool)
+    model[10:30, 10:30] = True  # 400 pixels: a part is under 0.5 * 0.6 * 400 = 120 of them
+
+    def det(rows, c0):
+        d = torch.zeros_like(model)
+        d[10 : 10 + rows, c0 : c0 + 10] = True
+        return d
+
+    assert shows_small_part(obj, det(11, 10), model, cfg)  # 110 pixels inside the projection
+    assert shows_small_part(obj, det(11, 40), model, cfg)  # ... or beside it (legs its model lacks)
+    assert not shows_small_part(obj, det(12, 40), model, cfg)  # 120: the chair itself, moved aside
+    assert list(obj.seen) == [0.3, 0.6]  # records nothing
+    assert not shows_small_part(obj, det(11, 10), torch.zeros_like(model), cfg)
+    assert not shows_small_part(obj, det(11, 10), model, MapperConfig(min_visible=0.0))
+    obj.seen.clear()
+    assert not shows_small_part(obj, det(11, 10), model, cfg)
+
+
+def _static_with_detection(mapper, seq, frames):
+    """Step ``mapper`` until an object is static and tracked; returns it, the next frame's index and that
+    frame's detection of it (the ground-truth instance whose mask its model, at the last camera pose, covers
+    most), with the object's model mask there."""
+    statics, i = [], 0
+    for i in range(frames):
+        mapper.step(seq[i])
+        statics = [o for o in mapper.objects.values() if o.static and o.status == "tracked"]
+        if statics:
+            break
+    assert statics, "no object became static"
+    obj = max(statics, key=lambda o: o.n_fused)
+    frame = seq[i + 1].to(mapper.device)
+    _, _, T_cam = mapper.state.camera_poses()
+    T_wc = torch.as_tensor(T_cam[-1], dtype=torch.float64, device=mapper.device)
+    H, W = frame.depth.shape
+    model = mapper._render_masks([obj], T_wc, frame.K, H, W)[0]
+    det = mapper.segmenter(frame)
+    k = max(range(len(det)), key=lambda j: int((det.masks[j] & model).sum()))
+    return obj, i + 1, det, k, model
+
+
+def _one_detection_replaced(segment, k, mask, person=None):
+    """``segment`` with detection ``k`` replaced by ``mask`` and, with ``person``, a person detected there."""
+    import dataclasses
+
+    def replaced(frame):
+        det = segment(frame)
+        masks = det.masks.clone()
+        masks[k] = mask.to(masks.device)
+        if person is None:
+            return dataclasses.replace(det, masks=masks)
+        masks = torch.cat([masks, person.to(masks.device)[None]])
+        scores = torch.cat([det.scores, det.scores[:1]])
+        return dataclasses.replace(det, masks=masks, classes=det.classes + ["person"], scores=scores, ids=None)
+
+    return replaced
+
+
+def test_a_detection_showing_a_part_of_a_static_object_beside_its_model_does_not_move_it(compose_infer, sequence):
+    """A detection that lies beside a static object's model (the legs its completed model lacks, seen under a
+    person walking by: demo chair 2 at min_pixels 150) and has too few pixels to be more than a part of it is
+    not association's, and is not used to re-solve the object near it (on the demo it moved chair 2 0.49 m): the
+    object is held where it was, with no solve, and no object is started from the detection. (Where its place
+    is seen empty instead, it may have moved, and it is fitted there: ``test_seen_empty``.)"""
+    overrides = ["mapper.static_frames=2", "mapper.min_pixels=20"]
+    mapper, seq = _mapper(compose_infer, sequence, overrides)
+    obj, f, det, k, model = _static_with_detection(mapper, seq, len(seq) - 1)
+    frame = seq[f]
+    depth_ok = torch.isfinite(frame.depth) & (frame.depth > 0)
+    beside = det.masks[k].cpu() & ~model.cpu() & depth_ok
+    limit = mapper.cfg.min_visible * max(obj.seen) * int((model.cpu() & depth_ok).sum())
+    per_row = beside.sum(1).flip(0).cumsum(0).flip(0)  # pixels of beside from each row down
+    beside[: int((per_row >= 0.8 * limit).nonzero()[-1, 0]) + 1] = False  # its lowest part: the legs
+    assert 20 <= int(beside.sum()) < limit, (int(beside.sum()), limit)
+    # a person in front of the rest of it (else its place, seen without it, is empty: it may have moved)
+    mapper.segmenter = _one_detection_replaced(mapper.segmenter, k, beside, person=model.cpu())
+    tracked = []
+    track = mapper._track_object
+    mapper._track_object = lambda o, *a, **kw: (tracked.append(o.id), track(o, *a, **kw))[1]
+    T, n = obj.T_world_object.clone(), len(mapper.objects)
+    r = mapper.step(frame)
+    assert obj.id not in tracked and torch.equal(obj.T_world_object, T), tracked  # no solve, no move
+    assert len(mapper.objects) == n and not r.created and obj.id in r.held, r
+
+
+def test_a_failed_check_of_a_mostly_hidden_static_object_is_no_evidence(compose_infer, sequence):
+    """A static object whose detection shows a small part of it (a person in front) keeps its pose, checked
+    against those pixels; where the check fails (too few of them to overlap its model by ``lost_iou``) the
+    frame says nothing of the object: it is held, not counted as a missed frame towards being lost."""
+    overrides = ["mapper.static_frames=2", "mapper.min_pixels=20"]
+    mapper, seq = _mapper(compose_infer, sequence, overrides)
+    obj, f, det, k, model = _static_with_detection(mapper, seq, len(seq) - 1)
+    frame = seq[f]
+    inside = det.masks[k].cpu() & model.cpu()
+    rows = inside.any(1).nonzero()[:, 0]
+    top = inside.clone()
+    top[int(rows[0]) + max(int(0.15 * (rows[-1] - rows[0])), 1) :] = False  # the top of its backrest
+    n_top = int((top & torch.isfinite(frame.depth) & (frame.depth > 0)).sum())
+    assert 20 <= n_top < mapper.cfg.lost_iou * int(model.sum()), n_top
+    mapper.segmenter = _one_detection_replaced(mapper.segmenter, k, top)
+    T, missed = obj.T_world_object.clone(), obj.missed
+    r = mapper.step(frame)
+    assert obj.missed == missed and obj.id not in r.untracked + r.matched, r  # not a missed frame
+    assert torch.equal(obj.T_world_object, T) and obj.id in r.held
