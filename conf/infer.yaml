@@ -27,7 +27,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   iou_threshold: 0.15    # least detection/model mask IoU of an association (see MapperConfig: measured on the demo)
   lost_iou: 0.2           # a refined model overlapping its detection less: not tracked in that frame
   lost_after: 3           # frames in a row without a usable estimate before an object is lost
-  min_pixels: 300        # fewest mask pixels with depth to start or track an object (150 maps far chairs; see README)
+  min_pixels: 150        # fewest mask pixels with depth to start or track an object (300 before session 25: far chairs unmapped; README)
   confirm_frames: 3       # a new object is tentative until tracked in this many frames; one in view and not tracked before is removed (1: keep all)
   reloc_iou: 0.1          # a lost object whose model, placed at a detection's estimate, overlaps it this much is fitted to it (kept if it verifies)
   reloc_scale_ratio: 1.3  # ... and whose scale agrees within this factor (matched by shape, not by where it was)

@@ -27,9 +27,9 @@ class MapperConfig:
             non-overlapping re-rendered model) after which an object is lost.
         min_pixels: fewest mask pixels (with depth) to start or update an object. A smaller detection of a
             mapped class is not used, but it still shows its object is there (its place is not seen empty).
-            At 150 the two far chairs of the ``cluttered`` rooms that are never mapped at 300 (120-225 pixels
-            behind the table at 3 m) are mapped, but a static chair mostly hidden by the person on the demo is
-            then solved on 140-280 pixels and loses its place (README, session 24).
+            At 150 (300 before session 25) the two far chairs of the ``cluttered`` rooms that are never mapped
+            at 300 (120-225 pixels behind the table at 3 m) are mapped: rooms' targets 37 -> 43 of 50. A static
+            chair mostly hidden by a person is then seen on 140-280 pixels; it keeps its pose (``min_visible``).
         confirm_frames: a new object is tentative until it has been tracked in this many frames (the frame that
             started it included); a tentative object in view and not tracked in a frame with usable detections is
             removed from the map and from the outputs (a frame without usable detections, e.g. no valid depth,
@@ -95,8 +95,10 @@ class MapperConfig:
             usually cover of its model's projection (with depth; the other mapped objects' occlusion resolved)
             is mostly hidden — by a person passing, clutter — and is not re-solved on the few points it shows:
             its pose is kept, verified and fused (0: no such rule; solved where its points show motion,
-            ``motion_evidence``). Relative to its own recent views, so a chair always seen in part (behind a
-            table) is still solved.
+            ``motion_evidence``); where the check fails it is held, not missed. Relative to its own recent
+            views, so a chair always seen in part (behind a table) is still solved. An unassociated detection
+            near a static object with fewer pixels than this times what its detections covered lately of its
+            projection shows only a part of it: the object is not re-solved on it, and nothing is started.
         partial_containment: a detection that no object matched by IoU but that lies, by at least this
             fraction of its pixels, inside the projection of one unmatched visible object of its class is that
             object seen in part (mostly hidden, or cut) and is associated with it; it starts nothing (1: off).
@@ -152,7 +154,7 @@ class MapperConfig:
     iou_threshold: float = 0.15
     lost_iou: float = 0.2
     lost_after: int = 3
-    min_pixels: int = 300
+    min_pixels: int = 150
     confirm_frames: int = 3
     reloc_iou: float = 0.1
     reloc_scale_ratio: float = 1.3

@@ -47,7 +47,10 @@ For each frame :meth:`ObjectMapper.step`:
    relocalised (step 6) when it is detected elsewhere;
 8. keeps a static object's pose still: a static object cut by the image border, or mostly hidden (its
    detection covers under ``min_visible`` of what it usually covers of its model's projection), is not re-solved
-   (its pose is kept, verified and fused), and a solve within the static thresholds of its pose is noise, not
+   (its pose is kept, verified and fused; where that check fails, the few pixels it shows decide nothing: it
+   is held, not missed), nor is it re-solved by step 6 on a detection near it too small to be more than a part
+   of it (:func:`~objmap.pipeline.objects.shows_small_part`: the legs its model lacks, seen under a person
+   passing; nothing is started from that detection), and a solve within the static thresholds of its pose is noise, not
    motion — the pose becomes the mean of its last ``static_average`` such solves (the motion test); a solve
    beyond them moves it only when the next solve (``motion_confirm``) agrees, so one bad solve does not;
 9. with ``motion_evidence`` > 0, moves any object only where the frames say that it moved: the frame's object
