@@ -81,6 +81,13 @@ class MapperConfig:
             (absolute, but centimetres off in a frame); 1: the solve's.
         motion_solve_weight_rotation: the same fraction for the rotation (the geodesic); ``None``: the
             translation's.
+        reference_overlap: a static object that the motion evidence test holds where its reference view saw
+            it, in a frame whose points lie under this fraction within reach of that view's (the camera has
+            moved on and sees another side of it), takes this frame's view as its reference, at the same pose.
+            Else the reference ages: two views that share part of a chair align with a slide, which reads as
+            motion (on cluttered seed 3 a static chair was moved 3.8 cm at frame 44, where 45% of its points
+            were within reach of its frame-0 view). A moving object's points lie within reach after its motion
+            is aligned, so its reference does not change this way. 0: never (only a solve's pose sets one).
         settle_new: a new object's first pose (F_n + Umeyama, then coarse with the scale free) is solved again
             on its first frame as the next frame would solve it (coarse with the scale fixed, then dense against
             the volume just fused), and that frame re-fused there; so a static object's trajectory does not jump
@@ -174,6 +181,7 @@ class MapperConfig:
     motion_evidence: float = 0.3
     motion_solve_weight: float = 0.1
     motion_solve_weight_rotation: float | None = 0.3
+    reference_overlap: float = 0.6
     settle_new: bool = True
     reorient_margin: float | None = 0.2
     min_visible: float = 0.5
@@ -226,6 +234,9 @@ class MapperConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
                 raise ValueError(f"mapper.{name}: expected a mask IoU in [0, 1], got {v!r}")
+        v = self.reference_overlap
+        if isinstance(v, bool) or not (isinstance(v, (int, float)) and 0.0 <= v <= 1.0):
+            raise ValueError(f"mapper.reference_overlap: expected a fraction in [0, 1], got {v!r}")
         if not (isinstance(self.reloc_scale_ratio, (int, float)) and self.reloc_scale_ratio >= 1.0):
             raise ValueError(f"mapper.reloc_scale_ratio: expected a factor >= 1, got {self.reloc_scale_ratio!r}")
         if self.mesh_code not in ("fitted", "prior"):

@@ -378,8 +378,10 @@ class ObjectMapper:
         obs = observe(frame.depth, frame.K, mask, cfg.estimator, P, seed=self.frame_count * 1000 + obj.id)
         if obs is None:
             return Tracked(False, "too few points with depth", solve)
+        still = None  # the evidence of a frame whose points show the object where its reference saw it
         if not solve and solve_if_moved:
             verdict, ev = self._no_motion_evidence(obj, T_wc, obj.T_world_object, obs)
+            still = ev if verdict is True else None
             if verdict is False or (verdict is None and ev is not None):  # motion, or too far to tell
                 log.info("frame %d: object %d: its points show motion since its reference view: solved",
                          self.frame_count, obj.id)  # fmt: skip
@@ -406,6 +408,7 @@ class ObjectMapper:
         verdict, ev = self._no_motion_evidence(obj, T_wc, T_wo, obs) if solve else (None, None)
         held, moved = verdict is True, verdict is False
         if held:  # the frame does not say that the object moved: it stays where it was, with the solve's codes
+            still = ev
             T_wo = obj.reference.T_world_object
             P_d = self._P(obj, T_wc, T_wo)
         elif moved and (cfg.motion_solve_weight < 1 or cfg.motion_solve_weight_rotation not in (None, 1)):
@@ -459,6 +462,14 @@ class ObjectMapper:
         if cfg.motion_evidence > 0 and not held and (solve or obj.reference is None):
             # this frame's view is the reference of the next motion evidence tests
             obj.reference = reference_view(frame.depth, frame.K, mask, T_wc, T_wo, REFERENCE_POINTS, self.frame_count)
+        elif obj.static and still is not None and still.overlap < cfg.reference_overlap:
+            # still where its reference saw it, from a view that shares too little with that one: this view, at
+            # the same pose, is the reference from now on (an aged one aligns to this with a slide)
+            log.debug("frame %d: object %d: %.0f%% of its points near its reference view: this view is the new one",
+                      self.frame_count, obj.id, 100 * still.overlap)  # fmt: skip
+            obj.reference = reference_view(
+                frame.depth, frame.K, mask, T_wc, obj.reference.T_world_object, REFERENCE_POINTS, self.frame_count
+            )
         with self.timer("fusion"):
             obj.volume.integrate(frame.depth, self._f64(frame.K), P_d, mask=mask)
             obj.features = None

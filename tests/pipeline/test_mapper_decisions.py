@@ -909,14 +909,25 @@ def test_shows_small_part():
     assert not shows_small_part(obj, det(11, 10), model, cfg)
 
 
-def _static_with_detection(mapper, seq, frames):
-    """Step ``mapper`` until an object is static and tracked; returns it, the next frame's index and that
-    frame's detection of it (the ground-truth instance whose mask its model, at the last camera pose, covers
-    most), with the object's model mask there."""
+def _static_with_detection(mapper, seq, frames, still=False):
+    """Step ``mapper`` until an object is static and tracked (with ``still``, one on a chair that does not
+    move in the ground truth); returns it, the next frame's index and that frame's
+    detection of it (the ground-truth instance whose mask its model, at the last camera pose, covers most),
+    with the object's model mask there."""
+    C0 = seq.gt_poses[0].double()
+    gt = [torch.linalg.inv(C0) @ o.T_world_object.double() for o in seq.objects.values() if o.cls == "chair"]
+    moving = [T[:, :3, 3] for T in gt if float((T[-1, :3, 3] - T[0, :3, 3]).norm()) > 0.01]
+
+    def on_a_still_chair(o):  # farther than 30 cm from every moving chair, from start to end
+        c = o.T_world_object[:3, 3].cpu().double()
+        return all(float((m - c).norm(dim=1).min()) > 0.3 for m in moving)
+
     statics, i = [], 0
     for i in range(frames):
         mapper.step(seq[i])
         statics = [o for o in mapper.objects.values() if o.static and o.status == "tracked"]
+        if still:
+            statics = [o for o in statics if on_a_still_chair(o)]
         if statics:
             break
     assert statics, "no object became static"
@@ -994,3 +1005,34 @@ def test_a_failed_check_of_a_mostly_hidden_static_object_is_no_evidence(compose_
     r = mapper.step(frame)
     assert obj.missed == missed and obj.id not in r.untracked + r.matched, r  # not a missed frame
     assert torch.equal(obj.T_world_object, T) and obj.id in r.held
+
+
+@pytest.mark.parametrize("refresh", [True, False])
+def test_a_static_object_seen_from_a_new_side_takes_that_view_as_its_reference(compose_infer, sequence, refresh):
+    """A static object held where its reference view saw it, from a view that shares under
+    ``reference_overlap`` of its points with that reference (here: the reference cut to the points on one side
+    of the object's centre), takes this frame's view as its new reference, at the same pose; with
+    ``reference_overlap=0`` the reference stays (it changes only with a solve's pose)."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from objmap.pipeline.objects import ReferenceView
+
+    overrides = ["mapper.static_frames=2", f"mapper.reference_overlap={0.6 if refresh else 0.0}"]
+    mapper, seq = _mapper(compose_infer, sequence, overrides)
+    obj, f, _, _, _ = _static_with_detection(mapper, seq, len(seq) - 1, still=True)
+    assert obj.reference is not None
+    pts = obj.reference.tree.data
+    c = obj.T_world_object[:3, 3].cpu().numpy()
+    half = pts[pts[:, 0] < np.median(pts[:, 0])]  # one side of it: about half of what the frame sees
+    assert float(np.linalg.norm(half.mean(0) - c)) < 1.0
+    cut = ReferenceView(obj.reference.T_world_object.clone(), cKDTree(half))
+    obj.reference = cut
+    T = obj.T_world_object.clone()
+    r = mapper.step(seq[f])
+    assert obj.id in r.matched and torch.equal(obj.T_world_object, T), r  # held still
+    if refresh:
+        assert obj.reference is not cut and len(obj.reference.tree.data) > len(half)
+        assert torch.equal(obj.reference.T_world_object, T)
+    else:
+        assert obj.reference is cut
