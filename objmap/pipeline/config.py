@@ -87,7 +87,10 @@ class MapperConfig:
             Else the reference ages: two views that share part of a chair align with a slide, which reads as
             motion (on cluttered seed 3 a static chair was moved 3.8 cm at frame 44, where 45% of its points
             were within reach of its frame-0 view). A moving object's points lie within reach after its motion
-            is aligned, so its reference does not change this way. 0: never (only a solve's pose sets one).
+            is aligned, so its reference does not change this way; a view cut by the border or mostly hidden
+            never becomes one. 0 (the default): never, only a solve's pose sets one — at 0.6 that chair held,
+            but with the guard on partial views it no longer did, and without it the 600-frame ``long`` run's
+            static chairs moved 9 and 2 cm (README, session 25).
         settle_new: a new object's first pose (F_n + Umeyama, then coarse with the scale free) is solved again
             on its first frame as the next frame would solve it (coarse with the scale fixed, then dense against
             the volume just fused), and that frame re-fused there; so a static object's trajectory does not jump
@@ -181,7 +184,7 @@ class MapperConfig:
     motion_evidence: float = 0.3
     motion_solve_weight: float = 0.1
     motion_solve_weight_rotation: float | None = 0.3
-    reference_overlap: float = 0.6
+    reference_overlap: float = 0.0
     settle_new: bool = True
     reorient_margin: float | None = 0.2
     min_visible: float = 0.5

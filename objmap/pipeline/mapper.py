@@ -366,11 +366,13 @@ class ObjectMapper:
 
     # ------------------------------------------------------------------------------------------ objects
     def _track_object(
-        self, obj, T_wc, frame, mask, coarse: bool, solve: bool = True, solve_if_moved: bool = False
-    ) -> Tracked:
+        self, obj, T_wc, frame, mask, coarse: bool, solve: bool = True, solve_if_moved: bool = False,
+        partial: bool = False,
+    ) -> Tracked:  # fmt: skip
         """Coarse (``coarse``) + dense estimation (``solve``: else the pose is kept, unless ``solve_if_moved``
         and the motion evidence test says that the object moved since its reference view), verification and
-        fusion of one matched object.
+        fusion of one matched object. ``partial``: the detection shows the object in part (cut by the border,
+        mostly hidden), so its view does not become a reference by ``reference_overlap``.
 
         Returns :class:`Tracked`; on failure nothing of the object changes (pose, codes, volume)."""
         cfg = self.cfg
@@ -462,7 +464,7 @@ class ObjectMapper:
         if cfg.motion_evidence > 0 and not held and (solve or obj.reference is None):
             # this frame's view is the reference of the next motion evidence tests
             obj.reference = reference_view(frame.depth, frame.K, mask, T_wc, T_wo, REFERENCE_POINTS, self.frame_count)
-        elif obj.static and still is not None and still.overlap < cfg.reference_overlap:
+        elif obj.static and not partial and still is not None and still.overlap < cfg.reference_overlap:
             # still where its reference saw it, from a view that shares too little with that one: this view, at
             # the same pose, is the reference from now on (an aged one aligns to this with a slide)
             log.debug("frame %d: object %d: %.0f%% of its points near its reference view: this view is the new one",
@@ -871,9 +873,9 @@ class ObjectMapper:
             for di, mi in assoc.matches:
                 obj = visible[mi]
                 was_lost = obj.status == "lost"
-                hidden = False
+                hidden = cut = False
                 if obj.static and self._at_border(det_masks[di]):
-                    solve = False  # a static object seen cut by the border keeps its pose (verified)
+                    solve, cut = False, True  # a static object seen cut by the border keeps its pose (verified)
                 elif self._mostly_hidden(obj, det_masks[di], model_masks[mi] & depth_ok) and obj.static:
                     solve, hidden = False, True  # ... and so does one mostly hidden (by a table, clutter, a person)
                 else:
@@ -882,7 +884,7 @@ class ObjectMapper:
                 # ... unless its points show motion: a static object between its solves is solved at once where
                 # they do (a chair that starts to move; one moving out of its model's projection looks hidden)
                 ok, why, solved = self._track_object(obj, T_wc, frame, det_masks[di], every or obj.missed > 0, solve,
-                                                     solve_if_moved=not solve)  # fmt: skip
+                                                     solve_if_moved=not solve, partial=cut or hidden)  # fmt: skip
                 if ok:
                     obj.tracked_frames += 1
                 if ok and was_lost:
