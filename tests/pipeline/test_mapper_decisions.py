@@ -535,6 +535,8 @@ def test_a_new_object_is_tentative_until_confirmed(compose_infer, sequence):
     """A new object not tracked in the frame after it was started is removed from the map and from the outputs
     (a one-frame object); one tracked in ``confirm_frames`` frames in a row stays, and a later failure only
     leaves it untracked."""
+    from objmap.pipeline.mapper import Tracked
+
     mapper, seq = _mapper(compose_infer, sequence, ["mapper.confirm_frames=3"])
     r = mapper.step(seq[0])
     ids = sorted(r.created)
@@ -544,7 +546,7 @@ def test_a_new_object_is_tentative_until_confirmed(compose_infer, sequence):
 
     def fails_for_ghost(obj, *args, **kwargs):
         if obj.id == ghost:
-            return False, "test: no usable estimate"
+            return Tracked(False, "test: no usable estimate", True)
         return track(obj, *args, **kwargs)
 
     mapper._track_object = fails_for_ghost
@@ -560,7 +562,7 @@ def test_a_new_object_is_tentative_until_confirmed(compose_infer, sequence):
     victim = confirmed[0]
 
     def fails_for_victim(obj, *args, **kwargs):
-        return (False, "test") if obj.id == victim else track(obj, *args, **kwargs)
+        return Tracked(False, "test", True) if obj.id == victim else track(obj, *args, **kwargs)
 
     mapper._track_object = fails_for_victim
     r = mapper.step(seq[3])
