@@ -41,6 +41,8 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   nocs_restart: true      # a moving object's coarse solve starts from F_n + Umeyama's pose where F0 fits the frame better there
   border_pixels: 2        # a detection this close to the image border is cut by it: a static object so seen keeps its pose
   border_start_frames: 10 # a cut detection no object explains starts one only after this many frames in a row at the same place (0: never)
+  rescale_views: 3        # an object started from a cut view is estimated again (scale free) in this many whole views and takes the median scale's (0: never)
+  rescale_ratio: 0.1      # ... if it differs from its own by more than this fraction
   static_average: 10      # a static object's pose: the mean of its last N solves within the static thresholds (motion test)
   motion_confirm: 2       # solves in a row beyond the static thresholds (agreeing) that move a static object (1: one solve does)
   motion_evidence: 0.3    # a solve moves an object only if its points, aligned rigidly to its reference view, fit it this fraction better moved than still (0: always)

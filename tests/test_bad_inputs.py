@@ -343,6 +343,16 @@ SETTING_CASES = [
         r"mapper\.reference_overlap: expected a fraction in \[0, 1\], got 2",
     ),
     (
+        "negative-rescale-views",
+        ["mapper.rescale_views=-1"],
+        r"mapper\.rescale_views: expected an integer >= 0, got -1",
+    ),
+    (
+        "negative-rescale-ratio",
+        ["mapper.rescale_ratio=-0.1"],
+        r"mapper\.rescale_ratio: expected a number >= 0, got -0.1",
+    ),
+    (
         "reorient-margin-of-one",
         ["mapper.reorient_margin=1"],
         r"mapper\.reorient_margin: expected a fraction in \[0, 1\) or null, got 1",

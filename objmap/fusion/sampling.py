@@ -8,7 +8,7 @@ import torch.nn.functional as F
 
 from objmap.geometry.checks import check_floating, check_shape
 
-__all__ = ["tsdf_sample"]
+__all__ = ["tsdf_sample", "tsdf_transform"]
 
 
 def tsdf_sample(
@@ -56,3 +56,39 @@ def tsdf_sample(
     idx = p / (size / R) + (R / 2 - 0.5)
     inside = torch.minimum(idx + 1, R - idx).clamp(0, 1).prod(-1)
     return (t + (1 - inside)).view(lead), w.view(lead)
+
+
+def tsdf_transform(
+    tsdf: torch.Tensor, weight: torch.Tensor, R: torch.Tensor, t: torch.Tensor, s: float, size: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    r"""The volumes in the frame :math:`p' = s R p + t`: resampled at the voxel centres :math:`c` of the same
+    grid, ``tsdf'(c) = s * tsdf(R^T (c - t) / s)`` clipped to :math:`[-1, 1]` (a distance scales by ``s``, the
+    truncation, in volume units, is the grid's) and the weight alike, by :func:`tsdf_sample` over the observed
+    voxels only (thin observed parts are not eaten by the unobserved space beside them); a voxel whose
+    stencil is less than half observed, and what falls outside the old cube, is unobserved (``tsdf = 1,
+    weight = 0``).
+
+    Args:
+        tsdf, weight: :math:`(R, R, R)` the normalised TSDF and its weights.
+        R, t, s: rotation :math:`(3, 3)`, translation :math:`(3,)` (volume units of the new frame) and scale.
+        size: side of the cube (both frames).
+
+    Returns:
+        ``(tsdf', weight')``, each :math:`(R, R, R)` in ``tsdf``'s dtype and device.
+    """
+    from objmap.fusion.tsdf import voxel_centers  # (objmap.fusion.tsdf re-exports this module's sampler)
+
+    res = tsdf.shape[0]
+    axis = voxel_centers(res, size, tsdf.dtype, tsdf.device)
+    centres = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    R, t = R.to(centres), t.to(centres)
+    back = ((centres - t) @ R) / s  # row vectors: (c - t) @ R = R^T (c - t)
+    moved, w = tsdf_sample(tsdf, weight, back, size, observed_only=True)
+    # the observed share of each stencil (outside the cube unobserved): under half, the voxel is unobserved,
+    # else the edge of an observed band (a band of -1 behind a surface, then unobserved space) would read a
+    # mix of the two with a positive weight, a surface that is not there
+    unseen, _ = tsdf_sample((weight <= 0).to(tsdf.dtype), weight, back, size)
+    seen = unseen <= 0.5
+    moved = torch.where(seen, (moved * s).clamp(-1.0, 1.0), torch.ones_like(moved))
+    w = torch.where(seen, w, torch.zeros_like(w))
+    return moved.view(res, res, res), w.view(res, res, res)

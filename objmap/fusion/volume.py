@@ -9,7 +9,7 @@ from torch import nn
 
 from objmap.fusion.integration import TSDFFusion
 from objmap.fusion.meshing import tsdf_extract_mesh
-from objmap.fusion.sampling import tsdf_sample
+from objmap.fusion.sampling import tsdf_sample, tsdf_transform
 from objmap.fusion.tsdf import DEFAULT_MAX_WEIGHT
 
 if TYPE_CHECKING:
@@ -157,6 +157,17 @@ class TSDFVolume(nn.Module):
             self.weight = self.weight.flip(0).permute(2, 1, 0).contiguous()
             if self.color is not None:
                 self.color = self.color.flip(0).permute(2, 1, 0, 3).contiguous()
+        return self
+
+    @torch.no_grad()
+    def transform_(self, R: torch.Tensor, t: torch.Tensor, s: float) -> TSDFVolume:
+        r"""Take the contents in place into the frame :math:`p' = s R p + t` (the same grid; trilinear
+        resampling over the observed voxels, :func:`~objmap.fusion.sampling.tsdf_transform`): what was at
+        :math:`p` is then at :math:`p'`. Colour is not resampled: a colour volume is an error. Returns the
+        volume."""
+        if self.color is not None:
+            raise ValueError("transform_: a volume that fuses colour cannot be resampled")
+        self.tsdf, self.weight = tsdf_transform(self.tsdf, self.weight, R, t, float(s), self.size)
         return self
 
     def extract_mesh(self) -> trimesh.Trimesh:

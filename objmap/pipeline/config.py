@@ -101,6 +101,13 @@ class MapperConfig:
         border_start_frames: a detection cut by the border that no object explains starts an object only after
             cut detections of its class, estimated at the same place, have stayed unexplained this many frames
             in a row (persistent evidence of an object that is never seen whole); 0: never.
+        rescale_views: an object started from a detection cut by the border has a scale (and a canonical frame)
+            estimated from a part of it; once it has been tracked in this many frames seen whole (not cut, not
+            mostly hidden), each estimated as a new object would be (F_n + Umeyama, coarse with the scale
+            free), it takes the estimate of the median scale — if that differs from its own by more than
+            ``rescale_ratio`` — with its volume resampled and its recorded poses re-expressed in the new
+            canonical frame (``ObjectMapper._rescale``); 0: never.
+        rescale_ratio: the least relative change of the scale that ``rescale_views`` acts on.
         min_visible: a static object whose detection covers less than this fraction of what its detections
             usually cover of its model's projection (with depth; the other mapped objects' occlusion resolved)
             is mostly hidden — by a person passing, clutter — and is not re-solved on the few points it shows:
@@ -179,6 +186,8 @@ class MapperConfig:
     start_yaws: int = 4
     border_pixels: int = 2
     border_start_frames: int = 10
+    rescale_views: int = 3
+    rescale_ratio: float = 0.1
     static_average: int = 10
     motion_confirm: int = 2
     motion_evidence: float = 0.3
@@ -222,7 +231,7 @@ class MapperConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"mapper.{name}: expected an integer >= 1, got {v!r}")
-        for name in ("border_pixels", "border_start_frames"):
+        for name in ("border_pixels", "border_start_frames", "rescale_views"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"mapper.{name}: expected an integer >= 0, got {v!r}")
@@ -247,7 +256,7 @@ class MapperConfig:
         if self.fusion_interpolation not in ("nearest", "bilinear", "edge_aware"):
             got = self.fusion_interpolation
             raise ValueError(f"mapper.fusion_interpolation: expected nearest, bilinear or edge_aware, got {got!r}")
-        for name in ("static_translation", "static_rotation_deg", "motion_evidence"):
+        for name in ("static_translation", "static_rotation_deg", "motion_evidence", "rescale_ratio"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"mapper.{name}: expected a number >= 0, got {v!r}")

@@ -518,18 +518,21 @@ class ObjectMapper:
         new = observe(frame.depth, frame.K, mask, self.cfg.estimator, P_n, seed=self.frame_count * 1000 + obj.id)
         return (P_n, new) if new is not None else (P, obs)
 
-    def _start_object(self, frame, T_wc, mask, cls) -> tuple[torch.Tensor, float, torch.Tensor] | None:
+    def _start_object(
+        self, frame, T_wc, mask, cls, verdict: str = "not mapped"
+    ) -> tuple[torch.Tensor, float, torch.Tensor] | None:
         """F_n + Umeyama, then coarse estimation with the scale free: ``(T_world_object, scale, z0)``, or
-        ``None`` (logged) where the detection gives no usable estimate."""
+        ``None`` where the detection gives no usable estimate (logged, ending with ``verdict``)."""
         cfg = self.cfg
         obs = observe(frame.depth, frame.K, mask, cfg.estimator, None, seed=self.frame_count)
         if obs is None:
-            log.info("frame %d: a %s detection has too few points with depth; not mapped", self.frame_count, cls)
+            log.info("frame %d: a %s detection has too few points with depth; %s", self.frame_count, cls, verdict)
             return None
         with self.timer("init"):
             P = self.estimator.initialise(obs.points)
         if not torch.isfinite(P).all():
-            log.info("frame %d: a %s detection: F_n + Umeyama gave no finite pose; not mapped", self.frame_count, cls)
+            log.info("frame %d: a %s detection: F_n + Umeyama gave no finite pose; %s", self.frame_count, cls,
+                     verdict)  # fmt: skip
             return None
         zero = torch.zeros(self.estimator.z0_dim, dtype=torch.float64, device=self.device)
         if cfg.start_yaws > 1:
@@ -541,19 +544,21 @@ class ObjectMapper:
             P, z0, info = self.estimator.coarse(P, zero, obs, pose_dof=7)
         if bool(info.failed) or not (torch.isfinite(P).all() and torch.isfinite(z0).all()):
             log.info(
-                "frame %d: a %s detection: coarse solve failed (%s); not mapped",
+                "frame %d: a %s detection: coarse solve failed (%s); %s",
                 self.frame_count,
                 cls,
                 info.status_names,
+                verdict,
             )
             return None
         T_co, s = sim3_to_pose(P)
         if not 0.05 < float(s) < 10.0:
             log.info(
-                "frame %d: a %s detection estimated at scale %.3g m, outside (0.05, 10); not mapped",
+                "frame %d: a %s detection estimated at scale %.3g m, outside (0.05, 10); %s",
                 self.frame_count,
                 cls,
                 float(s),
+                verdict,
             )
             return None
         return T_wc @ T_co, float(s), z0
@@ -712,6 +717,58 @@ class ObjectMapper:
                 self.cfg.confirm_frames,
             )
 
+    def _reexpress(self, obj: MappedObject, D: torch.Tensor, scale: float, z0: torch.Tensor) -> None:
+        """Give ``obj`` a new canonical frame: the body-fixed rigid change ``D`` (new frame to old,
+        :math:`T' = T D`) and the scale ``scale``, with the prior code ``z0`` of the new frame. Every pose it
+        keeps — its pose, history, solves, reference view and recorded trajectory — is re-expressed, its
+        velocity conjugated (:math:`D^{-1} v D`), its anchor moved with its origin; its encoded features are
+        dropped (the caller changes the volume to match)."""
+        D = self._f64(D)
+        obj.T_world_object = orthonormalise(obj.T_world_object @ D)
+        obj.anchor = obj.anchor + obj.T_world_object[:3, :3] @ torch.linalg.inv(D)[:3, :3] @ D[:3, 3]
+        obj.velocity = orthonormalise(torch.linalg.inv(D) @ obj.velocity @ D)
+        obj.history = type(obj.history)((T @ D for T in obj.history), maxlen=obj.history.maxlen)
+        obj.solves = type(obj.solves)((T @ D for T in obj.solves), maxlen=obj.solves.maxlen)
+        if obj.reference is not None:
+            obj.reference = obj.reference._replace(T_world_object=obj.reference.T_world_object @ D)
+        obj.scale, obj.z0, obj.features = float(scale), z0.to(obj.z0), None
+        rec = self.state.objects.get(obj.id)
+        if rec is not None:
+            Dn = D.cpu().numpy()
+            rec.scale = obj.scale
+            rec.trajectory = {f: (t, T @ Dn) for f, (t, T) in rec.trajectory.items()}
+
+    def _rescale_view(self, obj: MappedObject, T_wc: torch.Tensor, frame, mask: torch.Tensor) -> None:
+        """One whole view of an object started from a cut one (``rescale_views``): estimated as a new object
+        would be; once there are ``rescale_views`` estimates, the one of the median scale is taken if it
+        differs from the object's by more than ``rescale_ratio``: the volume is resampled into its canonical
+        frame (:meth:`~objmap.fusion.TSDFVolume.transform_`; what fell outside the old cube is unobserved),
+        every pose re-expressed (:meth:`_reexpress`). The scale of a view cut by the border is that of its
+        visible part: seed 6 of the rooms started a 1.00 m chair at 0.77 m, its whole views said 1.00."""
+        cfg = self.cfg
+        est = self._start_object(frame, T_wc, mask, obj.cls, verdict=f"no scale estimate for object {obj.id}")
+        if est is None:
+            return
+        T_new, s_new, z0 = est
+        obj.rescale.append((s_new, torch.linalg.inv(obj.T_world_object) @ T_new, z0))
+        if len(obj.rescale) < cfg.rescale_views:
+            return
+        views, obj.rescale, obj.cut_start = sorted(obj.rescale, key=lambda v: v[0]), [], False
+        s_new, D, z0 = views[len(views) // 2]
+        scales = " / ".join(f"{v[0]:.2f}" for v in views)
+        if abs(s_new / obj.scale - 1) <= cfg.rescale_ratio:
+            log.info("frame %d: object %d, started from a cut view at scale %.2f m, is estimated at %s m in whole "
+                     "views: kept", self.frame_count, obj.id, obj.scale, scales)  # fmt: skip
+            return
+        log.info("frame %d: object %d, started from a cut view at scale %.2f m, is estimated at %s m in whole "
+                 "views: rescaled to %.2f m", self.frame_count, obj.id, obj.scale, scales, s_new)  # fmt: skip
+        # new canonical p' from old p: s_old p = R_D s_new p' + t_D
+        R_D, t_D = D[:3, :3].float(), D[:3, 3].float()
+        obj.volume.transform_(R_D.T, -(R_D.T @ t_D) / s_new, obj.scale / s_new)
+        self._reexpress(obj, D, s_new, z0)
+        self.mask_caster.forget(obj.id)
+        self._update_meshes(obj)
+
     def _reorient(self, obj: MappedObject) -> bool:
         """Turn a static object's canonical frame by the multiple of 90 degrees about up that :math:`F_0` fits
         its fused surface best at (``reorient_margin``); ``True`` where it was turned. The surface is the
@@ -744,13 +801,8 @@ class ObjectMapper:
             return False  # (no turn without the unturned fit to compare with)
         R = _yaw(math.pi / 2 * k, self._eye())
         obj.volume.turn_about_y_(k)
-        turn = R.T.cpu().numpy()
-        obj.T_world_object = obj.T_world_object @ R.T
-        obj.history = type(obj.history)((T @ R.T for T in obj.history), maxlen=obj.history.maxlen)
-        obj.reference, obj.features, obj.z0 = None, None, costs[k][1]
-        rec = self.state.objects.get(obj.id)
-        if rec is not None:
-            rec.trajectory = {f: (t, T @ turn) for f, (t, T) in rec.trajectory.items()}
+        self._reexpress(obj, R.T, obj.scale, costs[k][1])
+        obj.reference = None
         log.info("object %d: its canonical frame turned by %d degrees about up (its fused surface fits F0 %.0f%% "
                  "better)", obj.id, 90 * k, 100 * (1 - costs[k][0] / costs[0][0]))  # fmt: skip
         return True
@@ -896,6 +948,8 @@ class ObjectMapper:
                 if ok:
                     obj.status, obj.last_frame = "tracked", frame.index
                     matched.append(obj.id)
+                    if obj.cut_start and cfg.rescale_views and not (cut or hidden or self._at_border(det_masks[di])):
+                        self._rescale_view(obj, T_wc, frame, det_masks[di])
                     self._record(obj, frame)
                     continue
                 obj.T_world_object = held[obj.id]  # no evidence: back where it was last tracked
@@ -1001,6 +1055,7 @@ class ObjectMapper:
                     velocity=self._eye(),
                     first_frame=frame.index,
                     last_frame=frame.index,
+                    cut_start=self._at_border(det_masks[di]),
                 )
                 self._next_id += 1
                 with self.timer("fusion"):

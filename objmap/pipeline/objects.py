@@ -72,6 +72,8 @@ class MappedObject:
         reference: its :class:`ReferenceView` (the motion evidence test), or ``None``.
         tracked_frames: frames it was tracked in (the frame that started it included): tentative while fewer than
             ``confirm_frames`` (see :class:`~objmap.pipeline.config.MapperConfig`).
+        cut_start: started from a detection cut by the image border, its scale not yet estimated from whole
+            views; rescale: those views' estimates so far, ``(scale, D, z0)`` (``rescale_views``).
         mesh_completed, mesh_tsdf: the latest meshes (canonical frame); mesh_frame, mesh_fused: the frame count
             and ``n_fused`` when they were made.
     """
@@ -105,6 +107,8 @@ class MappedObject:
 
     static: bool = False
     held: int = 0
+    cut_start: bool = False
+    rescale: list = field(default_factory=list)
     last_solve: int = -(10**9)
     tracked_frames: int = 1
 

@@ -42,8 +42,7 @@ from torch import nn
 from torch.utils.data import ConcatDataset, DataLoader
 
 from objmap.data.training_sets import CompletionDataset
-from objmap.fusion.sampling import tsdf_sample
-from objmap.fusion.tsdf import voxel_centers
+from objmap.fusion.sampling import tsdf_sample, tsdf_transform
 from objmap.geometry.lie import so3_exp
 from objmap.geometry.meshing import occupancy_mesh
 from objmap.metrics.surface import occupancy_iou
@@ -194,13 +193,9 @@ def jitter_item(
 def jitter_volume(
     tsdf: torch.Tensor, weight: torch.Tensor, R: torch.Tensor, t: torch.Tensor, s: float, size: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """The ``(tsdf, weight)`` volumes of :func:`jitter_item` alone (the evaluation's ``pose_jitter`` uses it)."""
-    res = tsdf.shape[0]
-    axis = voxel_centers(res, size)
-    centres = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
-    back = ((centres - t) @ R) / s  # row vectors: (c - t) @ R = R^T (c - t)
-    moved, w = tsdf_sample(tsdf, weight, back, size, observed_only=True)
-    return (moved * s).clamp(-1.0, 1.0).view(res, res, res), w.view(res, res, res)
+    """The ``(tsdf, weight)`` volumes of :func:`jitter_item` alone (the evaluation's ``pose_jitter`` uses it):
+    :func:`~objmap.fusion.sampling.tsdf_transform`."""
+    return tsdf_transform(tsdf, weight, R, t, s, size)
 
 
 class CompletionQueries(ResidentCompletionDataset):

@@ -261,6 +261,32 @@ class TestIntegrate:
         r = np.linalg.norm(vol.extract_mesh().vertices, axis=1)
         assert np.abs(r - RADIUS).max() < vol.voxel_size
 
+    def test_transform(self, fused_sphere):
+        """``transform_`` by a similarity :math:`p' = s R p + t`: the resampled volume holds the analytic
+        sphere moved there (radius ``s * RADIUS`` about ``t``), observed where its pre-image was; a colour
+        volume is refused."""
+        from objmap.geometry.lie import so3_exp
+
+        vol = TSDFVolume(fused_sphere.resolution, fused_sphere.size, fused_sphere.truncation)
+        vol.tsdf.copy_(fused_sphere.tsdf)
+        vol.weight.copy_(fused_sphere.weight)
+        R, t, s = so3_exp(torch.tensor([0.2, -0.3, 0.1])), torch.tensor([0.04, -0.03, 0.02]), 0.8
+        vol.transform_(R, t, s)
+        v = vol.extract_mesh().vertices
+        assert len(v) > 500
+        r = np.linalg.norm(v - t.numpy(), axis=1)
+        assert np.abs(r - s * RADIUS).max() < vol.voxel_size
+        # a voxel's weight is the old weight at its pre-image, or 0 (the edges of the observed band, where
+        # under half of the pre-image's stencil was observed)
+        c = voxel_centers(vol.resolution, vol.size, torch.float64)
+        centres = torch.stack(torch.meshgrid(c, c, c, indexing="ij"), -1).reshape(-1, 3)
+        _, w_back = fused_sphere.sample((((centres - t.double()) @ R.double()) / s).float())
+        w = vol.weight.reshape(-1)
+        torch.testing.assert_close(w[w > 0], w_back[w > 0], atol=1e-4, rtol=0)
+        assert not bool(w[w_back == 0].any()) and float((w > 0).sum()) > 0.7 * float((w_back > 0).sum())
+        with pytest.raises(ValueError, match="colour"):
+            TSDFVolume(8, 1.0, 0.1, color=True).transform_(R, t, s)
+
     def test_color(self):
         vol = fuse_sphere(R=32, color=True)
         seen = vol.weight > 0

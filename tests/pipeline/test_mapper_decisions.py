@@ -1038,3 +1038,65 @@ def test_a_static_object_seen_from_a_new_side_takes_that_view_as_its_reference(c
         assert torch.equal(obj.reference.T_world_object, T)
     else:
         assert obj.reference is cut
+
+
+def test_an_object_started_from_a_cut_view_takes_the_scale_of_its_whole_views(compose_infer, sequence):
+    """A static chair whose first detection is cut (the lower half of its mask dropped, the border test true
+    for that mask; started at once, ``border_start_frames=1``) starts at the scale of the part it shows. Seen
+    whole in the next three frames, each estimated as a new object would be, it takes the estimate of the
+    median scale (``rescale_views=3``): its scale and the place of its recorded first pose come nearer the
+    ground truth's, its TSDF surface (the volume resampled) still lies on the chair."""
+    import dataclasses
+
+    import numpy as np
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    from objmap.data.tum import TUMSequence
+    from objmap.segmentation.gt import GTSegmenter
+
+    def run():
+        gt_seg, cut = GTSegmenter(), []
+
+        def segment(frame):
+            det = gt_seg(frame)
+            if frame.index != 0:
+                return det
+            masks = det.masks.clone()
+            rows = masks[k].any(1).nonzero()[:, 0]
+            masks[k, int(rows.float().median()) :] = False  # its upper half: backrest and seat
+            cut.append(masks[k].clone())
+            return dataclasses.replace(det, masks=masks)
+
+        overrides = ["mapper.border_start_frames=1", "mapper.rescale_views=3"]
+        mapper, seq = _mapper(compose_infer, sequence, overrides, segmenter=segment)
+        at_border = mapper._at_border
+        mapper._at_border = lambda m: any(torch.equal(m.cpu(), c) for c in cut) or at_border(m)
+        mapper.step(seq[0])
+        obj = min(mapper.objects.values(), key=lambda o: float((o.T_world_object[:3, 3].cpu() - G[:3, 3]).norm()))
+        assert obj.cut_start, "the chair was not started from its cut view"
+        first = (obj.scale, mapper.state.objects[obj.id].trajectory[0][1][:3, 3].copy())
+        for i in range(1, 4):
+            mapper.step(seq[i])
+        return mapper, obj, first
+
+    seq = TUMSequence(sequence)
+    chairs = {i: o for i, o in seq.objects.items() if o.cls == "chair"}
+    gid = next(i for i, o in chairs.items() if float((o.T_world_object[-1] - o.T_world_object[0]).abs().max()) < 1e-6)
+    info = chairs[gid]
+    G = torch.linalg.inv(seq.gt_poses[0].double()) @ info.pose_at(float(seq.timestamps[0])).double()  # map world
+    k = int((GTSegmenter()(seq[0]).ids == gid).nonzero()[0, 0])
+    gt = trimesh.load(info.mesh_path, force="mesh")
+    gt.apply_scale(info.scale)
+    gt.apply_transform(G.numpy())
+    tree = cKDTree(trimesh.sample.sample_surface(gt, 20000, seed=0)[0])
+
+    mapper, obj, (s0, t0) = run()
+    # (measured: 0.89 m from the cut view, 1.03 m from the whole ones, 1.03 m true)
+    assert not obj.cut_start and abs(obj.scale - info.scale) < min(abs(s0 - info.scale), 0.05 * info.scale)
+    t_first = mapper.state.objects[obj.id].trajectory[0][1][:3, 3]
+    g = G[:3, 3].double().numpy()
+    assert np.linalg.norm(t_first - g) < min(np.linalg.norm(t0 - g), 0.06), (t0, t_first, g)  # 27 cm -> 3 cm
+    T = obj.T_world_object.cpu().numpy()
+    world = (obj.scale * obj.volume.extract_mesh().vertices) @ T[:3, :3].T + T[:3, 3]
+    assert np.median(tree.query(world)[0]) < 0.02
