@@ -91,6 +91,9 @@ class MapperConfig:
             never becomes one. 0 (the default): never, only a solve's pose sets one — at 0.6 that chair held,
             but with the guard on partial views it no longer did, and without it the 600-frame ``long`` run's
             static chairs moved 9 and 2 cm (README, session 25).
+        reference_surface: the motion evidence test compares a frame's points with the object's reference view
+            and its fused surface (the TSDF mesh's vertices, at most ``REFERENCE_POINTS``, placed at the
+            reference pose): every side seen so far, not only the view of the frame its pose was last set in.
         settle_new: a new object's first pose (F_n + Umeyama, then coarse with the scale free) is solved again
             on its first frame as the next frame would solve it (coarse with the scale fixed, then dense against
             the volume just fused), and that frame re-fused there; so a static object's trajectory does not jump
@@ -194,6 +197,7 @@ class MapperConfig:
     motion_solve_weight: float = 0.1
     motion_solve_weight_rotation: float | None = 0.3
     reference_overlap: float = 0.0
+    reference_surface: bool = False
     settle_new: bool = True
     reorient_margin: float | None = 0.2
     min_visible: float = 0.5
@@ -235,7 +239,7 @@ class MapperConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"mapper.{name}: expected an integer >= 0, got {v!r}")
-        for name in ("static_in_camera", "nocs_restart", "settle_new"):
+        for name in ("static_in_camera", "nocs_restart", "settle_new", "reference_surface"):
             v = getattr(self, name)
             if not isinstance(v, bool):
                 raise ValueError(f"mapper.{name}: expected true or false, got {v!r}")

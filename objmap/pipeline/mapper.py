@@ -37,7 +37,9 @@ For each frame :meth:`ObjectMapper.step`:
    frame; nor does a detection cut by the image border (``border_pixels``): a partial view's scale and pose
    are unreliable, the object is started once seen whole — or, for an object never seen whole (a chair beside
    the camera), once cut detections of its class have been estimated at the same place (within
-   ``duplicate_distance`` of its scale) in ``border_start_frames`` frames in a row. A new object's first frame
+   ``duplicate_distance`` of its scale) in ``border_start_frames`` frames in a row; such an object, once
+   tracked in ``rescale_views`` frames seen whole, takes the median-scale estimate of those views if its scale
+   is off by more than ``rescale_ratio`` (its volume resampled, its poses re-expressed). A new object's first frame
    is fused, solved again as the next frame would solve it (coarse, then dense against that volume) and
    re-fused there (``settle_new``), and is its first reference view (step 9);
 7. never decides on missing evidence: an object whose frame gives too few points, whose solve failed or went
@@ -91,8 +93,10 @@ import math
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
+import numpy as np
 import torch
 import trimesh
+from scipy.spatial import cKDTree
 
 from objmap.data.frame import Frame
 from objmap.fusion import TSDFVolume
@@ -105,6 +109,7 @@ from objmap.pipeline.config import MapperConfig  # re-export
 from objmap.pipeline.objects import (
     MappedObject,  # re-export
     MotionEvidence,
+    ReferenceView,
     blend_poses,
     frame_motion,
     mostly_hidden,
@@ -493,6 +498,8 @@ class ObjectMapper:
             obj.reference = None
             return None, None
         with self.timer("motion_evidence"):
+            if self.cfg.reference_surface:
+                ref = self._surface_reference(obj)
             x = obs.points @ T_wc[:3, :3].T + T_wc[:3, 3]
             reach = self.cfg.static_translation
             ev = motion_evidence(ref, T_wo, x, reach)
@@ -501,6 +508,26 @@ class ObjectMapper:
             log.debug("frame %d: object %d: its points show no motion since its reference view: pose kept",
                       self.frame_count, obj.id)  # fmt: skip
         return held, ev
+
+    def _surface_reference(self, obj: MappedObject) -> ReferenceView:
+        """``obj``'s reference view with its fused surface added (``reference_surface``): the TSDF mesh's
+        vertices (at most ``REFERENCE_POINTS``, a deterministic subset) taken to the world at the reference
+        pose; kept while the reference and the mesh are the same."""
+        ref, mesh = obj.reference, obj.mesh_tsdf
+        cached = obj.surface_reference
+        if cached is not None and cached[0] is ref and cached[1] is mesh:
+            return cached[2]
+        out = ref
+        if mesh is not None and len(mesh.vertices):
+            v = torch.as_tensor(mesh.vertices, dtype=torch.float64)
+            if len(v) > REFERENCE_POINTS:
+                g = torch.Generator().manual_seed(obj.id)
+                v = v[torch.randperm(len(v), generator=g)[:REFERENCE_POINTS]]
+            T = ref.T_world_object.double().cpu()
+            world = (obj.scale * v) @ T[:3, :3].T + T[:3, 3]
+            out = ref._replace(tree=cKDTree(np.concatenate([ref.tree.data, world.numpy()])))
+        obj.surface_reference = (ref, mesh, out)
+        return out
 
     def _restart(self, obj, P: torch.Tensor, obs, frame, mask):
         """``(P, obs)``: the prediction ``P`` or :math:`F_n` + Umeyama's pose of this frame (the object's scale),

@@ -74,6 +74,8 @@ class MappedObject:
             ``confirm_frames`` (see :class:`~objmap.pipeline.config.MapperConfig`).
         cut_start: started from a detection cut by the image border, its scale not yet estimated from whole
             views; rescale: those views' estimates so far, ``(scale, D, z0)`` (``rescale_views``).
+        surface_reference: ``(reference, mesh_tsdf, ReferenceView)``: its reference with its fused surface
+            added, as last built (``reference_surface``).
         mesh_completed, mesh_tsdf: the latest meshes (canonical frame); mesh_frame, mesh_fused: the frame count
             and ``n_fused`` when they were made.
     """
@@ -109,6 +111,7 @@ class MappedObject:
     held: int = 0
     cut_start: bool = False
     rescale: list = field(default_factory=list)
+    surface_reference: Any = None
     last_solve: int = -(10**9)
     tracked_frames: int = 1
 
