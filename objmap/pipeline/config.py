@@ -109,7 +109,7 @@ class MapperConfig:
             mostly hidden), each estimated as a new object would be (F_n + Umeyama, coarse with the scale
             free), it takes the estimate of the median scale — if that differs from its own by more than
             ``rescale_ratio`` — with its volume resampled and its recorded poses re-expressed in the new
-            canonical frame (``ObjectMapper._rescale``); 0: never.
+            canonical frame (``ObjectMapper._rescale_view``); 0: never.
         rescale_ratio: the least relative change of the scale that ``rescale_views`` acts on.
         min_visible: a static object whose detection covers less than this fraction of what its detections
             usually cover of its model's projection (with depth; the other mapped objects' occlusion resolved)

@@ -1100,3 +1100,46 @@ def test_an_object_started_from_a_cut_view_takes_the_scale_of_its_whole_views(co
     T = obj.T_world_object.cpu().numpy()
     world = (obj.scale * obj.volume.extract_mesh().vertices) @ T[:3, :3].T + T[:3, 3]
     assert np.median(tree.query(world)[0]) < 0.02
+
+
+@pytest.mark.parametrize("surface", [False, True])
+def test_the_motion_evidence_test_sees_every_side_fused_with_reference_surface(compose_infer, sequence, surface):
+    """A static chair (its volume filled from a procedural chair's exact SDF) whose reference view saw only its
+    front, checked on points of its back: against the view alone they share too little with it to judge (no
+    verdict); with ``reference_surface`` its fused surface is part of the reference, so the points, where the
+    chair is, show no motion (held), and moved 5 cm they show the motion."""
+    from scipy.spatial import cKDTree
+
+    from objmap.fusion import voxel_centers
+    from objmap.pipeline.mapper import _yaw
+    from objmap.pipeline.objects import MappedObject, ReferenceView
+    from objmap.tracking.objects import ObjectObservation
+    from objmap.world.shapes import make_chair
+
+    mapper, _ = _mapper(compose_infer, sequence, [f"mapper.reference_surface={str(surface).lower()}"])
+    vol = mapper._new_volume()
+    a = voxel_centers(vol.resolution, vol.size, dtype=torch.float64)
+    c = torch.stack(torch.meshgrid(a, a, a, indexing="ij"), -1).reshape(-1, 3)
+    vol.tsdf.copy_((make_chair(100001).sdf(c) / vol.truncation).clamp(-1, 1).reshape(vol.tsdf.shape).to(vol.tsdf))
+    vol.weight.fill_(1.0)
+    T = _yaw(0.4, torch.eye(4, dtype=torch.float64))
+    T[:3, 3] = torch.tensor([0.5, -0.2, 2.0], dtype=torch.float64)
+    z = torch.zeros(mapper.estimator.z0_dim, dtype=torch.float64)
+    obj = MappedObject(1, "chair", 0.9, T.clone(), z, torch.zeros(mapper.estimator.z1_dim), vol, static=True)
+    obj.mesh_tsdf = vol.extract_mesh()
+    obj.history.append(T.clone())
+    canon = torch.as_tensor(obj.mesh_tsdf.vertices, dtype=torch.float64)
+    world = (0.9 * canon) @ T[:3, :3].T + T[:3, 3]
+    front, back = world[canon[:, 2] > 0.15], world[canon[:, 2] < -0.15]
+    obj.reference = ReferenceView(T.clone(), cKDTree(front.numpy()))
+    empty = torch.zeros(0, 3, dtype=torch.float64)
+
+    def verdict(points):
+        obs = ObjectObservation(points, empty, torch.zeros(0, dtype=torch.float64), empty)
+        return mapper._no_motion_evidence(obj, torch.eye(4, dtype=torch.float64), T, obs)[0]
+
+    shift = torch.tensor([0.05, 0.0, 0.0], dtype=torch.float64)
+    if not surface:
+        assert verdict(back) is None
+    else:
+        assert verdict(back) is True and verdict(back + shift) is False
