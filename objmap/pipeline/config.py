@@ -150,6 +150,11 @@ class MapperConfig:
             ``prior``, :math:`z_1 = 0` (the volume alone conditions :math:`F_1`, as in the offline
             evaluation). The refinement fits the code either way, and the meshes of the run (the masks rendered
             for association and verification) use the fitted one, so the trajectories do not depend on it.
+        mesh_fused_weight: > 0: each object's final completed mesh (written and evaluated) follows the fused
+            surface where the volume has seen it: its occupancy logit is ``(1 - c) F1 + c (-10 tsdf)``, with
+            ``c = min(w / mesh_fused_weight, 1)`` inside the truncation band (``|tsdf| < 1``) and ``c = 0``
+            elsewhere (``ObjectMapper._completed_logits``), so :math:`F_1` fills in only what the camera saw
+            little or never; 0: :math:`F_1` alone (the paper's). The trajectories do not depend on it.
         fusion_interpolation: how the objects' fusion (:class:`~objmap.fusion.TSDFFusion`) reads the depth at
             a voxel's projection: ``nearest`` (Open3D's), ``bilinear`` or ``edge_aware`` (bilinear within a
             surface, the nearest pixel across a depth edge: :func:`~objmap.fusion.tsdf.depth_lookup`); the
@@ -207,6 +212,7 @@ class MapperConfig:
     truncation_voxels: float = 1.5
     fusion_interpolation: str = "nearest"
     mesh_code: str = "prior"
+    mesh_fused_weight: float = 0.0
     visibility_stride: int = 8
     mesh_every: int = 10
     mesh_resolution: int = 48
@@ -260,7 +266,8 @@ class MapperConfig:
         if self.fusion_interpolation not in ("nearest", "bilinear", "edge_aware"):
             got = self.fusion_interpolation
             raise ValueError(f"mapper.fusion_interpolation: expected nearest, bilinear or edge_aware, got {got!r}")
-        for name in ("static_translation", "static_rotation_deg", "motion_evidence", "rescale_ratio"):
+        numbers = ("static_translation", "static_rotation_deg", "motion_evidence", "rescale_ratio", "mesh_fused_weight")
+        for name in numbers:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"mapper.{name}: expected a number >= 0, got {v!r}")

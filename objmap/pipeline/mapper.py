@@ -99,7 +99,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from objmap.data.frame import Frame
-from objmap.fusion import TSDFVolume
+from objmap.fusion import TSDFVolume, tsdf_sample
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.camera import pixel_rays
 from objmap.geometry.lie import orthonormalise, so3_exp
@@ -280,22 +280,37 @@ class ObjectMapper:
                 obj.features = self.nets["completion"].encode(obj.volume.tsdf.float(), obj.volume.weight.float())
         return obj.features
 
-    def _completed_logits(self, obj: MappedObject, code: str):
+    def _completed_logits(self, obj: MappedObject, code: str, fused: bool = False):
+        """:math:`F_1`'s occupancy logits at canonical points, decoded with ``code``'s :math:`z_1`; ``fused``
+        (the final meshes, where ``mesh_fused_weight > 0``): blended towards the fused TSDF where the volume
+        has seen the surface, ``(1 - c) * F1 + c * (-10 * tsdf)`` with ``c = min(w / mesh_fused_weight, 1)``
+        inside the truncation band (``|tsdf| < 1``, in truncation units) and ``c = 0`` elsewhere."""
         feats = self._features(obj)
         z1 = obj.z1.float() if code == "fitted" else torch.zeros_like(obj.z1, dtype=torch.float32)
+        blend = float(self.cfg.mesh_fused_weight) if fused else 0.0
+        vol = obj.volume
 
         def fn(points: torch.Tensor) -> torch.Tensor:
             with torch.no_grad():
-                return self.nets["completion"].decode(feats, points.to(z1.device).float()[None], z1[None])[0].cpu()
+                q = points.to(z1.device).float()
+                logits = self.nets["completion"].decode(feats, q[None], z1[None])[0]
+                if blend > 0:
+                    t, w = tsdf_sample(vol.tsdf.float(), vol.weight.float(), q.to(vol.tsdf.device), vol.size)
+                    c = ((w / blend).clamp(0, 1) * (t.abs() < 1)).to(logits.device)
+                    logits = (1 - c) * logits + c * (-10.0 * t.to(logits.device))
+                return logits.cpu()
 
         return fn
 
-    def completed_mesh(self, object_id: int, code: str | None = None, resolution: int | None = None) -> trimesh.Trimesh:
+    def completed_mesh(
+        self, object_id: int, code: str | None = None, resolution: int | None = None, fused: bool = False
+    ) -> trimesh.Trimesh:
         """The completed mesh (canonical frame) of an object now: marching cubes of :math:`F_1`'s occupancy,
         decoded with the fitted code :math:`z_1` (``code="fitted"``) or with :math:`z_1 = 0` (``"prior"``);
-        ``None``: ``mesh_code``'s; on a ``resolution``:sup:`3` grid (``None``: ``mesh_resolution``)."""
+        ``None``: ``mesh_code``'s; on a ``resolution``:sup:`3` grid (``None``: ``mesh_resolution``); ``fused``:
+        blended with the fused surface as the final meshes are (``mesh_fused_weight``)."""
         obj = self.objects[object_id]
-        logits = self._completed_logits(obj, code or self.cfg.mesh_code)
+        logits = self._completed_logits(obj, code or self.cfg.mesh_code, fused)
         return occupancy_mesh(logits, self.cfg.volume_size, resolution or self.cfg.mesh_resolution)
 
     def _update_meshes(self, obj: MappedObject, code: str = "fitted") -> None:
@@ -847,9 +862,10 @@ class ObjectMapper:
                     obj.mesh_tsdf = obj.volume.extract_mesh()
                     obj.mesh_frame = self.frame_count
                     obj.mesh_fused = obj.n_fused
-            if stale or self.cfg.mesh_code != "fitted" or final != self.cfg.mesh_resolution:
+            redo = final != self.cfg.mesh_resolution or self.cfg.mesh_fused_weight > 0
+            if stale or self.cfg.mesh_code != "fitted" or redo:
                 with self.timer("meshing"):
-                    obj.mesh_completed = self.completed_mesh(obj.id, resolution=final)
+                    obj.mesh_completed = self.completed_mesh(obj.id, resolution=final, fused=True)
             rec = self.state.objects.get(obj.id)
             if rec is not None:
                 rec.mesh_completed, rec.mesh_tsdf = obj.mesh_completed, obj.mesh_tsdf

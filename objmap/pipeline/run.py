@@ -198,7 +198,8 @@ def _shape_metrics(
             out[name] = {"iou": 0.0, "chamfer_l1": float("nan"), "completeness": float("nan"), "empty": True}
             continue
         if name == "completed":
-            logits = mapper._completed_logits(obj, mapper.cfg.mesh_code)(torch.as_tensor(ours, dtype=torch.float32))
+            field = mapper._completed_logits(obj, mapper.cfg.mesh_code, fused=True)  # the final mesh's field
+            logits = field(torch.as_tensor(ours, dtype=torch.float32))
             inside = (logits > 0).numpy()
         else:
             q = torch.as_tensor(ours, dtype=torch.float32, device=obj.volume.tsdf.device)

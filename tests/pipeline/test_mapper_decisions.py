@@ -1143,3 +1143,54 @@ def test_the_motion_evidence_test_sees_every_side_fused_with_reference_surface(c
         assert verdict(back) is None
     else:
         assert verdict(back) is True and verdict(back + shift) is False
+
+
+def test_the_final_mesh_follows_the_fused_surface_where_seen_with_mesh_fused_weight(compose_infer, sequence):
+    """``mesh_fused_weight=W``: the final completed mesh follows the fused TSDF where the volume saw the surface
+    (weight >= W in the truncation band) and F1 elsewhere; the poses are those of ``mesh_fused_weight=0``.
+    The volume is replaced by an analytic sphere (radius 0.3) seen on its z > 0 side only."""
+    import numpy as np
+
+    runs = {}
+    for weight in (0.0, 2.0):
+        mapper, seq = _mapper(compose_infer, sequence, [f"mapper.mesh_fused_weight={weight}"])
+        for i in range(2):
+            mapper.step(seq[i])
+        runs[weight] = mapper
+    for i, o in runs[2.0].objects.items():
+        assert torch.equal(o.T_world_object, runs[0.0].objects[i].T_world_object)
+    mapper = runs[2.0]
+    oid = next(iter(mapper.objects))
+    obj = mapper.objects[oid]
+    vol, radius = obj.volume, 0.3
+    R, size, trunc = vol.tsdf.shape[0], vol.size, vol.truncation
+    c = (torch.arange(R, dtype=torch.float64) + 0.5) * (size / R) - size / 2
+    X, Y, Z = torch.meshgrid(c, c, c, indexing="ij")
+    d = torch.sqrt(X**2 + Y**2 + Z**2) - radius  # analytic signed distance, positive outside
+    seen = Z > 0
+    vol.tsdf.copy_(torch.where(seen, (d / trunc).clamp(-1, 1), torch.ones_like(d)).to(vol.tsdf.dtype))
+    vol.weight.copy_(torch.where(seen & (d > -trunc), 3.0, 0.0).to(vol.weight.dtype))
+    obj.features = None  # the volume changed: F1's features again
+
+    f1 = mapper._completed_logits(obj, "prior")
+    blended = mapper._completed_logits(obj, "prior", fused=True)
+    gen = torch.Generator().manual_seed(0)
+    u = torch.nn.functional.normalize(torch.randn(4000, 3, generator=gen, dtype=torch.float64), dim=-1)
+    r = radius + (torch.rand(4000, 1, generator=gen, dtype=torch.float64) - 0.5) * trunc  # within the band
+    pts = (u * r).float()
+    top = pts[:, 2] > 0.1  # their trilinear stencils all seen
+    bottom = pts[:, 2] < -0.1  # never seen
+    inside_sphere = (r[:, 0] < radius).numpy()
+    away = np.abs(r[:, 0].numpy() - radius) > 0.25 * trunc
+    occ = (blended(pts) > 0).numpy()
+    # where seen: the sphere's occupancy, whatever F1 says; where unseen: F1's logits unchanged
+    assert np.array_equal(occ[top.numpy() & away], inside_sphere[top.numpy() & away])
+    assert torch.equal(blended(pts[bottom]), f1(pts[bottom]))
+    assert not np.array_equal((f1(pts) > 0).numpy()[top.numpy() & away], inside_sphere[top.numpy() & away])
+
+    mapper.finish()  # the final mesh is the blended one: its vertices on the seen side lie on the sphere
+    v = np.asarray(obj.mesh_completed.vertices)
+    rv = np.linalg.norm(v, axis=1)
+    near = (v[:, 2] > 0.1) & (np.abs(rv - radius) < trunc)
+    assert near.sum() > 100
+    assert np.abs(rv[near] - radius).max() < 0.2 * size / R
