@@ -4,7 +4,7 @@ meshes."""
 from objmap.fusion.integration import TSDFFusion, tsdf_integrate_dense
 from objmap.fusion.meshing import tsdf_extract_mesh
 from objmap.fusion.raycast import RaycastResult, raycast_rays, raycast_tsdf
-from objmap.fusion.sampling import tsdf_sample
+from objmap.fusion.sampling import fused_logits, tsdf_sample
 from objmap.fusion.tsdf import TSDFState, tsdf_integrate, voxel_centers
 from objmap.fusion.volume import TSDFVolume
 
@@ -13,6 +13,7 @@ __all__ = [
     "TSDFFusion",
     "TSDFState",
     "TSDFVolume",
+    "fused_logits",
     "raycast_rays",
     "raycast_tsdf",
     "tsdf_extract_mesh",

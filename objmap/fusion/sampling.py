@@ -8,7 +8,7 @@ import torch.nn.functional as F
 
 from objmap.geometry.checks import check_floating, check_shape
 
-__all__ = ["tsdf_sample", "tsdf_transform"]
+__all__ = ["fused_logits", "tsdf_sample", "tsdf_transform"]
 
 
 def tsdf_sample(
@@ -92,3 +92,34 @@ def tsdf_transform(
     moved = torch.where(seen, (moved * s).clamp(-1.0, 1.0), torch.ones_like(moved))
     w = torch.where(seen, w, torch.zeros_like(w))
     return moved.view(res, res, res), w.view(res, res, res)
+
+
+#: the fused surface's occupancy logit per unit of normalised TSDF in :func:`fused_logits` (|tsdf| = 0.1, a tenth
+#: of the truncation from the surface, reads as a logit of 1)
+FUSED_LOGIT_SCALE = 10.0
+
+
+def fused_logits(
+    logits: torch.Tensor, tsdf: torch.Tensor, weight: torch.Tensor, points: torch.Tensor, size: float, full: float
+) -> torch.Tensor:
+    r"""A completion's occupancy logits at ``points`` made to follow the fused surface where the volume saw it:
+    ``(1 - c) * logits + c * (-10 * tsdf(p))``, with ``c = min(weight(p) / full, 1)`` inside the truncation band
+    (``|tsdf(p)| < 1``) and ``c = 0`` elsewhere (unobserved space, observed free space beyond the band, deep
+    behind a surface), the TSDF and the weight read by :func:`tsdf_sample`. Where the camera saw the surface
+    ``full`` times or more, the zero level is the fused surface's; where it never did, the completion's.
+
+    Args:
+        logits: :math:`(*, N)` occupancy logits (positive inside) at ``points``.
+        tsdf, weight: :math:`(R, R, R)` the normalised TSDF and its weights.
+        points: :math:`(*, N, 3)` points of the volume frame.
+        size: side of the volume cube.
+        full: the weight at which the fused surface takes over entirely (> 0).
+
+    Returns:
+        :math:`(*, N)` logits, ``logits``' dtype and device.
+    """
+    if not full > 0:
+        raise ValueError(f"full: expected a weight > 0, got {full!r}")
+    t, w = tsdf_sample(tsdf, weight, points.to(tsdf.device), size)
+    c = ((w / full).clamp(0, 1) * (t.abs() < 1)).to(logits)
+    return (1 - c) * logits + c * (-FUSED_LOGIT_SCALE * t.to(logits))

@@ -153,7 +153,7 @@ class MapperConfig:
         mesh_fused_weight: > 0: each object's final completed mesh (written and evaluated) follows the fused
             surface where the volume has seen it: its occupancy logit is ``(1 - c) F1 + c (-10 tsdf)``, with
             ``c = min(w / mesh_fused_weight, 1)`` inside the truncation band (``|tsdf| < 1``) and ``c = 0``
-            elsewhere (``ObjectMapper._completed_logits``), so :math:`F_1` fills in only what the camera saw
+            elsewhere (:func:`~objmap.fusion.sampling.fused_logits`), so :math:`F_1` fills in only what the camera saw
             little or never; 0: :math:`F_1` alone (the paper's). The trajectories do not depend on it.
         fusion_interpolation: how the objects' fusion (:class:`~objmap.fusion.TSDFFusion`) reads the depth at
             a voxel's projection: ``nearest`` (Open3D's), ``bilinear`` or ``edge_aware`` (bilinear within a

@@ -99,7 +99,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from objmap.data.frame import Frame
-from objmap.fusion import TSDFVolume, tsdf_sample
+from objmap.fusion import TSDFVolume, fused_logits
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.camera import pixel_rays
 from objmap.geometry.lie import orthonormalise, so3_exp
@@ -282,9 +282,8 @@ class ObjectMapper:
 
     def _completed_logits(self, obj: MappedObject, code: str, fused: bool = False):
         """:math:`F_1`'s occupancy logits at canonical points, decoded with ``code``'s :math:`z_1`; ``fused``
-        (the final meshes, where ``mesh_fused_weight > 0``): blended towards the fused TSDF where the volume
-        has seen the surface, ``(1 - c) * F1 + c * (-10 * tsdf)`` with ``c = min(w / mesh_fused_weight, 1)``
-        inside the truncation band (``|tsdf| < 1``, in truncation units) and ``c = 0`` elsewhere."""
+        (the final meshes, where ``mesh_fused_weight > 0``): made to follow the fused surface where the volume
+        saw it (:func:`~objmap.fusion.sampling.fused_logits`)."""
         feats = self._features(obj)
         z1 = obj.z1.float() if code == "fitted" else torch.zeros_like(obj.z1, dtype=torch.float32)
         blend = float(self.cfg.mesh_fused_weight) if fused else 0.0
@@ -295,9 +294,7 @@ class ObjectMapper:
                 q = points.to(z1.device).float()
                 logits = self.nets["completion"].decode(feats, q[None], z1[None])[0]
                 if blend > 0:
-                    t, w = tsdf_sample(vol.tsdf.float(), vol.weight.float(), q.to(vol.tsdf.device), vol.size)
-                    c = ((w / blend).clamp(0, 1) * (t.abs() < 1)).to(logits.device)
-                    logits = (1 - c) * logits + c * (-10.0 * t.to(logits.device))
+                    logits = fused_logits(logits, vol.tsdf.float(), vol.weight.float(), q, vol.size, blend)
                 return logits.cpu()
 
         return fn
