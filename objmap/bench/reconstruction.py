@@ -5,7 +5,7 @@ r"""Reconstruction against the number of views (the paper's Sec. IV-A): TSDF, De
     python -m objmap.bench.reconstruction [quick=true] [out=DIR] [shapes=DIR[,DIR...]] [shapes_up=auto|y|z]
         [limit=N] [views=1,2,3,5,10] [methods=tsdf,deepsdf,conet,ours] [root=.cache/objmap]
         [completion_weights=PATH] [conet_weights=PATH] [deepsdf_weights=PATH] [deepsdf_iters=300] [n_iou=100000]
-        [lambda_z1=1.0]
+        [lambda_z1=1.0] [fused_weight=0]
         [resume=true]
 
 Per shape, depth is rendered from a pool of viewpoints spread around the object (known poses; the ``completion``
@@ -30,7 +30,9 @@ same observation:
   dense refinement does (the pose known here, so the code alone: Gauss–Newton on the occupancy residuals of eq.
   fine loss — observed surface points at 0.5, free points at 0 — with the :math:`z_1` prior, the estimator's
   weights and iterations, :mod:`objmap.tracking.objects`; ``lambda_z1`` the weight of its prior, the
-  estimator's ``lambda_z1``, as ``mapper.estimator.lambda_z1``); ``ours_z0`` is the same network with
+  estimator's ``lambda_z1``, as ``mapper.estimator.lambda_z1``; ``fused_weight > 0``: its occupancy made to
+  follow the fused surface where the views saw it that many times, as ``mapper.mesh_fused_weight`` makes the
+  mapper's final meshes: :func:`~objmap.fusion.sampling.fused_logits`); ``ours_z0`` is the same network with
   :math:`z_1 = 0` (the offline evaluation's setting), reported beside it.
 
 Metrics (:func:`objmap.eval.completion.evaluate_completion`, as the paper defines them): IoU from 100k uniform
@@ -61,6 +63,7 @@ import torch
 from objmap.bench.results import default_out, parse_args, parse_bool, plot_writer, write_results
 from objmap.cli import fail, run_main
 from objmap.data.frame import DataError
+from objmap.fusion.sampling import fused_logits
 from objmap.networks.io import WeightsError, load_weights
 
 __all__ = ["METHODS", "VIEWS", "cache_root", "deepsdf_method", "fit_code", "free_space_points", "ours_method", "main"]
@@ -70,7 +73,7 @@ _USAGE = (
     "usage: python -m objmap.bench.reconstruction [quick=true] [out=DIR] [shapes=DIR] [limit=N] "
     "[views=1,2,3,5,10] [methods=tsdf,deepsdf,conet,ours] [root=DIR] [completion_weights=PATH] "
     "[conet_weights=PATH] [deepsdf_weights=PATH] [shapes_up=auto|y|z] [n_iou=N] [deepsdf_iters=N] [lambda_z1=W] "
-    "[resume=true]"
+    "[fused_weight=W] [resume=true]"
 )
 METHODS = ("tsdf", "deepsdf", "conet", "ours")
 VIEWS = (1, 2, 3, 5, 10)
@@ -188,13 +191,23 @@ def fit_code(net: torch.nn.Module, feats, obs: dict, estimator_cfg=None):
     return z_fit.float(), info
 
 
-def ours_method(net: torch.nn.Module, estimator_cfg=None) -> Callable[[dict], Callable]:
-    """The ``ours`` method: :math:`F_1`'s features of the TSDF and its code fitted by :func:`fit_code`."""
+def ours_method(net: torch.nn.Module, estimator_cfg=None, fused_weight: float = 0.0) -> Callable[[dict], Callable]:
+    """The ``ours`` method: :math:`F_1`'s features of the TSDF and its code fitted by :func:`fit_code`;
+    ``fused_weight > 0``: its logits made to follow the fused surface where the views saw it, as the mapper's
+    final meshes with ``mapper.mesh_fused_weight`` (:func:`~objmap.fusion.sampling.fused_logits`)."""
 
     def make(obs: dict):
-        feats = net.encode(obs["tsdf"][None], obs["weight"][None])
+        tsdf, weight = obs["tsdf"], obs["weight"]
+        feats = net.encode(tsdf[None], weight[None])
         z1, _ = fit_code(net, feats, obs, estimator_cfg)
-        return lambda p, z1=z1: net.decode(feats, p.float()[None], z1[None])[0]
+
+        def fn(p, z1=z1):
+            logits = net.decode(feats, p.float()[None], z1[None])[0]
+            if fused_weight > 0:
+                logits = fused_logits(logits, tsdf.float(), weight.float(), p.float(), obs["volume_size"], fused_weight)
+            return logits
+
+        return fn
 
     return make
 
@@ -251,6 +264,16 @@ def _positive(text: str, key: str) -> float:
     return value
 
 
+def _nonnegative(text: str, key: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"{key}: expected a number >= 0, got {text!r}")
+    return value
+
+
 def _ints(text: str, key: str) -> tuple[int, ...]:
     try:
         vals = tuple(int(v) for v in text.split(",") if v.strip())
@@ -280,6 +303,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     keys = ["quick", "out", "shapes", "shapes_up", "limit", "views", "methods", "root"]
     keys += ["completion_weights", "conet_weights", "deepsdf_weights", "n_iou", "deepsdf_iters", "lambda_z1", "resume"]
+    keys += ["fused_weight"]
     try:
         args = parse_args(argv, dict.fromkeys(keys, ""), _USAGE)
         quick = parse_bool(args.get("quick", "false"), "quick")
@@ -289,6 +313,7 @@ def main(argv: list[str] | None = None) -> int:
         n_iou = _int(args["n_iou"], "n_iou") if "n_iou" in args else (10_000 if quick else 100_000)
         iters = _int(args.get("deepsdf_iters", "300"), "deepsdf_iters")
         lambda_z1 = _positive(args.get("lambda_z1", "1.0"), "lambda_z1")
+        fused_weight = _nonnegative(args.get("fused_weight", "0"), "fused_weight")
         methods = [m.strip() for m in args.get("methods", ",".join(METHODS)).split(",") if m.strip()]
         bad = [m for m in methods if m not in METHODS]
         if bad or not methods:
@@ -319,14 +344,15 @@ def main(argv: list[str] | None = None) -> int:
         if "ours" in methods:
             from objmap.tracking.objects import ObjectEstimatorConfig
 
-            extra["ours"] = ours_method(f1.eval(), ObjectEstimatorConfig(lambda_z1=lambda_z1))
+            extra["ours"] = ours_method(f1.eval(), ObjectEstimatorConfig(lambda_z1=lambda_z1), fused_weight)
         rows_path = out / "rows.json"
         if not resume:
             rows_path.unlink(missing_ok=True)
         weights = {f"{m}_weights": _weights_id(args.get(f"{m}_weights"), m) for m in ("completion", "conet", "deepsdf")}
+        settings = {**weights, "deepsdf_iters": iters, "lambda_z1": lambda_z1, "fused_weight": fused_weight}
         metrics = evaluate_completion(
             f1, conet, croot, views=views, limit=n_shapes, n_iou=n_iou, n_surface=n_iou, extra=extra,
-            progress=True, rows_path=rows_path, settings={**weights, "deepsdf_iters": iters, "lambda_z1": lambda_z1},
+            progress=True, rows_path=rows_path, settings=settings,
         )  # fmt: skip
     except (DataError, WeightsError) as e:
         return fail(PROG, e)
@@ -354,6 +380,7 @@ def main(argv: list[str] | None = None) -> int:
         "iou_points": n_iou,
         "deepsdf_iters": iters,
         "lambda_z1": lambda_z1,
+        "fused_weight": fused_weight,
     }
     what = f"models of {shapes}" if shapes else "procedural test chairs"
     table = _table(results, views, shown, n["shapes"], what)

@@ -455,6 +455,30 @@ class TestSample:
         assert float(sdf[:, 2].abs().max()) < fused_sphere.voxel_size
         assert float(sdf[:, 2].abs().mean()) < fused_sphere.voxel_size / 4
 
+    def test_fused_logits_follow_the_fused_surface_where_seen(self, fused_sphere):
+        """A completion that calls everything inside (logit 5), blended with the fused sphere: across the
+        observed surface the occupancy is the sphere's; outside the band, and where nothing was seen, the
+        completion's logits are kept; under ``full`` observations the two are mixed by weight / full."""
+        from objmap.fusion import fused_logits
+
+        v = fused_sphere
+        dirs = torch.as_tensor(fibonacci_dirs(200), dtype=torch.float32)
+        offsets = torch.tensor([-0.5, -0.25, 0.25, 0.5]) * v.truncation
+        pts = (dirs[:, None, :] * (RADIUS + offsets[:, None])).reshape(-1, 3)
+        t, w = v.sample(pts)
+        full = float(w.min())
+        assert full > 0
+        out = fused_logits(torch.full((len(pts),), 5.0), v.tsdf, v.weight, pts, v.size, full)
+        inside = (pts.norm(dim=-1) < RADIUS).numpy()
+        assert np.array_equal((out > 0).numpy(), inside)  # the sphere's occupancy, not the completion's
+        far = torch.tensor([[0.0, 0.0, 0.0], [v.size, 0.0, 0.0]])  # deep inside (tsdf -1), outside the cube
+        torch.testing.assert_close(fused_logits(torch.full((2,), 5.0), v.tsdf, v.weight, far, v.size, full),
+                                   torch.full((2,), 5.0))  # fmt: skip
+        half = fused_logits(torch.full((len(pts),), 5.0), v.tsdf, v.weight, pts, v.size, 2 * max(float(w.max()), 1))
+        c = w / (2 * max(float(w.max()), 1))
+        torch.testing.assert_close(half, (1 - c) * 5.0 + c * (-10.0 * t))
+        with pytest.raises(ValueError, match="full: expected a weight > 0"):
+            fused_logits(out, v.tsdf, v.weight, pts, v.size, 0.0)
 
 # ------------------------------------------------------------------------------------------------------
 # Meshing
