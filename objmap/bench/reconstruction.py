@@ -31,7 +31,7 @@ same observation:
   fine loss — observed surface points at 0.5, free points at 0 — with the :math:`z_1` prior, the estimator's
   weights and iterations, :mod:`objmap.tracking.objects`; ``lambda_z1`` the weight of its prior, the
   estimator's ``lambda_z1``, as ``mapper.estimator.lambda_z1``; ``fused_weight > 0``: its occupancy made to
-  follow the fused surface where the views saw it that many times, as ``mapper.mesh_fused_weight`` makes the
+  keep the fused surface where the views saw it that many times, as ``mapper.mesh_fused_weight`` makes the
   mapper's final meshes: :func:`~objmap.fusion.sampling.fused_logits`); ``ours_z0`` is the same network with
   :math:`z_1 = 0` (the offline evaluation's setting), reported beside it.
 
@@ -193,7 +193,7 @@ def fit_code(net: torch.nn.Module, feats, obs: dict, estimator_cfg=None):
 
 def ours_method(net: torch.nn.Module, estimator_cfg=None, fused_weight: float = 0.0) -> Callable[[dict], Callable]:
     """The ``ours`` method: :math:`F_1`'s features of the TSDF and its code fitted by :func:`fit_code`;
-    ``fused_weight > 0``: its logits made to follow the fused surface where the views saw it, as the mapper's
+    ``fused_weight > 0``: its logits made to keep the fused surface where the views saw it, as the mapper's
     final meshes with ``mapper.mesh_fused_weight`` (:func:`~objmap.fusion.sampling.fused_logits`)."""
 
     def make(obs: dict):

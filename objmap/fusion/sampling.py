@@ -100,26 +100,39 @@ FUSED_LOGIT_SCALE = 10.0
 
 
 def fused_logits(
-    logits: torch.Tensor, tsdf: torch.Tensor, weight: torch.Tensor, points: torch.Tensor, size: float, full: float
+    logits: torch.Tensor,
+    tsdf: torch.Tensor,
+    weight: torch.Tensor,
+    points: torch.Tensor,
+    size: float,
+    full: float,
+    depth: float = 0.5,
 ) -> torch.Tensor:
-    r"""A completion's occupancy logits at ``points`` made to follow the fused surface where the volume saw it:
-    ``(1 - c) * logits + c * (-10 * tsdf(p))``, with ``c = min(weight(p) / full, 1)`` inside the truncation band
-    (``|tsdf(p)| < 1``) and ``c = 0`` elsewhere (unobserved space, observed free space beyond the band, deep
-    behind a surface), the TSDF and the weight read by :func:`tsdf_sample`. Where the camera saw the surface
-    ``full`` times or more, the zero level is the fused surface's; where it never did, the completion's.
+    r"""A completion's occupancy logits at ``points`` made to keep the fused surface where the volume saw it:
+    where the weight is at least ``full`` and the normalised TSDF within ``(-depth, 1)`` (in front of the
+    surface inside the truncation band, or up to ``depth`` truncations behind it), ``max(logits, -10 * tsdf)``;
+    elsewhere ``logits`` unchanged (the TSDF and the weight read by :func:`tsdf_sample`). So the seen surface and
+    a shell of ``depth`` truncations behind it are inside whatever the completion says, and the completion adds
+    what the camera did not see; nothing it calls inside is removed. The shell is thinner than the band
+    (``depth`` < 1) because the band behind a surface is not the object's thickness: a thin part seen from one
+    side would grow to the whole band.
 
     Args:
         logits: :math:`(*, N)` occupancy logits (positive inside) at ``points``.
         tsdf, weight: :math:`(R, R, R)` the normalised TSDF and its weights.
         points: :math:`(*, N, 3)` points of the volume frame.
         size: side of the volume cube.
-        full: the weight at which the fused surface takes over entirely (> 0).
+        full: the weight (observations) from which the fused surface is kept (> 0).
+        depth: the shell kept behind the fused surface, in truncations (0 to 1).
 
     Returns:
         :math:`(*, N)` logits, ``logits``' dtype and device.
     """
     if not full > 0:
         raise ValueError(f"full: expected a weight > 0, got {full!r}")
+    if not 0 <= depth <= 1:
+        raise ValueError(f"depth: expected a fraction of the truncation in [0, 1], got {depth!r}")
     t, w = tsdf_sample(tsdf, weight, points.to(tsdf.device), size)
-    c = ((w / full).clamp(0, 1) * (t.abs() < 1)).to(logits)
-    return (1 - c) * logits + c * (-FUSED_LOGIT_SCALE * t.to(logits))
+    t, w = t.to(logits), w.to(logits)
+    seen = (w >= full) & (t > -depth) & (t < 1)
+    return torch.where(seen, torch.maximum(logits, -FUSED_LOGIT_SCALE * t), logits)

@@ -93,7 +93,9 @@ class MapperConfig:
             static chairs moved 9 and 2 cm (README, session 25).
         reference_surface: the motion evidence test compares a frame's points with the object's reference view
             and its fused surface (the TSDF mesh's vertices, at most ``REFERENCE_POINTS``, placed at the
-            reference pose): every side seen so far, not only the view of the frame its pose was last set in.
+            reference pose): every side seen so far, not only the view of the frame its pose was last set in
+            (default since session 27: on cluttered seeds 0-9 targets 45 -> 47 of 50, seed 3's static chair
+            2.16 -> 0.00 cm; the ``long`` run's mover 7.20 -> 5.97 cm; README). False: the view alone.
         settle_new: a new object's first pose (F_n + Umeyama, then coarse with the scale free) is solved again
             on its first frame as the next frame would solve it (coarse with the scale fixed, then dense against
             the volume just fused), and that frame re-fused there; so a static object's trajectory does not jump
@@ -150,11 +152,11 @@ class MapperConfig:
             ``prior``, :math:`z_1 = 0` (the volume alone conditions :math:`F_1`, as in the offline
             evaluation). The refinement fits the code either way, and the meshes of the run (the masks rendered
             for association and verification) use the fitted one, so the trajectories do not depend on it.
-        mesh_fused_weight: > 0: each object's final completed mesh (written and evaluated) follows the fused
-            surface where the volume has seen it: its occupancy logit is ``(1 - c) F1 + c (-10 tsdf)``, with
-            ``c = min(w / mesh_fused_weight, 1)`` inside the truncation band (``|tsdf| < 1``) and ``c = 0``
-            elsewhere (:func:`~objmap.fusion.sampling.fused_logits`), so :math:`F_1` fills in only what the camera saw
-            little or never; 0: :math:`F_1` alone (the paper's). The trajectories do not depend on it.
+        mesh_fused_weight: > 0: each object's final completed mesh (written and evaluated) keeps the fused
+            surface where the volume saw it this many times or more: the surface and a shell of half the
+            truncation behind it are inside whatever :math:`F_1` says, and :math:`F_1` adds the rest
+            (:func:`~objmap.fusion.sampling.fused_logits`); 0: :math:`F_1` alone (the paper's). The
+            trajectories do not depend on it (README: measured).
         fusion_interpolation: how the objects' fusion (:class:`~objmap.fusion.TSDFFusion`) reads the depth at
             a voxel's projection: ``nearest`` (Open3D's), ``bilinear`` or ``edge_aware`` (bilinear within a
             surface, the nearest pixel across a depth edge: :func:`~objmap.fusion.tsdf.depth_lookup`); the
@@ -202,7 +204,7 @@ class MapperConfig:
     motion_solve_weight: float = 0.1
     motion_solve_weight_rotation: float | None = 0.3
     reference_overlap: float = 0.0
-    reference_surface: bool = False
+    reference_surface: bool = True
     settle_new: bool = True
     reorient_margin: float | None = 0.2
     min_visible: float = 0.5

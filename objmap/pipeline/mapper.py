@@ -282,19 +282,19 @@ class ObjectMapper:
 
     def _completed_logits(self, obj: MappedObject, code: str, fused: bool = False):
         """:math:`F_1`'s occupancy logits at canonical points, decoded with ``code``'s :math:`z_1`; ``fused``
-        (the final meshes, where ``mesh_fused_weight > 0``): made to follow the fused surface where the volume
+        (the final meshes, where ``mesh_fused_weight > 0``): made to keep the fused surface where the volume
         saw it (:func:`~objmap.fusion.sampling.fused_logits`)."""
         feats = self._features(obj)
         z1 = obj.z1.float() if code == "fitted" else torch.zeros_like(obj.z1, dtype=torch.float32)
-        blend = float(self.cfg.mesh_fused_weight) if fused else 0.0
+        full = float(self.cfg.mesh_fused_weight) if fused else 0.0
         vol = obj.volume
 
         def fn(points: torch.Tensor) -> torch.Tensor:
             with torch.no_grad():
                 q = points.to(z1.device).float()
                 logits = self.nets["completion"].decode(feats, q[None], z1[None])[0]
-                if blend > 0:
-                    logits = fused_logits(logits, vol.tsdf.float(), vol.weight.float(), q, vol.size, blend)
+                if full > 0:
+                    logits = fused_logits(logits, vol.tsdf.float(), vol.weight.float(), q, vol.size, full)
                 return logits.cpu()
 
         return fn
@@ -305,7 +305,7 @@ class ObjectMapper:
         """The completed mesh (canonical frame) of an object now: marching cubes of :math:`F_1`'s occupancy,
         decoded with the fitted code :math:`z_1` (``code="fitted"``) or with :math:`z_1 = 0` (``"prior"``);
         ``None``: ``mesh_code``'s; on a ``resolution``:sup:`3` grid (``None``: ``mesh_resolution``); ``fused``:
-        blended with the fused surface as the final meshes are (``mesh_fused_weight``)."""
+        keeping the fused surface as the final meshes do (``mesh_fused_weight``)."""
         obj = self.objects[object_id]
         logits = self._completed_logits(obj, code or self.cfg.mesh_code, fused)
         return occupancy_mesh(logits, self.cfg.volume_size, resolution or self.cfg.mesh_resolution)

@@ -455,30 +455,33 @@ class TestSample:
         assert float(sdf[:, 2].abs().max()) < fused_sphere.voxel_size
         assert float(sdf[:, 2].abs().mean()) < fused_sphere.voxel_size / 4
 
-    def test_fused_logits_follow_the_fused_surface_where_seen(self, fused_sphere):
-        """A completion that calls everything inside (logit 5), blended with the fused sphere: across the
-        observed surface the occupancy is the sphere's; outside the band, and where nothing was seen, the
-        completion's logits are kept; under ``full`` observations the two are mixed by weight / full."""
+    def test_fused_logits_keep_the_fused_surface_where_seen(self, fused_sphere):
+        """A completion that calls everything empty (logit -5), with the fused sphere kept: inside the sphere
+        within half the truncation of its surface is occupied, deeper inside and in front of it is not (the
+        completion's); where the weight is under ``full``, or nothing was seen, the completion's logits are
+        kept; a completion that calls everything inside loses nothing."""
         from objmap.fusion import fused_logits
 
         v = fused_sphere
         dirs = torch.as_tensor(fibonacci_dirs(200), dtype=torch.float32)
-        offsets = torch.tensor([-0.5, -0.25, 0.25, 0.5]) * v.truncation
+        # (the projective TSDF reads deeper than the euclidean distance: the kept shell is thinner than depth)
+        offsets = torch.tensor([-0.9, -0.12, -0.08, 0.15, 0.5]) * v.truncation
         pts = (dirs[:, None, :] * (RADIUS + offsets[:, None])).reshape(-1, 3)
-        t, w = v.sample(pts)
-        full = float(w.min())
-        assert full > 0
-        out = fused_logits(torch.full((len(pts),), 5.0), v.tsdf, v.weight, pts, v.size, full)
-        inside = (pts.norm(dim=-1) < RADIUS).numpy()
-        assert np.array_equal((out > 0).numpy(), inside)  # the sphere's occupancy, not the completion's
-        far = torch.tensor([[0.0, 0.0, 0.0], [v.size, 0.0, 0.0]])  # deep inside (tsdf -1), outside the cube
-        torch.testing.assert_close(fused_logits(torch.full((2,), 5.0), v.tsdf, v.weight, far, v.size, full),
-                                   torch.full((2,), 5.0))  # fmt: skip
-        half = fused_logits(torch.full((len(pts),), 5.0), v.tsdf, v.weight, pts, v.size, 2 * max(float(w.max()), 1))
-        c = w / (2 * max(float(w.max()), 1))
-        torch.testing.assert_close(half, (1 - c) * 5.0 + c * (-10.0 * t))
+        _, w = v.sample(pts)
+        full = 1.5
+        assert bool((w.reshape(200, 5)[:, 1:4] >= full).all())  # the shell and the front seen enough
+        empty, inside = torch.full((len(pts),), -5.0), torch.full((len(pts),), 5.0)
+        occ = (fused_logits(empty, v.tsdf, v.weight, pts, v.size, full) > 0).reshape(200, 5)
+        assert bool(occ[:, 1:3].all()) and not bool(occ[:, [0, 3, 4]].any())
+        thin = (fused_logits(empty, v.tsdf, v.weight, pts, v.size, full, depth=0.05) > 0).reshape(200, 5)
+        assert not bool(thin[:, 1].any())  # a thinner shell: the same points deeper than it
+        assert bool((fused_logits(inside, v.tsdf, v.weight, pts, v.size, full) > 0).all())
+        torch.testing.assert_close(fused_logits(empty, v.tsdf, v.weight, pts, v.size, float(w.max()) + 1), empty)
+        far = torch.tensor([[0.0, 0.0, 0.0], [v.size, 0.0, 0.0]])  # never fused (deep inside), outside the cube
+        torch.testing.assert_close(fused_logits(empty[:2], v.tsdf, v.weight, far, v.size, full), empty[:2])
         with pytest.raises(ValueError, match="full: expected a weight > 0"):
-            fused_logits(out, v.tsdf, v.weight, pts, v.size, 0.0)
+            fused_logits(empty, v.tsdf, v.weight, pts, v.size, 0.0)
+
 
 # ------------------------------------------------------------------------------------------------------
 # Meshing

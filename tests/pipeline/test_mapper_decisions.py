@@ -580,7 +580,10 @@ def test_a_turned_prediction_is_caught_by_the_single_frame_estimate(compose_infe
     from objmap.metrics.trajectory import rotation_angle_deg
 
     def run(turn: bool, restart: bool, moved: bool = True):
-        mapper, seq = _mapper(compose_infer, sequence, [f"mapper.nocs_restart={str(restart).lower()}"])
+        # the motion evidence test against the fused surface (reference_surface) also undoes the turn (the points
+        # show no motion since the reference pose, so that pose is kept): off, to see the restart alone
+        over = [f"mapper.nocs_restart={str(restart).lower()}", "mapper.reference_surface=false"]
+        mapper, seq = _mapper(compose_infer, sequence, over)
         for i in range(2):
             mapper.step(seq[i])
         if turn:
@@ -1020,8 +1023,9 @@ def test_a_static_object_seen_from_a_new_side_takes_that_view_as_its_reference(c
 
     from objmap.pipeline.objects import ReferenceView
 
+    # the view alone as the reference (reference_surface adds the fused surface, which covers the other side)
     overrides = ["mapper.static_frames=2", f"mapper.reference_overlap={0.6 if refresh else 0.0}"]
-    mapper, seq = _mapper(compose_infer, sequence, overrides)
+    mapper, seq = _mapper(compose_infer, sequence, overrides + ["mapper.reference_surface=false"])
     obj, f, _, _, _ = _static_with_detection(mapper, seq, len(seq) - 1, still=True)
     assert obj.reference is not None
     pts = obj.reference.tree.data
@@ -1145,10 +1149,10 @@ def test_the_motion_evidence_test_sees_every_side_fused_with_reference_surface(c
         assert verdict(back) is True and verdict(back + shift) is False
 
 
-def test_the_final_mesh_follows_the_fused_surface_where_seen_with_mesh_fused_weight(compose_infer, sequence):
-    """``mesh_fused_weight=W``: the final completed mesh follows the fused TSDF where the volume saw the surface
-    (weight >= W in the truncation band) and F1 elsewhere; the poses are those of ``mesh_fused_weight=0``.
-    The volume is replaced by an analytic sphere (radius 0.3) seen on its z > 0 side only."""
+def test_the_final_mesh_keeps_the_fused_surface_where_seen_with_mesh_fused_weight(compose_infer, sequence):
+    """``mesh_fused_weight=W``: the final completed mesh keeps the fused surface where the volume saw it W times
+    (a shell behind it inside, whatever F1 says) and is F1's elsewhere; the poses are those of
+    ``mesh_fused_weight=0``. The volume is replaced by an analytic sphere (radius 0.3) seen on its z > 0 side."""
     import numpy as np
 
     runs = {}
@@ -1173,24 +1177,19 @@ def test_the_final_mesh_follows_the_fused_surface_where_seen_with_mesh_fused_wei
     obj.features = None  # the volume changed: F1's features again
 
     f1 = mapper._completed_logits(obj, "prior")
-    blended = mapper._completed_logits(obj, "prior", fused=True)
+    kept = mapper._completed_logits(obj, "prior", fused=True)
     gen = torch.Generator().manual_seed(0)
     u = torch.nn.functional.normalize(torch.randn(4000, 3, generator=gen, dtype=torch.float64), dim=-1)
-    r = radius + (torch.rand(4000, 1, generator=gen, dtype=torch.float64) - 0.5) * trunc  # within the band
-    pts = (u * r).float()
-    top = pts[:, 2] > 0.1  # their trilinear stencils all seen
-    bottom = pts[:, 2] < -0.1  # never seen
-    inside_sphere = (r[:, 0] < radius).numpy()
-    away = np.abs(r[:, 0].numpy() - radius) > 0.25 * trunc
-    occ = (blended(pts) > 0).numpy()
-    # where seen: the sphere's occupancy, whatever F1 says; where unseen: F1's logits unchanged
-    assert np.array_equal(occ[top.numpy() & away], inside_sphere[top.numpy() & away])
-    assert torch.equal(blended(pts[bottom]), f1(pts[bottom]))
-    assert not np.array_equal((f1(pts) > 0).numpy()[top.numpy() & away], inside_sphere[top.numpy() & away])
+    shell = (u * (radius - 0.25 * trunc)).float()  # a quarter of the truncation inside the surface
+    top, bottom = shell[:, 2] > 0.1, shell[:, 2] < -0.1  # stencils all seen / never seen
+    assert bool((kept(shell[top]) > 0).all())  # the seen surface kept, whatever F1 says
+    assert not bool((f1(shell[top]) > 0).all())  # (which is not the sphere)
+    assert torch.equal(kept(shell[bottom]), f1(shell[bottom]))  # F1's where nothing was seen
+    f1_inside = f1(shell) > 0
+    assert bool((kept(shell)[f1_inside] > 0).all())  # nothing F1 calls inside is removed
 
-    mapper.finish()  # the final mesh is the blended one: its vertices on the seen side lie on the sphere
-    v = np.asarray(obj.mesh_completed.vertices)
-    rv = np.linalg.norm(v, axis=1)
-    near = (v[:, 2] > 0.1) & (np.abs(rv - radius) < trunc)
-    assert near.sum() > 100
-    assert np.abs(rv[near] - radius).max() < 0.2 * size / R
+    mapper.finish()  # the final mesh is the one that keeps the fused surface
+    again = mapper.completed_mesh(oid, resolution=mapper.cfg.final_mesh_resolution, fused=True)
+    plain = mapper.completed_mesh(oid, resolution=mapper.cfg.final_mesh_resolution)
+    assert np.array_equal(obj.mesh_completed.vertices, again.vertices)
+    assert not (len(plain.vertices) == len(again.vertices) and np.allclose(plain.vertices, again.vertices))
