@@ -155,8 +155,10 @@ class MapperConfig:
         mesh_fused_weight: > 0: each object's final completed mesh (written and evaluated) keeps the fused
             surface where the volume saw it this many times or more: the surface and a shell of half the
             truncation behind it are inside whatever :math:`F_1` says, and :math:`F_1` adds the rest
-            (:func:`~objmap.fusion.sampling.fused_logits`); 0: :math:`F_1` alone (the paper's). The
-            trajectories do not depend on it (README: measured).
+            (:func:`~objmap.fusion.sampling.fused_logits`); 0: :math:`F_1` alone (the paper's). 8 (the
+            default since session 27): on cluttered seeds 0-9 completed IoU +0.02, completeness -0.005, every
+            chair's completed mesh more complete than its TSDF mesh. The trajectories do not depend on it
+            (README: measured).
         fusion_interpolation: how the objects' fusion (:class:`~objmap.fusion.TSDFFusion`) reads the depth at
             a voxel's projection: ``nearest`` (Open3D's), ``bilinear`` or ``edge_aware`` (bilinear within a
             surface, the nearest pixel across a depth edge: :func:`~objmap.fusion.tsdf.depth_lookup`); the
@@ -214,7 +216,7 @@ class MapperConfig:
     truncation_voxels: float = 1.5
     fusion_interpolation: str = "nearest"
     mesh_code: str = "prior"
-    mesh_fused_weight: float = 0.0
+    mesh_fused_weight: float = 8.0
     visibility_stride: int = 8
     mesh_every: int = 10
     mesh_resolution: int = 48

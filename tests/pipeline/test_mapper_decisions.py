@@ -614,8 +614,8 @@ def test_the_final_mesh_is_decoded_with_mesh_code(compose_infer, sequence):
     import numpy as np
 
     runs = {}
-    for code in ("fitted", "prior"):
-        mapper, seq = _mapper(compose_infer, sequence, [f"mapper.mesh_code={code}"])
+    for code in ("fitted", "prior"):  # F1's own meshes (mesh_fused_weight=0: the fused surface not kept)
+        mapper, seq = _mapper(compose_infer, sequence, [f"mapper.mesh_code={code}", "mapper.mesh_fused_weight=0"])
         for i in range(2):
             mapper.step(seq[i])
         runs[code] = mapper
