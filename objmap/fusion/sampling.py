@@ -1,5 +1,6 @@
-r"""Reading a TSDF volume at points: trilinear samples of the normalised TSDF and the weight (conventions in
-:mod:`objmap.fusion.tsdf`)."""
+r"""Reading a TSDF volume at points (conventions in :mod:`objmap.fusion.tsdf`): the grid's voxel centres,
+trilinear samples of the normalised TSDF and the weight, a volume resampled into another frame, and a
+completion's occupancy made to keep the fused surface."""
 
 from __future__ import annotations
 
@@ -8,7 +9,25 @@ import torch.nn.functional as F
 
 from objmap.geometry.checks import check_floating, check_shape
 
-__all__ = ["fused_logits", "tsdf_sample", "tsdf_transform"]
+__all__ = ["fused_logits", "tsdf_sample", "tsdf_transform", "voxel_centers"]
+
+
+def voxel_centers(
+    resolution: int, size: float, dtype: torch.dtype = torch.float32, device: torch.device | str | None = None
+) -> torch.Tensor:
+    r"""Coordinates of the voxel centres along one axis, :math:`-size/2 + (i + 1/2)\,size/R`.
+
+    Args:
+        resolution: voxels along the axis, ``R``.
+        size: side of the cube.
+        dtype: dtype of the result.
+        device: device of the result.
+
+    Returns:
+        :math:`(R,)` the same for x (first index), y (second) and z (third).
+    """
+    vs = size / resolution
+    return -size / 2 + (torch.arange(resolution, dtype=dtype, device=device) + 0.5) * vs
 
 
 def tsdf_sample(
@@ -76,8 +95,6 @@ def tsdf_transform(
     Returns:
         ``(tsdf', weight')``, each :math:`(R, R, R)` in ``tsdf``'s dtype and device.
     """
-    from objmap.fusion.tsdf import voxel_centers  # (objmap.fusion.tsdf re-exports this module's sampler)
-
     res = tsdf.shape[0]
     axis = voxel_centers(res, size, tsdf.dtype, tsdf.device)
     centres = torch.stack(torch.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)

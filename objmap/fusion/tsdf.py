@@ -53,7 +53,7 @@ import torch.nn.functional as F
 
 from objmap.fusion.bricks import brick_offsets, brick_shape, visible_bricks
 from objmap.fusion.meshing import tsdf_extract_mesh  # re-export
-from objmap.fusion.sampling import tsdf_sample  # re-export
+from objmap.fusion.sampling import tsdf_sample, voxel_centers  # re-export
 from objmap.geometry.camera import pixel_rays
 from objmap.geometry.checks import check_floating, check_shape
 
@@ -120,24 +120,6 @@ class TSDFState(NamedTuple):
     tsdf: torch.Tensor
     weight: torch.Tensor
     color: torch.Tensor | None
-
-
-def voxel_centers(
-    resolution: int, size: float, dtype: torch.dtype = torch.float32, device: torch.device | str | None = None
-) -> torch.Tensor:
-    r"""Coordinates of the voxel centres along one axis, :math:`-size/2 + (i + 1/2)\,size/R`.
-
-    Args:
-        resolution: voxels along the axis, ``R``.
-        size: side of the cube.
-        dtype: dtype of the result.
-        device: device of the result.
-
-    Returns:
-        :math:`(R,)` the same for x (first index), y (second) and z (third).
-    """
-    vs = size / resolution
-    return -size / 2 + (torch.arange(resolution, dtype=dtype, device=device) + 0.5) * vs
 
 
 # ---------------------------------------------------------------------------------------------------------
