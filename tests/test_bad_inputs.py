@@ -353,6 +353,21 @@ SETTING_CASES = [
         r"mapper\.rescale_ratio: expected a number >= 0, got -0.1",
     ),
     (
+        "negative-mesh-fused-weight",
+        ["mapper.mesh_fused_weight=-1"],
+        r"mapper\.mesh_fused_weight: expected a number >= 0, got -1",
+    ),
+    (
+        "boolean-mesh-fused-weight",
+        ["mapper.mesh_fused_weight=true"],
+        r"mapper\.mesh_fused_weight: expected a number >= 0, got True",
+    ),
+    (
+        "word-reference-surface",
+        ["mapper.reference_surface=maybe"],
+        r"mapper\.reference_surface: expected true or false, got 'maybe'",
+    ),
+    (
         "reorient-margin-of-one",
         ["mapper.reorient_margin=1"],
         r"mapper\.reorient_margin: expected a fraction in \[0, 1\) or null, got 1",

@@ -273,7 +273,7 @@ class MapperConfig:
         numbers = ("static_translation", "static_rotation_deg", "motion_evidence", "rescale_ratio", "mesh_fused_weight")
         for name in numbers:
             v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and v >= 0):
+            if isinstance(v, bool) or not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"mapper.{name}: expected a number >= 0, got {v!r}")
         v = self.reorient_margin
         if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < 1):
