@@ -254,23 +254,14 @@ def _int(text: str, key: str) -> int:
     return int(text)
 
 
-def _positive(text: str, key: str) -> float:
+def _number(text: str, key: str, zero: bool = False) -> float:
+    """A finite number > 0 (``zero``: >= 0) from ``text``; a ``ValueError`` naming ``key`` otherwise."""
     try:
         value = float(text)
     except ValueError:
         value = float("nan")
-    if not (math.isfinite(value) and value > 0):
-        raise ValueError(f"{key}: expected a number > 0, got {text!r}")
-    return value
-
-
-def _nonnegative(text: str, key: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
-    if not (math.isfinite(value) and value >= 0):
-        raise ValueError(f"{key}: expected a number >= 0, got {text!r}")
+    if not (math.isfinite(value) and (value >= 0 if zero else value > 0)):
+        raise ValueError(f"{key}: expected a number {'>=' if zero else '>'} 0, got {text!r}")
     return value
 
 
@@ -312,8 +303,8 @@ def main(argv: list[str] | None = None) -> int:
         limit = _int(args["limit"], "limit") if "limit" in args else (5 if quick else None)
         n_iou = _int(args["n_iou"], "n_iou") if "n_iou" in args else (10_000 if quick else 100_000)
         iters = _int(args.get("deepsdf_iters", "300"), "deepsdf_iters")
-        lambda_z1 = _positive(args.get("lambda_z1", "1.0"), "lambda_z1")
-        fused_weight = _nonnegative(args.get("fused_weight", "0"), "fused_weight")
+        lambda_z1 = _number(args.get("lambda_z1", "1.0"), "lambda_z1")
+        fused_weight = _number(args.get("fused_weight", "0"), "fused_weight", zero=True)
         methods = [m.strip() for m in args.get("methods", ",".join(METHODS)).split(",") if m.strip()]
         bad = [m for m in methods if m not in METHODS]
         if bad or not methods:
