@@ -61,6 +61,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   fusion_interpolation: nearest   # depth look-ups of the objects' fusion: nearest (Open3D's) | bilinear | edge_aware (bilinear except across depth edges); README: measured
   mesh_code: prior       # F1's code for the final completed meshes: prior (z1 = 0) | fitted (the dense refinement's z1); README: measured
   mesh_fused_weight: 8.0  # the final completed meshes keep the fused surface where seen this many times, F1 adds the rest (0: F1 alone, the paper's; README: measured)
+  refine_trajectory: true # at the end, a moved object's trajectory is aligned frame by frame to its final surface (README: measured)
   visibility_stride: 8    # pixels between the rays of the ray-vs-box visibility test
   mesh_every: 10
   mesh_resolution: 48     # marching-cubes grid of the run's completed meshes (the masks of association and verification)

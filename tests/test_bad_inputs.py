@@ -368,6 +368,11 @@ SETTING_CASES = [
         r"mapper\.reference_surface: expected true or false, got 'maybe'",
     ),
     (
+        "number-refine-trajectory",
+        ["mapper.refine_trajectory=2"],
+        r"mapper\.refine_trajectory: expected true or false, got 2",
+    ),
+    (
         "reorient-margin-of-one",
         ["mapper.reorient_margin=1"],
         r"mapper\.reorient_margin: expected a fraction in \[0, 1\) or null, got 1",

@@ -159,6 +159,13 @@ class MapperConfig:
             default since session 27): on cluttered seeds 0-9 completed IoU +0.02, completeness -0.005, every
             chair's completed mesh more complete than its TSDF mesh. The trajectories do not depend on it
             (README: measured).
+        refine_trajectory: at the end of the sequence (:meth:`~objmap.pipeline.mapper.ObjectMapper.finish`),
+            the trajectory of every object that moved (``travelled`` beyond ``static_translation``) is aligned
+            frame by frame to its final surface (samples of its final TSDF and completed meshes): each frame's
+            object points, kept as it was tracked (at most 500, 6 kB a frame), fitted rigidly
+            (:func:`~objmap.pipeline.objects.refine_trajectory`); frames held at one pose move together. The
+            online poses (``step``'s) and the meshes do not change; the written trajectories and the metrics
+            do (README: measured). ``false``: the online poses are the trajectory, and no points are kept.
         fusion_interpolation: how the objects' fusion (:class:`~objmap.fusion.TSDFFusion`) reads the depth at
             a voxel's projection: ``nearest`` (Open3D's), ``bilinear`` or ``edge_aware`` (bilinear within a
             surface, the nearest pixel across a depth edge: :func:`~objmap.fusion.tsdf.depth_lookup`); the
@@ -217,6 +224,7 @@ class MapperConfig:
     fusion_interpolation: str = "nearest"
     mesh_code: str = "prior"
     mesh_fused_weight: float = 8.0
+    refine_trajectory: bool = True
     visibility_stride: int = 8
     mesh_every: int = 10
     mesh_resolution: int = 48
@@ -249,7 +257,7 @@ class MapperConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 0:
                 raise ValueError(f"mapper.{name}: expected an integer >= 0, got {v!r}")
-        for name in ("static_in_camera", "nocs_restart", "settle_new", "reference_surface"):
+        for name in ("static_in_camera", "nocs_restart", "settle_new", "reference_surface", "refine_trajectory"):
             v = getattr(self, name)
             if not isinstance(v, bool):
                 raise ValueError(f"mapper.{name}: expected true or false, got {v!r}")

@@ -67,6 +67,12 @@ For each frame :meth:`ObjectMapper.step`:
    camera tracker; a static object is tested in every frame, also where step 8 would keep it unsolved, and is
    solved at once where its points show motion or no longer overlap its reference view.
 
+At the end of a sequence, :meth:`ObjectMapper.finish` extracts the final meshes and, with
+``refine_trajectory``, aligns the recorded trajectory of every object that moved to its final surface, frame
+by frame (:func:`~objmap.pipeline.objects.refine_trajectory`: the points each frame kept, fitted rigidly to
+samples of the final TSDF and completed meshes; frames held at one pose move together): online, each pose was
+solved against the model of that moment, the first ones against a single view's.
+
 Objects are never deleted. Every object-level decision that drops evidence is logged (``objmap.mapper``).
 
 Poses: ``T_world_object`` is rigid, a canonical point :math:`p` lands in the world at
@@ -116,6 +122,7 @@ from objmap.pipeline.objects import (
     motion_evidence,
     motion_verdict,
     reference_view,
+    refine_trajectory,
     shows_small_part,
     static_motion_test,
     tentative,
@@ -152,6 +159,10 @@ log = logging.getLogger("objmap.mapper")
 REORIENT_POINTS = 1000
 #: points of an object's reference view (the motion evidence test): a random subset of its mask's depths
 REFERENCE_POINTS = 4000
+#: points of a frame's view of an object kept for the trajectory's refinement at the end (float32: 6 kB a
+#: frame an object), and points sampled on each of its final meshes to align them to
+REFINE_VIEW_POINTS = 500
+REFINE_SURFACE_POINTS = 20000
 #: metres: where the frame's depth is this much nearer than a model's surface, the model is hidden there
 #: (by something in front of it), so its place is not seen empty (Kinect-like noise at 3 m: 2-4 cm)
 OCCLUSION_MARGIN = 0.1
@@ -489,11 +500,21 @@ class ObjectMapper:
             obj.reference = reference_view(
                 frame.depth, frame.K, mask, T_wc, obj.reference.T_world_object, REFERENCE_POINTS, self.frame_count
             )
+        self._keep_view(obj, frame, T_wc, mask, T_wo)
         with self.timer("fusion"):
             obj.volume.integrate(frame.depth, self._f64(frame.K), P_d, mask=mask)
             obj.features = None
             obj.n_fused += 1
         return Tracked(True, "", solve)
+
+    def _keep_view(self, obj: MappedObject, frame, T_wc: torch.Tensor, mask: torch.Tensor, T_wo: torch.Tensor) -> None:
+        """Keep the frame's object points (world; at most ``REFINE_VIEW_POINTS``) for the trajectory's refinement
+        at the end (``refine_trajectory``)."""
+        if not self.cfg.refine_trajectory:
+            return
+        view = reference_view(frame.depth, frame.K, mask, T_wc, T_wo, REFINE_VIEW_POINTS, self.frame_count + 7)
+        if view is not None:
+            obj.views[frame.index] = torch.from_numpy(view.tree.data).float()
 
     def _no_motion_evidence(self, obj, T_wc, T_wo: torch.Tensor, obs) -> tuple[bool | None, MotionEvidence | None]:
         """:func:`~objmap.pipeline.objects.no_motion_evidence` of the solved world pose ``T_wo`` against ``obj``
@@ -849,7 +870,9 @@ class ObjectMapper:
     def finish(self) -> None:
         """Extract every object's meshes now (call at the end of a sequence, before writing); the completed
         mesh is decoded with ``mesh_code``'s code on the ``final_mesh_resolution`` grid. Static objects are
-        turned first where their fused surface says so (``reorient_margin``, :meth:`_reorient`)."""
+        turned first where their fused surface says so (``reorient_margin``, :meth:`_reorient`); with
+        ``refine_trajectory`` the trajectory of each object that moved is then aligned to those meshes
+        (:meth:`_refine_trajectory`)."""
         final = self.cfg.final_mesh_resolution
         for obj in self.objects.values():
             turned = self.cfg.reorient_margin is not None and obj.static and self._reorient(obj)
@@ -866,7 +889,35 @@ class ObjectMapper:
             rec = self.state.objects.get(obj.id)
             if rec is not None:
                 rec.mesh_completed, rec.mesh_tsdf = obj.mesh_completed, obj.mesh_tsdf
+                if self.cfg.refine_trajectory and obj.travelled > self.cfg.static_translation:
+                    with self.timer("refine_trajectory"):
+                        self._refine_trajectory(obj, rec)
+            obj.views = {}  # used: released (a second call refines nothing twice)
 
+    def _refine_trajectory(self, obj: MappedObject, rec) -> None:
+        """``obj``'s recorded trajectory aligned to its final surface
+        (:func:`~objmap.pipeline.objects.refine_trajectory` on ``REFINE_SURFACE_POINTS`` samples of each of its
+        final TSDF and completed meshes, in metres, within ``static_translation``); its current pose follows its
+        last frame's."""
+        parts = [
+            trimesh.sample.sample_surface(m, REFINE_SURFACE_POINTS, seed=obj.id)[0]
+            for m in (obj.mesh_tsdf, obj.mesh_completed)
+            if m is not None and len(m.faces)
+        ]
+        if not parts:
+            return
+        surface = obj.scale * torch.from_numpy(np.concatenate(parts)).double()
+        poses = refine_trajectory(rec.trajectory, obj.views, surface, self.cfg.static_translation)
+        moved = 0.0
+        for k, T in poses.items():
+            t, T_old = rec.trajectory[k]
+            moved = max(moved, float((T[:3, 3] - torch.as_tensor(T_old, dtype=T.dtype)[:3, 3]).norm()))
+            rec.add_pose(k, t, T)
+        last = max(rec.trajectory) if rec.trajectory else None
+        if last in poses:
+            obj.T_world_object = poses[last].to(obj.T_world_object)
+        log.info("object %d: %d of its %d poses aligned to its final surface (moved by %.1f cm at most)", obj.id,
+                 len(poses), len(rec.trajectory), 100 * moved)  # fmt: skip
     # ------------------------------------------------------------------------------------------ the loop
     def _camera_exclude(self, det: Detections, det_classes: list, frame: Frame) -> tuple[torch.Tensor, list]:
         """Pixels the camera tracker must not use: people (ignored classes), and detections of mapped classes
@@ -1107,6 +1158,7 @@ class ObjectMapper:
                 self._update_meshes(obj)
                 if settled and cfg.motion_evidence > 0:
                     self._first_reference(obj, T_wc, frame, det_masks[di])
+                self._keep_view(obj, frame, T_wc, det_masks[di], obj.T_world_object)
                 taken.add(obj.id)
                 created.append(obj.id)
                 log.info("frame %d: new object %d (%s, scale %.2f m)", self.frame_count, obj.id, obj.cls, s)

@@ -1,8 +1,9 @@
 r"""The objects of the map: :class:`MappedObject`, one object's state, and the tests the mapper
 (:class:`~objmap.pipeline.mapper.ObjectMapper`) runs on it with its :class:`~objmap.pipeline.config.MapperConfig`:
 on its pose history, the static test (:func:`update_static`) and the motion test (:func:`static_motion_test`);
-on its views, whether a solve shows motion at all (:func:`no_motion_evidence`) and
-whether a detection shows it mostly hidden (:func:`mostly_hidden`)."""
+on its views, whether a solve shows motion at all (:func:`no_motion_evidence`),
+whether a detection shows it mostly hidden (:func:`mostly_hidden`), and at the end of a sequence its
+trajectory aligned to its final surface (:func:`refine_trajectory`)."""
 
 from __future__ import annotations
 
@@ -35,6 +36,7 @@ __all__ = [
     "no_motion_evidence",
     "pose_change",
     "reference_view",
+    "refine_trajectory",
     "static_motion_test",
     "update_static",
 ]
@@ -74,6 +76,8 @@ class MappedObject:
             ``confirm_frames`` (see :class:`~objmap.pipeline.config.MapperConfig`).
         cut_start: started from a detection cut by the image border, its scale not yet estimated from whole
             views; rescale: those views' estimates so far, ``(scale, D, z0)`` (``rescale_views``).
+        views: frame index -> that frame's object points in the world :math:`(n, 3)` (``refine_trajectory``:
+            the trajectory's refinement at the end; empty without it).
         surface_reference: ``(reference, mesh_tsdf, ReferenceView)``: its reference with its fused surface
             added, as last built (``reference_surface``).
         mesh_completed, mesh_tsdf: the latest meshes (canonical frame); mesh_frame, mesh_fused: the frame count
@@ -114,6 +118,7 @@ class MappedObject:
     surface_reference: Any = None
     last_solve: int = -(10**9)
     tracked_frames: int = 1
+    views: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.anchor is None:
@@ -234,13 +239,18 @@ def reference_view(
 #: and radians, the largest entry of the step minus the identity)
 ALIGN_ITERS = 20
 ALIGN_CONVERGED = 1e-7
+#: iterations of :func:`refine_trajectory`'s alignments, at most (once a sequence, so more than the test's)
+REFINE_ITERS = 60
 
 
-def align_to_reference(ref: ReferenceView, points: torch.Tensor, A0: torch.Tensor, reach: float) -> torch.Tensor:
+def align_to_reference(
+    ref: ReferenceView, points: torch.Tensor, A0: torch.Tensor, reach: float, iters: int = ALIGN_ITERS
+) -> torch.Tensor:
     r"""The rigid motion :math:`A` (4, 4) that brings the frame's object points ``points`` (world, :math:`(N, 3)`)
     onto the reference view's: point-to-point ICP from ``A0``, each step the rigid Kabsch solve
     (:func:`~objmap.geometry.umeyama.umeyama` without scale) between the points and their nearest reference
-    points within ``reach``; stops early once converged, or where fewer than 10 points are within reach.
+    points within ``reach``; at most ``iters`` steps, stops early once converged, or where fewer than 10
+    points are within reach.
     ``A0`` :math:`(B, 4, 4)` aligns from ``B`` starts at once (one batched solve a step), returning
     :math:`(B, 4, 4)`."""
     single = A0.dim() == 2
@@ -249,7 +259,7 @@ def align_to_reference(ref: ReferenceView, points: torch.Tensor, A0: torch.Tenso
     ref_pts = torch.from_numpy(ref.tree.data).to(points)
     eye = torch.eye(4, dtype=points.dtype, device=points.device)
     active = torch.ones(B, dtype=torch.bool, device=points.device)
-    for _ in range(ALIGN_ITERS):
+    for _ in range(iters):
         y = points @ A[:, :3, :3].transpose(1, 2) + A[:, None, :3, 3]  # (B, N, 3)
         d, j = ref.tree.query(y.reshape(-1, 3).cpu().numpy(), distance_upper_bound=reach)
         ok = torch.from_numpy(d < reach).to(points.device).reshape(B, N)
@@ -402,3 +412,51 @@ def shows_small_part(obj: MappedObject, det_mask: torch.Tensor, model_mask: torc
     if n == 0 or cfg.min_visible <= 0 or not obj.seen:
         return False
     return int(det_mask.sum()) < cfg.min_visible * max(obj.seen) * n
+
+
+def refine_trajectory(
+    trajectory: dict[int, tuple[float, Any]], views: dict[int, torch.Tensor], surface: torch.Tensor, reach: float
+) -> dict[int, torch.Tensor]:
+    r"""An object's trajectory aligned, frame by frame, to its final surface: each frame's pose
+    :math:`T_k` becomes :math:`T_k A_k^{-1}`, where :math:`A_k` is the rigid motion that brings that frame's
+    object points (``views[k]``, world, taken into the object frame by :math:`T_k^{-1}`) onto ``surface``
+    (points in the object frame, metres) by :func:`align_to_reference` within ``reach``. Online, each pose
+    was solved against the model of its own frame; the final surface has fused every frame, so the early
+    poses, solved against the first views' model, are the ones it corrects most. Frames in a row at one and
+    the same pose (held still) are aligned together and keep one pose; a run of frames without 10 points
+    within ``reach`` of the surface keeps its pose.
+
+    Args:
+        trajectory: frame index -> ``(timestamp, T_world_object (4, 4))``.
+        views: frame index -> the frame's object points in the world :math:`(n, 3)`.
+        surface: the object's surface points :math:`(M, 3)` in its frame (metres).
+        reach: metres; a point farther from the surface has no correspondence.
+
+    Returns:
+        frame index -> the refined pose (4, 4) float64, for the frames whose pose changed.
+    """
+    if len(surface) == 0:
+        return {}
+    ref = ReferenceView(torch.eye(4, dtype=torch.float64), cKDTree(torch.as_tensor(surface).double().cpu().numpy()))
+    groups: list[tuple[torch.Tensor, list[int]]] = []  # runs of frames in a row at one pose
+    for k in sorted(trajectory):
+        T = torch.as_tensor(trajectory[k][1], dtype=torch.float64).cpu()
+        if groups and torch.equal(groups[-1][0], T):
+            groups[-1][1].append(k)
+        else:
+            groups.append((T, [k]))
+    eye = torch.eye(4, dtype=torch.float64)
+    out = {}
+    for T, frames in groups:
+        pts = [torch.as_tensor(views[k], dtype=torch.float64).cpu() for k in frames if k in views]
+        x = torch.cat(pts) if pts else torch.zeros(0, 3, dtype=torch.float64)
+        if len(x) < 10:
+            continue
+        p = (x - T[:3, 3]) @ T[:3, :3]  # the object frame
+        A = align_to_reference(ref, p, eye, reach, REFINE_ITERS)
+        if torch.equal(A, eye):
+            continue
+        T_new = orthonormalise(T @ torch.linalg.inv(A))
+        for k in frames:
+            out[k] = T_new
+    return out

@@ -1193,3 +1193,53 @@ def test_the_final_mesh_keeps_the_fused_surface_where_seen_with_mesh_fused_weigh
     plain = mapper.completed_mesh(oid, resolution=mapper.cfg.final_mesh_resolution)
     assert np.array_equal(obj.mesh_completed.vertices, again.vertices)
     assert not (len(plain.vertices) == len(again.vertices) and np.allclose(plain.vertices, again.vertices))
+
+
+def test_refine_trajectory_aligns_each_moved_objects_frames_to_its_final_surface(compose_infer, sequence):
+    """``refine_trajectory``: the online poses are those of ``refine_trajectory=false``; at ``finish`` every
+    object that moved gets, frame by frame, poses at which the points those frames kept lie nearer its final
+    surface (the refinement's objective, measured on denser samples of the surface than its ICP's); an object
+    that did not move keeps its trajectory exactly."""
+    import numpy as np
+    import trimesh
+    from scipy.spatial import cKDTree
+
+    runs = {}
+    for refine in ("true", "false"):
+        mapper, seq = _mapper(compose_infer, sequence, [f"mapper.refine_trajectory={refine}"])
+        for i in range(len(seq)):
+            mapper.step(seq[i])
+        runs[refine] = mapper
+    on, off = runs["true"], runs["false"]
+    assert set(on.objects) == set(off.objects)
+    online = {i: {k: T.copy() for k, (_, T) in r.trajectory.items()} for i, r in on.state.objects.items()}
+    for i, r in off.state.objects.items():
+        assert all(np.array_equal(T, online[i][k]) for k, (_, T) in r.trajectory.items())
+    assert all(len(o.views) == len(on.state.objects[i].trajectory) for i, o in on.objects.items())
+    assert all(not o.views for o in off.objects.values())  # nothing kept without it
+    views = {i: dict(o.views) for i, o in on.objects.items()}
+    on.finish()
+    assert all(not o.views for o in on.objects.values())  # released: a second finish refines nothing twice
+    moved = [i for i, o in on.objects.items() if o.travelled > on.cfg.static_translation]
+    assert moved, "the demo's moving chair travels beyond static_translation in these frames"
+    for i, obj in on.objects.items():
+        rec = on.state.objects[i]
+        if i not in moved:
+            assert all(np.array_equal(T, online[i][k]) for k, (_, T) in rec.trajectory.items())
+            continue
+        dense = np.concatenate([trimesh.sample.sample_surface(m, 50000, seed=7)[0]
+                                for m in (obj.mesh_tsdf, obj.mesh_completed)])  # fmt: skip
+        tree = cKDTree(obj.scale * dense)
+
+        def fit(T, k, kept=views[i], tree=tree):  # frame k's points' mean distance (capped) to the surface at T
+            x = kept[k].double().numpy()
+            p = (x - T[:3, 3]) @ T[:3, :3]
+            return np.minimum(tree.query(p)[0], on.cfg.static_translation).mean()
+
+        changed = [k for k, (_, T) in rec.trajectory.items() if not np.array_equal(T, online[i][k])]
+        assert changed
+        after = np.array([fit(rec.trajectory[k][1], k) for k in changed])
+        before = np.array([fit(online[i][k], k) for k in changed])
+        assert after.mean() < before.mean() and (after < before + 5e-4).all(), (before, after)
+        if max(rec.trajectory) in changed:  # the object's current pose is its last frame's
+            assert np.allclose(obj.T_world_object.cpu().numpy(), rec.trajectory[max(rec.trajectory)][1])
