@@ -12,6 +12,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
+import numpy as np
 import torch
 import trimesh
 from scipy.spatial import cKDTree
@@ -241,10 +242,18 @@ ALIGN_ITERS = 20
 ALIGN_CONVERGED = 1e-7
 #: iterations of :func:`refine_trajectory`'s alignments, at most (once a sequence, so more than the test's)
 REFINE_ITERS = 60
+#: points of a run of frames held at one pose beyond which :func:`refine_trajectory` aligns it alone, not in
+#: its batch (four frames' views)
+REFINE_BATCH_POINTS = 2000
 
 
 def align_to_reference(
-    ref: ReferenceView, points: torch.Tensor, A0: torch.Tensor, reach: float, iters: int = ALIGN_ITERS
+    ref: ReferenceView,
+    points: torch.Tensor,
+    A0: torch.Tensor,
+    reach: float,
+    iters: int = ALIGN_ITERS,
+    mask: torch.Tensor | None = None,
 ) -> torch.Tensor:
     r"""The rigid motion :math:`A` (4, 4) that brings the frame's object points ``points`` (world, :math:`(N, 3)`)
     onto the reference view's: point-to-point ICP from ``A0``, each step the rigid Kabsch solve
@@ -252,29 +261,42 @@ def align_to_reference(
     points within ``reach``; at most ``iters`` steps, stops early once converged, or where fewer than 10
     points are within reach.
     ``A0`` :math:`(B, 4, 4)` aligns from ``B`` starts at once (one batched solve a step), returning
-    :math:`(B, 4, 4)`."""
+    :math:`(B, 4, 4)`; ``points`` :math:`(B, N, 3)` aligns ``B`` point sets at once, one from each start, with
+    ``mask`` :math:`(B, N)` marking the real points of each (sets of different sizes, padded)."""
     single = A0.dim() == 2
     A = (A0[None] if single else A0).to(points).clone()
-    B, N = A.shape[0], len(points)
+    B, N = A.shape[0], points.shape[-2]
+    real = mask.to(points.device) if mask is not None else None
     ref_pts = torch.from_numpy(ref.tree.data).to(points)
     eye = torch.eye(4, dtype=points.dtype, device=points.device)
     active = torch.ones(B, dtype=torch.bool, device=points.device)
+    every = torch.arange(B, device=points.device)
     for _ in range(iters):
-        y = points @ A[:, :3, :3].transpose(1, 2) + A[:, None, :3, 3]  # (B, N, 3)
-        d, j = ref.tree.query(y.reshape(-1, 3).cpu().numpy(), distance_upper_bound=reach)
-        ok = torch.from_numpy(d < reach).to(points.device).reshape(B, N)
-        active &= ok.sum(1) >= 10
-        if not bool(active.any()):
+        # the point sets still going (of one set from B starts, all B: the few starts cost nothing to keep)
+        rows = active.nonzero()[:, 0] if points.dim() == 3 else every
+        Ar = A[rows]
+        x = points[rows] if points.dim() == 3 else points
+        y = x @ Ar[:, :3, :3].transpose(1, 2) + Ar[:, None, :3, 3]  # (b, N, 3)
+        if real is None:
+            d, j = ref.tree.query(y.reshape(-1, 3).cpu().numpy(), distance_upper_bound=reach)
+        else:  # the real points only: padding costs no query
+            sel = real[rows].reshape(-1).cpu().numpy()
+            d, j = np.full(sel.shape, np.inf), np.zeros(sel.shape, dtype=np.int64)
+            d[sel], j[sel] = ref.tree.query(y.reshape(-1, 3)[torch.from_numpy(sel)].cpu().numpy(),
+                                            distance_upper_bound=reach)  # fmt: skip
+        ok = torch.from_numpy(d < reach).to(points.device).reshape(len(rows), N)
+        going = active[rows] & (ok.sum(1) >= 10)
+        if not bool(going.any()):
             break
-        target = ref_pts[torch.from_numpy(j.clip(max=len(ref_pts) - 1)).to(points.device)].reshape(B, N, 3)
+        target = ref_pts[torch.from_numpy(j.clip(max=len(ref_pts) - 1)).to(points.device)].reshape(len(rows), N, 3)
         _, R, t, valid = umeyama(y, target, ok.to(points.dtype), with_scale=False, allow_degenerate=True,
                                  return_valid=True)  # fmt: skip
-        active &= valid
-        step = eye.repeat(B, 1, 1)
-        step[active, :3, :3], step[active, :3, 3] = R[active], t[active]
-        A = step @ A
+        going &= valid
+        step = eye.repeat(len(rows), 1, 1)
+        step[going, :3, :3], step[going, :3, 3] = R[going], t[going]
+        A[rows] = step @ Ar
         moved = (step - eye).abs().amax(dim=(1, 2))
-        active &= moved >= ALIGN_CONVERGED  # converged: the correspondences no longer change
+        active[rows] = going & (moved >= ALIGN_CONVERGED)  # converged: the correspondences no longer change
         if not bool(active.any()):
             break
     return A[0] if single else A
@@ -424,7 +446,8 @@ def refine_trajectory(
     was solved against the model of its own frame; the final surface has fused every frame, so the early
     poses, solved against the first views' model, are the ones it corrects most. Frames in a row at one and
     the same pose (held still) are aligned together and keep one pose; a run of frames without 10 points
-    within ``reach`` of the surface keeps its pose.
+    within ``reach`` of the surface keeps its pose. The runs of a few frames are aligned at once (one batched
+    ICP), longer ones alone.
 
     Args:
         trajectory: frame index -> ``(timestamp, T_world_object (4, 4))``.
@@ -445,18 +468,34 @@ def refine_trajectory(
             groups[-1][1].append(k)
         else:
             groups.append((T, [k]))
-    eye = torch.eye(4, dtype=torch.float64)
-    out = {}
+    sets, poses, frames_of = [], [], []
     for T, frames in groups:
         pts = [torch.as_tensor(views[k], dtype=torch.float64).cpu() for k in frames if k in views]
         x = torch.cat(pts) if pts else torch.zeros(0, 3, dtype=torch.float64)
-        if len(x) < 10:
+        if len(x) >= 10:
+            sets.append((x - T[:3, 3]) @ T[:3, :3])  # the object frame
+            poses.append(T)
+            frames_of.append(frames)
+    eye = torch.eye(4, dtype=torch.float64)
+    A: list[torch.Tensor | None] = [None] * len(sets)
+    small = [i for i, x in enumerate(sets) if len(x) <= REFINE_BATCH_POINTS]
+    if small:  # one batched ICP for the runs of a few frames, padded to the largest
+        n = max(len(sets[i]) for i in small)
+        points = torch.zeros(len(small), n, 3, dtype=torch.float64)
+        mask = torch.zeros(len(small), n, dtype=torch.bool)
+        for r, i in enumerate(small):
+            points[r, : len(sets[i])], mask[r, : len(sets[i])] = sets[i], True
+        for i, A_i in zip(small, align_to_reference(ref, points, eye.repeat(len(small), 1, 1), reach,
+                                                    REFINE_ITERS, mask=mask)):  # fmt: skip
+            A[i] = A_i
+    for i, x in enumerate(sets):  # a long held run alone (no padding to its size)
+        if A[i] is None:
+            A[i] = align_to_reference(ref, x, eye, reach, REFINE_ITERS)
+    out = {}
+    for T, frames, A_i in zip(poses, frames_of, A):
+        if torch.equal(A_i, eye):
             continue
-        p = (x - T[:3, 3]) @ T[:3, :3]  # the object frame
-        A = align_to_reference(ref, p, eye, reach, REFINE_ITERS)
-        if torch.equal(A, eye):
-            continue
-        T_new = orthonormalise(T @ torch.linalg.inv(A))
+        T_new = orthonormalise(T @ torch.linalg.inv(A_i))
         for k in frames:
             out[k] = T_new
     return out
