@@ -163,6 +163,27 @@ def test_the_alignment_recovers_a_known_motion():
     assert float(err.norm(dim=-1).mean()) < 5e-4
 
 
+def test_padded_point_sets_align_as_each_alone():
+    """Point sets of different sizes aligned at once (padded, with a mask) give each set's own alignment: two
+    known motions of the box, 2000 and 1200 points; the padding, far from the surface, is ignored."""
+    pts = _box_points()
+    ref = ReferenceView(torch.eye(4, dtype=torch.float64), cKDTree(pts.numpy()))
+    eye = torch.eye(4, dtype=torch.float64)
+    sets = []
+    for n, seed, (t, yaw) in ((2000, 1, ((0.015, -0.01, 0.008), 6.0)), (1200, 2, ((-0.01, 0.005, 0.012), -4.0))):
+        M = _pose(t, yaw_deg=yaw)
+        sets.append(_box_points(n, seed=seed) @ M[:3, :3].T + M[:3, 3])
+    points = torch.full((2, 2000, 3), 5.0, dtype=torch.float64)  # padding 5 m away: no correspondence
+    mask = torch.zeros(2, 2000, dtype=torch.bool)
+    for i, x in enumerate(sets):
+        points[i, : len(x)], mask[i, : len(x)] = x, True
+    both = align_to_reference(ref, points, eye.repeat(2, 1, 1), reach=0.05, mask=mask)
+    for i, x in enumerate(sets):
+        alone = align_to_reference(ref, x, eye, reach=0.05)
+        assert torch.allclose(both[i], alone, atol=1e-12)
+        assert not torch.allclose(alone, eye, atol=1e-3)  # each moved
+
+
 def test_the_reference_view_is_the_frame_in_the_world():
     """The reference's points are the mask's depths taken to the world: on the sphere, within a micrometre."""
     z, m = _depth(CAM1, CENTRE)
