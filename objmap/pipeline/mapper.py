@@ -918,6 +918,7 @@ class ObjectMapper:
             obj.T_world_object = poses[last].to(obj.T_world_object)
         log.info("object %d: %d of its %d poses aligned to its final surface (moved by %.1f cm at most)", obj.id,
                  len(poses), len(rec.trajectory), 100 * moved)  # fmt: skip
+
     # ------------------------------------------------------------------------------------------ the loop
     def _camera_exclude(self, det: Detections, det_classes: list, frame: Frame) -> tuple[torch.Tensor, list]:
         """Pixels the camera tracker must not use: people (ignored classes), and detections of mapped classes
