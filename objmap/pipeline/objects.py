@@ -245,6 +245,9 @@ REFINE_ITERS = 60
 #: points of a run of frames held at one pose beyond which :func:`refine_trajectory` aligns it alone, not in
 #: its batch (four frames' views)
 REFINE_BATCH_POINTS = 2000
+#: points a run of frames held at one pose is aligned on, at most (a fixed random subset of its frames' views):
+#: a long held run's views see the same surfaces again, and each point costs a KD-tree query an iteration
+REFINE_RUN_POINTS = 4000
 
 
 def align_to_reference(
@@ -447,7 +450,7 @@ def refine_trajectory(
     poses, solved against the first views' model, are the ones it corrects most. Frames in a row at one and
     the same pose (held still) are aligned together and keep one pose; a run of frames without 10 points
     within ``reach`` of the surface keeps its pose. The runs of a few frames are aligned at once (one batched
-    ICP), longer ones alone.
+    ICP), longer ones alone, on at most ``REFINE_RUN_POINTS`` of their points.
 
     Args:
         trajectory: frame index -> ``(timestamp, T_world_object (4, 4))``.
@@ -472,6 +475,9 @@ def refine_trajectory(
     for T, frames in groups:
         pts = [torch.as_tensor(views[k], dtype=torch.float64).cpu() for k in frames if k in views]
         x = torch.cat(pts) if pts else torch.zeros(0, 3, dtype=torch.float64)
+        if len(x) > REFINE_RUN_POINTS:
+            g = torch.Generator().manual_seed(frames[0])
+            x = x[torch.randperm(len(x), generator=g)[:REFINE_RUN_POINTS]]
         if len(x) >= 10:
             sets.append((x - T[:3, 3]) @ T[:3, :3])  # the object frame
             poses.append(T)

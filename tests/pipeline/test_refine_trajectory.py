@@ -12,7 +12,7 @@ import torch
 import trimesh
 
 from objmap.geometry.lie import se3_exp
-from objmap.pipeline.objects import refine_trajectory
+from objmap.pipeline.objects import REFINE_RUN_POINTS, refine_trajectory
 
 REACH = 0.03
 
@@ -90,6 +90,23 @@ def test_frames_held_at_one_pose_keep_one_pose():
     for k in truth:
         t, r = _gap(truth[k], refined[k])
         assert t < 0.003 and r < 0.5, (k, t, r)
+
+
+def test_a_long_held_run_is_aligned_on_a_subset_of_its_points():
+    """Twelve frames held at one wrong pose (6000 points, more than a run is aligned on): one correction for
+    all, to the truth, from the subset of their points."""
+    mesh = _chair()
+    surface = torch.from_numpy(trimesh.sample.sample_surface(mesh, 20000, seed=0)[0])
+    T_true = _pose((0.3, 0.0, 1.5), 25.0)
+    wrong = T_true @ _error(0)
+    recorded = {k: (k / 30.0, wrong.clone()) for k in range(12)}
+    views = {k: _view(mesh, T_true, seed=k + 1) for k in recorded}
+    assert sum(len(v) for v in views.values()) > REFINE_RUN_POINTS
+    refined = refine_trajectory(recorded, views, surface, REACH)
+    assert sorted(refined) == list(range(12))
+    assert all(torch.equal(refined[0], refined[k]) for k in refined)
+    t, r = _gap(T_true, refined[0])
+    assert t < 0.003 and r < 0.5, (t, r, _gap(T_true, wrong))
 
 
 def test_a_view_far_from_the_surface_changes_nothing():
