@@ -49,7 +49,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   motion_solve_weight: 0.1  # where the points show motion: the pose is the alignment's, pulled this fraction towards the solve's (1: the solve's)
   motion_solve_weight_rotation: 0.3  # the same for the rotation (null: motion_solve_weight's)
   reference_overlap: 0.0  # > 0: a static object held still, seen whole with under this fraction of its points near its reference view's, takes this view as its reference (off: README)
-  reference_surface: true  # the motion evidence test also compares the points with the fused surface (every side seen), not only the reference view (false: the view alone; README)
+  reference_surface: true  # a static object's motion evidence test also compares the points with its fused surface (every side seen), not only its reference view (false: the view alone; README)
   start_yaws: 4  # a new object's coarse solve from F_n's pose turned about up by k*360/n degrees; the lowest cost is taken
   settle_new: true  # a new object's first pose solved again (coarse, then dense) before the next frame
   reorient_margin: 0.2  # at the end, a static object turned by k*90 deg about up where F0 fits its fused surface 20% better (null: never)

@@ -91,11 +91,14 @@ class MapperConfig:
             never becomes one. 0 (the default): never, only a solve's pose sets one — at 0.6 that chair held,
             but with the guard on partial views it no longer did, and without it the 600-frame ``long`` run's
             static chairs moved 9 and 2 cm (README, session 25).
-        reference_surface: the motion evidence test compares a frame's points with the object's reference view
-            and its fused surface (the TSDF mesh's vertices, at most ``REFERENCE_POINTS``, placed at the
-            reference pose): every side seen so far, not only the view of the frame its pose was last set in
-            (default since session 27: on cluttered seeds 0-9 targets 45 -> 47 of 50, seed 3's static chair
-            2.16 -> 0.00 cm; the ``long`` run's mover 7.20 -> 5.97 cm; README). False: the view alone.
+        reference_surface: the motion evidence test of a static object compares a frame's points with its
+            reference view and its fused surface (the TSDF mesh's vertices, at most ``REFERENCE_POINTS``,
+            placed at the reference pose): every side seen so far, not only the view of the frame its pose
+            was last set in (default since session 27: on cluttered seeds 0-9 targets 45 -> 47 of 50, seed 3's
+            static chair 2.16 -> 0.00 cm; README). An object not (or no longer) static is tested against its
+            reference view alone (session 29): a chair turning fast shows every side to its fused surface,
+            which then lies near the frame's points wherever it went, and held the tracking chair of seed 1
+            that moved (gap 4: 0.124 -> 0.065 m; README). False: the view alone for every object.
         settle_new: a new object's first pose (F_n + Umeyama, then coarse with the scale free) is solved again
             on its first frame as the next frame would solve it (coarse with the scale fixed, then dense against
             the volume just fused), and that frame re-fused there; so a static object's trajectory does not jump

@@ -531,7 +531,7 @@ class ObjectMapper:
             obj.reference = None
             return None, None
         with self.timer("motion_evidence"):
-            if self.cfg.reference_surface:
+            if self.cfg.reference_surface and obj.static:
                 ref = self._surface_reference(obj)
             x = obs.points @ T_wc[:3, :3].T + T_wc[:3, 3]
             reach = self.cfg.static_translation
@@ -543,9 +543,9 @@ class ObjectMapper:
         return held, ev
 
     def _surface_reference(self, obj: MappedObject) -> ReferenceView:
-        """``obj``'s reference view with its fused surface added (``reference_surface``): the TSDF mesh's
-        vertices (at most ``REFERENCE_POINTS``, a deterministic subset) taken to the world at the reference
-        pose; kept while the reference and the mesh are the same."""
+        """``obj``'s reference view with its fused surface added (``reference_surface``, a static object's
+        test): the TSDF mesh's vertices (at most ``REFERENCE_POINTS``, a deterministic subset) taken to the
+        world at the reference pose; kept while the reference and the mesh are the same."""
         ref, mesh = obj.reference, obj.mesh_tsdf
         cached = obj.surface_reference
         if cached is not None and cached[0] is ref and cached[1] is mesh:

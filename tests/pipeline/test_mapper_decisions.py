@@ -1111,7 +1111,8 @@ def test_the_motion_evidence_test_sees_every_side_fused_with_reference_surface(c
     """A static chair (its volume filled from a procedural chair's exact SDF) whose reference view saw only its
     front, checked on points of its back: against the view alone they share too little with it to judge (no
     verdict); with ``reference_surface`` its fused surface is part of the reference, so the points, where the
-    chair is, show no motion (held), and moved 5 cm they show the motion."""
+    chair is, show no motion (held), and moved 5 cm they show the motion. An object that is not static is
+    tested against its reference view alone either way."""
     from scipy.spatial import cKDTree
 
     from objmap.fusion import voxel_centers
@@ -1147,6 +1148,8 @@ def test_the_motion_evidence_test_sees_every_side_fused_with_reference_surface(c
         assert verdict(back) is None
     else:
         assert verdict(back) is True and verdict(back + shift) is False
+    obj.static = False
+    assert verdict(back) is None
 
 
 def test_the_final_mesh_keeps_the_fused_surface_where_seen_with_mesh_fused_weight(compose_infer, sequence):
