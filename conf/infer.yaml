@@ -50,7 +50,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   motion_solve_weight_rotation: 0.3  # the same for the rotation (null: motion_solve_weight's)
   reference_overlap: 0.0  # > 0: a static object held still, seen whole with under this fraction of its points near its reference view's, takes this view as its reference (off: README)
   reference_surface: true  # a static object's motion evidence test also compares the points with its fused surface (every side seen), not only its reference view (false: the view alone; README)
-  start_yaws: 4  # a new object's coarse solve from F_n's pose turned about up by k*360/n degrees; the lowest cost is taken
+  start_yaws: 4  # a new object's coarse solve from F_n's pose turned about up by k*360/n degrees; the lowest cost is taken; a relocalisation's turn is searched with the object's own shape
   settle_new: true  # a new object's first pose solved again (coarse, then dense) before the next frame
   reorient_margin: 0.2  # at the end, a static object turned by k*90 deg about up where F0 fits its fused surface 20% better (null: never)
   min_visible: 0.5        # a static object whose detection covers less than this of what it usually covers of its model is mostly hidden: pose kept

@@ -623,11 +623,14 @@ class ObjectMapper:
             return None
         return T_wc @ T_co, float(s), z0
 
-    def _best_yaw(self, frame, mask: torch.Tensor, P: torch.Tensor, z0: torch.Tensor, cls: str) -> torch.Tensor:
-        """The start of a new object's coarse solve (``start_yaws``): from F_n's pose ``P`` and from it turned
-        about the canonical up axis, a coarse solve each with F_n's scale (so that their costs compare: with the
-        scale free a larger scale lowers the cost), and the solved pose whose cost is lowest."""
-        cfg, best = self.cfg, (math.inf, P, 0)
+    def _yaw_starts(
+        self, frame, mask: torch.Tensor, P: torch.Tensor, z0: torch.Tensor
+    ) -> list[tuple[float, torch.Tensor, int]]:
+        """Coarse solves (``start_yaws``) from the pose ``P`` and from it turned about the canonical up axis by
+        k * 360 / ``start_yaws`` degrees, each with the shape ``z0`` and ``P``'s scale (so that their costs
+        compare: with the scale free a larger scale lowers the cost): ``(cost, solved pose, k)`` of each that
+        succeeded, the lowest cost first."""
+        cfg, out = self.cfg, []
         for k in range(cfg.start_yaws):
             P_k = _yaw(2 * math.pi * k / cfg.start_yaws, P) @ P if k else P
             obs = observe(frame.depth, frame.K, mask, cfg.estimator, P_k, seed=self.frame_count + 1)
@@ -635,13 +638,39 @@ class ObjectMapper:
                 continue
             with self.timer("coarse"):
                 P_c, z_c, info = self.estimator.coarse(P_k, z0, obs, pose_dof=6)
-            ok = not bool(info.failed) and bool(torch.isfinite(P_c).all() and torch.isfinite(z_c).all())
-            if ok and float(info.cost) < best[0]:
-                best = (float(info.cost), P_c, k)
-        if best[2]:
+            if not bool(info.failed) and bool(torch.isfinite(P_c).all() and torch.isfinite(z_c).all()):
+                out.append((float(info.cost), P_c, k))
+        return sorted(out, key=lambda c: c[0])
+
+    def _best_yaw(self, frame, mask: torch.Tensor, P: torch.Tensor, z0: torch.Tensor, cls: str) -> torch.Tensor:
+        """The start of a new object's coarse solve (``start_yaws``): of F_n's pose ``P`` and its turns about
+        up, each solved coarse with the mean shape ``z0`` (:meth:`_yaw_starts`), the solved pose whose cost is
+        lowest (``P`` where every solve failed)."""
+        starts = self._yaw_starts(frame, mask, P, z0)
+        if not starts:
+            return P
+        if starts[0][2]:
             log.debug("frame %d: a %s detection: the start turned by %.0f degrees fits best", self.frame_count, cls,
-                      360.0 * best[2] / cfg.start_yaws)  # fmt: skip
-        return best[1]
+                      360.0 * starts[0][2] / self.cfg.start_yaws)  # fmt: skip
+        return starts[0][1]
+
+    def _relocalisation_starts(self, obj: MappedObject, frame, T_wc, mask: torch.Tensor, T_wo) -> list[torch.Tensor]:
+        """The world poses a relocalisation of ``obj`` tries, in order, until its fit explains the detection:
+        the detection's estimate ``T_wo`` (F_n + Umeyama, its yaw chosen with the mean shape) turned about up by
+        each multiple of 360 / ``start_yaws`` degrees, in the order of their coarse costs with the object's
+        *own* shape and scale (:meth:`_yaw_starts`; the unturned one is ``T_wo`` itself), and ``T_wo`` last
+        where its own solve failed; ``[T_wo]`` with ``start_yaws`` = 1. Only the yaw is taken from the search,
+        not its solved pose: the relocalisation's own coarse solve starts from the turned estimate. On a
+        partial view the mean shape's best yaw is ambiguous where the object's own shape is not: the ``long``
+        run's moving chair, back in view turned after 30 frames away, was relocalised 45-57 degrees off its
+        rotation from the mean shape's (README)."""
+        if self.cfg.start_yaws <= 1:
+            return [T_wo]
+        P = pose_to_sim3(orthonormalise(torch.linalg.inv(T_wc) @ T_wo), obj.scale)
+        # P turned by Y is (T_co Y^-1 diag(s))^-1: the world pose turned by Y^-1 on the right
+        out = [T_wo @ _yaw(-2 * math.pi * k / self.cfg.start_yaws, T_wo) if k else T_wo
+               for _, _, k in self._yaw_starts(frame, mask, P, obj.z0)]  # fmt: skip
+        return out if any(T is T_wo for T in out) else [*out, T_wo]
 
     def _settle_new(self, obj: MappedObject, T_wc: torch.Tensor, frame, mask: torch.Tensor) -> bool:
         """A new object's first frame solved again as the next frame would solve it (coarse with the scale
@@ -1097,8 +1126,12 @@ class ObjectMapper:
                     continue
                 for obj in cands:
                     kept = (obj.T_world_object, obj.velocity)  # a failed fit changes nothing else of the object
-                    obj.T_world_object, obj.velocity = T_wo, self._eye()
-                    ok, why, _ = self._track_object(obj, T_wc, frame, det_masks[di], coarse=True)
+                    # from the turn its own shape fits best; where that fit does not explain the detection, the next
+                    for T_0 in self._relocalisation_starts(obj, frame, T_wc, det_masks[di], T_wo):
+                        obj.T_world_object, obj.velocity = T_0, self._eye()
+                        ok, why, _ = self._track_object(obj, T_wc, frame, det_masks[di], coarse=True)
+                        if ok:
+                            break
                     if ok:
                         log.info(
                             "frame %d: object %d relocalised (last seen at frame %d, %.2f m away)",

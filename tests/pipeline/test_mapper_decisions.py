@@ -1246,3 +1246,41 @@ def test_refine_trajectory_aligns_each_moved_objects_frames_to_its_final_surface
         assert after.mean() < before.mean() and (after < before + 5e-4).all(), (before, after)
         if max(rec.trajectory) in changed:  # the object's current pose is its last frame's
             assert np.allclose(obj.T_world_object.cpu().numpy(), rec.trajectory[max(rec.trajectory)][1])
+
+
+def test_a_relocalisation_starts_from_the_turn_its_own_shape_fits_best(compose_infer, sequence):
+    """Where a relocalisation starts (``ObjectMapper._relocalisation_starts``): given the detection's estimate
+    turned 90 degrees about up off where each mapped chair is, the search with the chair's own shape turns it
+    back — the first start is the chair's pose itself, and the estimate as given is among the others; given its
+    pose, the first start is that pose, unturned; nothing of the object changes, and with ``start_yaws=1`` the
+    estimate alone is tried."""
+    import dataclasses
+
+    from objmap.pipeline.mapper import _yaw
+
+    def angle(A, B):
+        c = (float(torch.trace(A[:3, :3].T @ B[:3, :3])) - 1) / 2
+        return math.degrees(math.acos(max(-1.0, min(1.0, c))))
+
+    mapper, seq = _mapper(compose_infer, sequence)
+    for i in range(2):
+        mapper.step(seq[i])
+    frame = seq[1].to(mapper.device)
+    _, _, T_cam = mapper.state.camera_poses()
+    T_wc = torch.as_tensor(T_cam[-1], dtype=torch.float64, device=mapper.device)
+    H, W = frame.depth.shape
+    det = mapper.segmenter(frame)
+    assert len(mapper.objects) >= 2
+    for obj in mapper.objects.values():
+        model = mapper._render_masks([obj], T_wc, frame.K, H, W)[0]
+        k = max(range(len(det)), key=lambda j: int((det.masks[j] & model).sum()))
+        T = obj.T_world_object.clone()
+        turned = T @ _yaw(math.pi / 2, T)
+        assert abs(angle(T, turned) - 90.0) < 1e-6
+        starts = mapper._relocalisation_starts(obj, frame, T_wc, det.masks[k], turned)
+        assert 2 <= len(starts) <= 4 and any(S is turned for S in starts), len(starts)
+        assert angle(T, starts[0]) < 1e-4 and torch.allclose(starts[0][:3, 3], T[:3, 3]), (obj.id, angle(T, starts[0]))
+        assert mapper._relocalisation_starts(obj, frame, T_wc, det.masks[k], T)[0] is T
+        assert torch.equal(obj.T_world_object, T)  # nothing of the object changes
+    mapper.cfg = dataclasses.replace(mapper.cfg, start_yaws=1)
+    assert mapper._relocalisation_starts(obj, frame, T_wc, det.masks[k], turned) == [turned]
