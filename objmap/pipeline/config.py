@@ -140,9 +140,9 @@ class MapperConfig:
             solve from the one that ends at the lowest cost (eq. coarse_loss); 1: F_n's pose alone. F_n confuses
             a chair's front with its back or side on some views, and a static object keeps the orientation it
             starts with. A relocalisation searches the same turns of the detection's estimate with the
-            object's own shape and scale, and starts from the turn that fits best
-            (``ObjectMapper._relocalisation_start``; session 30: the ``long`` run's moving chair 9.25 -> 4.74
-            cm; README).
+            object's own shape and scale and tries them in the order they fit, until one explains the
+            detection (``ObjectMapper._relocalisation_starts``; session 30: the ``long`` run's moving chair
+            9.25 -> 5.28 cm; README).
         reorient_margin: at the end of a sequence, a static object's canonical frame is turned by the multiple
             of 90 degrees about up whose turn :math:`F_0` fits its fused surface best, where that fit is better
             than the unturned one's by more than this fraction (``ObjectMapper._reorient``; its volume turned

@@ -31,12 +31,13 @@ For each frame :meth:`ObjectMapper.step`:
    ``duplicate_distance`` from where it was first seen is, while out of view, where it was — unless its place
    has since been seen empty (its model rendered there lies on no detection). A displaced object's own model
    (its completed mesh at its own scale) placed at the new estimate must overlap the detection by ``reloc_iou``,
-   its scale agree within ``reloc_scale_ratio``, and the model, fitted there (coarse + dense), must explain the
-   detection (``lost_iou``), so a chair carried across the room keeps its id. A detection that some object fits
-   by position or shape but whose fit fails starts nothing (it would be a duplicate) and decides nothing that
-   frame; nor does a detection cut by the image border (``border_pixels``): a partial view's scale and pose
-   are unreliable, the object is started once seen whole — or, for an object never seen whole (a chair beside
-   the camera), once cut detections of its class have been estimated at the same place (within
+   its scale agree within ``reloc_scale_ratio``, and the model, fitted there (coarse + dense; from the estimate
+   turned about up in the order the object's own shape fits each turn, until one fit explains the detection),
+   must explain the detection (``lost_iou``), so a chair carried across the room keeps its id. A detection that
+   some object fits by position or shape but whose fit fails starts nothing (it would be a duplicate) and
+   decides nothing that frame; nor does a detection cut by the image border (``border_pixels``): a partial
+   view's scale and pose are unreliable, the object is started once seen whole — or, for an object never seen
+   whole (a chair beside the camera), once cut detections of its class have been estimated at the same place (within
    ``duplicate_distance`` of its scale) in ``border_start_frames`` frames in a row; such an object, once
    tracked in ``rescale_views`` frames seen whole, takes the median-scale estimate of those views if its scale
    is off by more than ``rescale_ratio`` (its volume resampled, its poses re-expressed). A new object's first frame
