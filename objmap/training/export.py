@@ -86,14 +86,15 @@ def _caches(run_cfg: dict, net: str) -> list[dict]:
     roots = [(get("root"), splits)] + [(r, {get("train_split") or "train"}) for r in extra]
     if get("val_root") and get("val_split"):
         roots.append((get("val_root"), {get("val_split")}))
-    out = []
+    out, seen = [], set()
     for root, wanted in roots:
         if not root:
             continue
         for manifest in sorted(Path(str(root)).glob(f"{task}/*/manifest.json")):
             m = json.loads(manifest.read_text())
-            if m.get("split") not in wanted:
+            if m.get("split") not in wanted or manifest.resolve() in seen:  # val_root may be root itself
                 continue
+            seen.add(manifest.resolve())
             files = m.get("files", [])
             seeds = [f["shape_seed"] for f in files if f["shape_seed"] >= 0]
             real = [f for f in files if f["shape_seed"] < 0]

@@ -166,6 +166,9 @@ def test_extra_caches_are_built_with_their_settings(tmp_path):
         "data": {"root": str(tmp_path), "train_split": "train", "val_split": "train", "extra_train_roots": [clean]}
     }
     assert sorted(c["root"] for c in _caches(run_cfg, "nocs")) == sorted([str(tmp_path), clean["root"]])
+    # a val_root that is the root itself (experiment=completion_clean64) lists its cache once
+    run_cfg["data"]["val_root"] = str(tmp_path)
+    assert sorted(c["root"] for c in _caches(run_cfg, "nocs")) == sorted([str(tmp_path), clean["root"]])
     # a bare path is a cache used as it is: when missing, refused with the command and how to have it built
     bare = NocsDataModule(
         tmp_path,
