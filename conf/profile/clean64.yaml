@@ -4,9 +4,9 @@
 #   python train.py experiment=completion_clean64; its card: objmap/weights/completion_clean64.md). Unlike
 #   profile=real64's weights it saw no ModelNet model, so it carries no research-only terms.
 # - 64^3 volumes: that network's volume size (mapper.volume_resolution must match it).
-# - mapper.estimator.lambda_z1 = 300: the dense refinement's prior on F1's code z1, as in profile=real64 (the
-#   same network and training recipe: it reads the shape from the volume, and fitting z1 to one frame's points
-#   bends the shape away from the chair).
+# - mapper.estimator.lambda_z1 = 300: the dense refinement's prior on F1's code z1, taken from profile=real64 (the
+#   same network and training recipe, whose F1 reads the shape from the volume: fitting z1 to one frame's points
+#   bent its shape away from the chair); not swept again for these weights.
 #   Measured in the README ("A licence-clean 64^3 F1").
 mapper:
   volume_resolution: 64
