@@ -12,6 +12,7 @@ TensorBoard: ``tensorboard --logdir outputs/train``. A bad input or setting ends
 from __future__ import annotations
 
 import logging
+import re
 import sys
 from pathlib import Path
 
@@ -68,10 +69,67 @@ def describe_machine() -> str:
     return f"{d.get('gpu', d['cpu'])}, {d['cpu_capability']}, native bf16: {d['native_bf16']}"
 
 
+#: ``trainer.*`` counts: the smallest value Lightning accepts, whether ``null`` is one, what the value means.
+TRAINER_COUNTS = {
+    "max_epochs": (-1, True, "-1: no limit"),
+    "max_steps": (-1, False, "-1: no limit"),
+    "num_nodes": (1, False, "machines"),
+    "log_every_n_steps": (1, False, "steps"),
+    "check_val_every_n_epoch": (1, True, "epochs"),
+    "accumulate_grad_batches": (1, False, "batches"),
+}
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def check_trainer(trainer_cfg: DictConfig) -> None:
+    """Raise ``ValueError`` naming the setting for a ``trainer.*`` value of the wrong kind, which Lightning
+    would reject with a traceback (``max_steps=x``, ``devices=two``) or take and fail on later in an assertion
+    (``max_epochs=zero``, ``max_epochs=1.5``)."""
+
+    def bad(key: str, expected: str):
+        return ValueError(f"trainer.{key}: expected {expected}, got {trainer_cfg.get(key)!r}")
+
+    for key, (low, nullable, meaning) in TRAINER_COUNTS.items():
+        value = trainer_cfg.get(key)
+        if key not in trainer_cfg or (value is None and nullable):
+            continue
+        if not _is_int(value) or value < low:
+            raise bad(key, f"an integer >= {low} ({meaning}){' or null' if nullable else ''}")
+    for key in ("limit_train_batches", "limit_val_batches", "limit_test_batches", "limit_predict_batches"):
+        value = trainer_cfg.get(key)
+        if value is None:
+            continue
+        if not (_is_int(value) and value >= 0) and not (isinstance(value, float) and 0.0 <= value <= 1.0):
+            raise bad(key, "a count of batches (an integer >= 0), a fraction in [0, 1], or null")
+    value = trainer_cfg.get("gradient_clip_val")
+    if value is not None and not ((_is_int(value) or isinstance(value, float)) and value >= 0):
+        raise bad("gradient_clip_val", "a number >= 0 or null")
+    value = trainer_cfg.get("max_time")
+    if value is not None and not (isinstance(value, str) and re.fullmatch(r"\d+(:\d+){3}", value.strip())):
+        raise bad("max_time", 'a duration "DD:HH:MM:SS" (e.g. "00:00:40:00") or null')
+    value = trainer_cfg.get("devices", "auto")
+    ok = value == "auto" or (_is_int(value) and (value >= 1 or value == -1))
+    ok = ok or (isinstance(value, str) and re.fullmatch(r"\d+(,\d+)*,?", value.replace(" ", "")) is not None)
+    ok = ok or (
+        not isinstance(value, str)
+        and hasattr(value, "__iter__")
+        and len(value) > 0
+        and all(_is_int(v) and v >= 0 for v in value)
+    )
+    if not ok:
+        raise bad("devices", 'auto, a count >= 1 (-1: all), or device indices ("0,1" or [0, 1])')
+
+
 def build_trainer(trainer_cfg: DictConfig, **kwargs):
-    """The Lightning ``Trainer`` of ``trainer_cfg`` with ``precision: auto`` resolved for this machine:
-    ``bf16-mixed`` only where the accelerator runs bf16 natively (:mod:`objmap.runtime`), else ``32-true``."""
+    """The Lightning ``Trainer`` of ``trainer_cfg`` (its values checked by :func:`check_trainer`) with
+    ``precision: auto`` resolved for this machine: ``bf16-mixed`` only where the accelerator runs bf16 natively
+    (:mod:`objmap.runtime`), else ``32-true``."""
     from objmap.runtime import resolve_trainer_precision
+
+    check_trainer(trainer_cfg)
 
     asked = trainer_cfg.get("precision", "32-true")
     precision = resolve_trainer_precision(asked, trainer_cfg.get("accelerator", "auto"))
@@ -155,6 +213,7 @@ def train(cfg: DictConfig) -> dict:
         raise ValueError(f"the config has no data or model; choose a task (task=one of {', '.join(available('task'))})")
     if cfg.ckpt_path is not None and not Path(cfg.ckpt_path).is_file():
         raise FileNotFoundError(f"ckpt_path: no checkpoint at {cfg.ckpt_path}")
+    check_trainer(cfg.trainer)  # before building the data and the model
     L.seed_everything(cfg.seed, workers=True)
     run_config = _save_config(cfg)
     datamodule = instantiate(cfg.data)

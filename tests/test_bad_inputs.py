@@ -546,6 +546,12 @@ def _subprocess_cases(tmp: Path) -> dict[str, tuple[list[str], dict, str, str]]:
             "train.py",
             r"unknown key 'trainer\.nonexistent'; valid keys under trainer: .*max_epochs",
         ),
+        "train-bad-trainer-count": (
+            [py, "train.py", "task=render_fit", "trainer.max_epochs=zero"],
+            {},
+            "train.py",
+            r"trainer\.max_epochs: expected an integer >= -1 .*, got 'zero'",
+        ),
         "train-unknown-task": ([py, "train.py", "task=nope"], {}, "train.py", r"unknown task 'nope'; .*render_fit"),
         "eval-garbage-weights": (
             [py, "-m", "objmap.eval.nets", "net=nocs", f"weights={garbage}", f"root={tmp}"],

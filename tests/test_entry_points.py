@@ -86,6 +86,53 @@ class TestConfigs:
             compose_train(["task=nope", f"run_dir={tmp_path}"])
 
 
+class TestTrainerSettings:
+    """``trainer.*`` values of the wrong kind end in one line naming the setting (Lightning would raise a
+    traceback, or take ``max_epochs=zero`` and fail an assertion when fitting); the values it takes pass."""
+
+    @pytest.mark.parametrize(
+        "override",
+        [
+            "trainer.max_epochs=zero",
+            "trainer.max_epochs=1.5",
+            "trainer.max_epochs=-5",
+            "trainer.max_steps=x",
+            "trainer.max_steps=true",
+            "trainer.num_nodes=0",
+            "trainer.log_every_n_steps=0",
+            "trainer.check_val_every_n_epoch=0",
+            "trainer.limit_train_batches=-1",
+            "trainer.limit_val_batches=1.5",
+            "trainer.gradient_clip_val=a",
+            "trainer.max_time=40min",
+            "trainer.devices=two",
+            "trainer.devices=0",
+        ],
+    )
+    def test_bad_value_names_the_setting(self, override, tmp_path):
+        cfg = compose_train(["task=render_fit", f"run_dir={tmp_path}", "task_name=x", override])
+        key = override.split("=")[0].split(".")[1]
+        with pytest.raises(ValueError, match=rf"^trainer\.{key}: expected .*, got "):
+            train.check_trainer(cfg.trainer)
+        with pytest.raises(ValueError, match=rf"^trainer\.{key}: "):  # train() says it before building the data
+            train.train(cfg)
+
+    @pytest.mark.parametrize(
+        "overrides",
+        [
+            ["trainer.max_epochs=null", "trainer.check_val_every_n_epoch=null"],
+            ["trainer.max_epochs=-1", "trainer.max_steps=5"],
+            ["trainer.limit_train_batches=0.5", "trainer.limit_val_batches=0", "trainer.gradient_clip_val=1"],
+            ["trainer.max_time=00:00:40:00", "trainer.devices=1"],
+            ["trainer.devices=auto"],
+        ],
+    )
+    def test_values_lightning_takes_pass(self, overrides, tmp_path):
+        cfg = compose_train(["task=render_fit", f"run_dir={tmp_path}", "task_name=x", *overrides])
+        trainer = train.build_trainer(cfg.trainer, logger=False)
+        assert (trainer.max_epochs, trainer.max_steps) == (cfg.trainer.max_epochs, cfg.trainer.max_steps)
+
+
 class TestTrain:
     def test_fast_dev_run(self, tmp_path):
         cfg = compose_train(
