@@ -1,9 +1,11 @@
 """Entry point: ``python infer.py [hydra overrides]`` — map an RGB-D sequence into objects.
 
 Composes ``conf/infer.yaml``. With no arguments it maps the demo sequence of the synthetic world (built once
-into the cache) with the shipped networks; ``data.root=DIR`` maps any folder in the TUM layout. Outputs go to
-the Hydra run directory (``hydra.run.dir=DIR`` moves it): ``camera.txt``, ``objects/<id>/``, ``metrics.json``
-(with ground truth), ``timing.json``, ``summary.png``, TensorBoard events. See :mod:`objmap.pipeline.run`.
+into the cache) with the shipped networks, by default ``profile=clean64`` (``conf/profile/``: 64³ object volumes
+and the licence-clean 64³ F1; ``profile=proc32``: the 32³ F1 of before); ``data.root=DIR`` maps any folder in
+the TUM layout. Outputs go to the Hydra run directory (``hydra.run.dir=DIR`` moves it): ``camera.txt``,
+``objects/<id>/``, ``metrics.json`` (with ground truth), ``timing.json``, ``summary.png``, TensorBoard events.
+See :mod:`objmap.pipeline.run`.
 The foundation's analytic fusion demo is ``python examples/analytic_demo/run.py``. A bad input or setting
 ends it with one line, ``infer.py: error: ...`` (:mod:`objmap.cli`; ``OBJMAP_DEBUG=1`` for the traceback).
 """

@@ -60,14 +60,15 @@ class TestConfigs:
 
     def test_every_mapper_setting_is_in_infer_yaml(self):
         """Every field of the mapper's dataclasses is in conf/infer.yaml (so `key=value` overrides it on the
-        command line), with the dataclass's value unless the yaml says why it differs."""
+        command line), with the dataclass's value: infer.yaml's own values (no profile, `~profile`) and those of
+        `profile=proc32` are the dataclasses' defaults; the default profile changes only what it says."""
         from dataclasses import MISSING, fields
 
         from objmap.pipeline.mapper import MapperConfig
         from objmap.pipeline.run import mapper_config
         from objmap.tracking.objects import ObjectEstimatorConfig
 
-        cfg = compose_infer([])
+        cfg = compose_infer(["~profile"])
         for cls, node in ((MapperConfig, cfg.mapper), (ObjectEstimatorConfig, cfg.mapper.estimator)):
             missing = [f.name for f in fields(cls) if f.name not in node]
             assert not missing, f"conf/infer.yaml: {cls.__name__} settings not listed: {missing}"
@@ -78,6 +79,9 @@ class TestConfigs:
         for f in fields(MapperConfig):
             if f.default is not MISSING:
                 assert getattr(built, f.name) == f.default, f.name
+        proc32 = mapper_config(compose_infer(["profile=proc32"]).mapper)
+        assert proc32 == built, "profile=proc32 must be infer.yaml's own values"
+        assert mapper_config(compose_infer([]).mapper).volume_resolution == 64  # the default profile, clean64
         over = compose_infer(["mapper.estimator.n_samples=8", "mapper.volume_resolution=32"])
         assert mapper_config(over.mapper).estimator.n_samples == 8
 

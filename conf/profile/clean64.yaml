@@ -1,5 +1,6 @@
 # @package _global_
-# python infer.py profile=clean64 [...]: map with 64^3 object volumes and a licence-clean 64^3 F1.
+# The default profile (conf/infer.yaml, since session 32): map with 64^3 object volumes and a licence-clean 64^3 F1.
+# profile=proc32 gives the 32^3 default of before.
 # - F1: objmap/weights/completion_clean64.pt (procedural chairs only, trained here by
 #   python train.py experiment=completion_clean64; its card: objmap/weights/completion_clean64.md). Unlike
 #   profile=real64's weights it saw no ModelNet model, so it carries no research-only terms.

@@ -4,9 +4,8 @@ r"""Reconstruction against the number of views (the paper's Sec. IV-A): TSDF, De
 
     python -m objmap.bench.reconstruction [quick=true] [out=DIR] [shapes=DIR[,DIR...]] [shapes_up=auto|y|z]
         [limit=N] [views=1,2,3,5,10] [methods=tsdf,deepsdf,conet,ours] [root=.cache/objmap]
-        [completion_weights=PATH] [conet_weights=PATH] [deepsdf_weights=PATH] [deepsdf_iters=300] [n_iou=100000]
-        [lambda_z1=1.0] [fused_weight=0]
-        [resume=true]
+        [profile=NAME] [completion_weights=PATH] [conet_weights=PATH] [deepsdf_weights=PATH] [deepsdf_iters=300]
+        [n_iou=100000] [lambda_z1=W] [fused_weight=0] [resume=true]
 
 Per shape, depth is rendered from a pool of viewpoints spread around the object (known poses; the ``completion``
 cache generator, :func:`objmap.data.prepare.generate_completion_shape`: azimuths around the circle, elevations
@@ -30,7 +29,10 @@ same observation:
   dense refinement does (the pose known here, so the code alone: Gauss–Newton on the occupancy residuals of eq.
   fine loss — observed surface points at 0.5, free points at 0 — with the :math:`z_1` prior, the estimator's
   weights and iterations, :mod:`objmap.tracking.objects`; ``lambda_z1`` the weight of its prior, the
-  estimator's ``lambda_z1``, as ``mapper.estimator.lambda_z1``; ``fused_weight > 0``: its occupancy made to
+  estimator's ``lambda_z1``, as ``mapper.estimator.lambda_z1``). F1 and the estimator's settings are the
+  mapper's: those of ``infer.py``'s ``profile=NAME`` (``conf/profile/``; by default ``infer.py``'s own default,
+  ``clean64``: the 64³ F1 with ``lambda_z1=300``; ``profile=proc32``: the 32³ F1 with ``lambda_z1=1``), and
+  ``completion_weights`` / ``lambda_z1`` given here override them; ``fused_weight > 0``: its occupancy made to
   keep the fused surface where the views saw it that many times, as ``mapper.mesh_fused_weight`` makes the
   mapper's final meshes: :func:`~objmap.fusion.sampling.fused_logits`); ``ours_z0`` is the same network with
   :math:`z_1 = 0` (the offline evaluation's setting), reported beside it.
@@ -55,6 +57,7 @@ from __future__ import annotations
 import math
 import os
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Callable
 
@@ -71,12 +74,13 @@ __all__ = ["METHODS", "VIEWS", "cache_root", "deepsdf_method", "fit_code", "free
 PROG = "objmap.bench.reconstruction"
 _USAGE = (
     "usage: python -m objmap.bench.reconstruction [quick=true] [out=DIR] [shapes=DIR] [limit=N] "
-    "[views=1,2,3,5,10] [methods=tsdf,deepsdf,conet,ours] [root=DIR] [completion_weights=PATH] "
+    "[views=1,2,3,5,10] [methods=tsdf,deepsdf,conet,ours] [root=DIR] [profile=NAME] [completion_weights=PATH] "
     "[conet_weights=PATH] [deepsdf_weights=PATH] [shapes_up=auto|y|z] [n_iou=N] [deepsdf_iters=N] [lambda_z1=W] "
     "[fused_weight=W] [resume=true]"
 )
 METHODS = ("tsdf", "deepsdf", "conet", "ours")
 VIEWS = (1, 2, 3, 5, 10)
+_NETS = ("completion", "conet", "deepsdf")
 _NAMES = {"completion": "ours_z0"}  # evaluate_completion's name -> the benchmark's
 
 
@@ -286,6 +290,18 @@ def _weights_id(path: str | None, name: str) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p.is_file() else str(p)
 
 
+def _profile_estimator(profile: str | None):
+    """The object estimator's settings and the completion weights of ``infer.py``'s ``profile`` (``None``: its
+    default profile), as the mapper would run them."""
+    from objmap.pipeline.run import compose_infer, mapper_config
+
+    try:
+        cfg = mapper_config(compose_infer([f"profile={profile}"] if profile else []).mapper)
+    except Exception as e:  # Hydra's "Could not find 'profile/...'", with the options
+        raise ValueError(f"profile={profile}: {str(e).splitlines()[0]}") from e
+    return cfg.estimator, (cfg.weights or {}).get("completion")
+
+
 def main(argv: list[str] | None = None) -> int:
     """The command line (module docstring); 2 with one line on stderr for a bad argument, data or weights."""
     argv = sys.argv[1:] if argv is None else argv
@@ -294,7 +310,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     keys = ["quick", "out", "shapes", "shapes_up", "limit", "views", "methods", "root"]
     keys += ["completion_weights", "conet_weights", "deepsdf_weights", "n_iou", "deepsdf_iters", "lambda_z1", "resume"]
-    keys += ["fused_weight"]
+    keys += ["fused_weight", "profile"]
     try:
         args = parse_args(argv, dict.fromkeys(keys, ""), _USAGE)
         quick = parse_bool(args.get("quick", "false"), "quick")
@@ -303,7 +319,9 @@ def main(argv: list[str] | None = None) -> int:
         limit = _int(args["limit"], "limit") if "limit" in args else (5 if quick else None)
         n_iou = _int(args["n_iou"], "n_iou") if "n_iou" in args else (10_000 if quick else 100_000)
         iters = _int(args.get("deepsdf_iters", "300"), "deepsdf_iters")
-        lambda_z1 = _number(args.get("lambda_z1", "1.0"), "lambda_z1")
+        estimator, profile_weights = _profile_estimator(args.get("profile"))
+        lambda_z1 = _number(args["lambda_z1"], "lambda_z1") if "lambda_z1" in args else estimator.lambda_z1
+        completion_weights = args.get("completion_weights", profile_weights)
         fused_weight = _number(args.get("fused_weight", "0"), "fused_weight", zero=True)
         methods = [m.strip() for m in args.get("methods", ",".join(METHODS)).split(",") if m.strip()]
         bad = [m for m in methods if m not in METHODS]
@@ -319,7 +337,7 @@ def main(argv: list[str] | None = None) -> int:
         from objmap.data.prepare import ensure_cache
         from objmap.eval.completion import evaluate_completion
 
-        f1 = load_weights(args.get("completion_weights"), "completion") if "ours" in methods else None
+        f1 = load_weights(completion_weights, "completion") if "ours" in methods else None
         resolution = int(f1.resolution) if f1 is not None else 32  # the volumes F1 was trained on (64: real64)
         croot = cache_root(root, shapes, views, resolution)
         n_shapes = limit if limit is not None else (None if shapes else 50)
@@ -333,13 +351,12 @@ def main(argv: list[str] | None = None) -> int:
         if "deepsdf" in methods:
             extra["deepsdf"] = deepsdf_method(load_weights(args.get("deepsdf_weights"), "deepsdf").eval(), iters)
         if "ours" in methods:
-            from objmap.tracking.objects import ObjectEstimatorConfig
-
-            extra["ours"] = ours_method(f1.eval(), ObjectEstimatorConfig(lambda_z1=lambda_z1), fused_weight)
+            extra["ours"] = ours_method(f1.eval(), replace(estimator, lambda_z1=lambda_z1), fused_weight)
         rows_path = out / "rows.json"
         if not resume:
             rows_path.unlink(missing_ok=True)
-        weights = {f"{m}_weights": _weights_id(args.get(f"{m}_weights"), m) for m in ("completion", "conet", "deepsdf")}
+        given = {**args, "completion_weights": completion_weights}
+        weights = {f"{m}_weights": _weights_id(given.get(f"{m}_weights"), m) for m in _NETS}
         settings = {**weights, "deepsdf_iters": iters, "lambda_z1": lambda_z1, "fused_weight": fused_weight}
         metrics = evaluate_completion(
             f1, conet, croot, views=views, limit=n_shapes, n_iou=n_iou, n_surface=n_iou, extra=extra,
@@ -372,6 +389,7 @@ def main(argv: list[str] | None = None) -> int:
         "deepsdf_iters": iters,
         "lambda_z1": lambda_z1,
         "fused_weight": fused_weight,
+        "completion_weights": completion_weights,  # None: the shipped completion.pt
     }
     what = f"models of {shapes}" if shapes else "procedural test chairs"
     table = _table(results, views, shown, n["shapes"], what)

@@ -246,7 +246,7 @@ class ObjectMapper:
             raise ValueError(
                 f"volume_resolution/volume_size ({cfg.volume_resolution}, {cfg.volume_size}) must match the "
                 f"completion network's ({comp.get('resolution')}, {comp.get('volume_size')}): set "
-                f"mapper.volume_resolution={comp.get('resolution')} (profile=real64 sets both for the real-chair F1)"
+                f"mapper.volume_resolution={comp.get('resolution')} (each profile in conf/profile/ sets both)"
             )
         self.estimator = ObjectEstimator(nets["nocs"], nets["deepsdf"], nets["completion"], cfg.estimator)
         self.camera = CameraTracker(cfg.camera, device=self.device)

@@ -42,8 +42,30 @@ def test_free_space_of_a_plane_is_bounded_by_its_distance():
 def run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("rec")
     argv = [f"root={tmp / 'cache'}", f"out={tmp / 'out'}", "limit=1", "views=1,3", "n_iou=2000", "deepsdf_iters=20"]
-    assert main(argv) == 0
+    assert main(argv + ["profile=proc32"]) == 0  # the 32³ F1 (the default profile's 64³ is tested below)
     return tmp
+
+
+def test_ours_is_the_mappers_f1_with_its_estimator_settings(run):
+    """By default ``ours`` is the F1 and the z1 prior of infer.py's default profile, fused at that F1's
+    resolution; ``profile=proc32`` gives the 32³ F1 and its prior; ``lambda_z1=`` given here wins."""
+    from objmap.pipeline.run import compose_infer
+
+    proc32 = json.loads((run / "out/results.json").read_text())["n"]
+    mapper = compose_infer(["profile=proc32"]).mapper
+    assert (proc32["lambda_z1"], proc32["completion_weights"]) == (
+        mapper.estimator.lambda_z1,
+        mapper.weights.completion,
+    )
+    out = run / "default"
+    argv = [f"root={run / 'cache'}", f"out={out}", "limit=1", "views=1", "n_iou=2000", "methods=ours"]
+    assert main(argv) == 0
+    n, default = json.loads((out / "results.json").read_text())["n"], compose_infer([]).mapper
+    assert (n["lambda_z1"], n["completion_weights"]) == (default.estimator.lambda_z1, default.weights.completion)
+    res = load_weights(default.weights.completion, "completion").resolution
+    assert res != 32 and (run / f"cache/bench/reconstruction/views-1_res{res}").is_dir()
+    assert main(argv + ["lambda_z1=2.5", f"out={run / 'given'}"]) == 0
+    assert json.loads((run / "given/results.json").read_text())["n"]["lambda_z1"] == 2.5
 
 
 def test_a_tiny_run_writes_every_method(run):
@@ -131,6 +153,7 @@ def test_a_stopped_run_resumes_from_its_rows(run, capsys):
         (["lambda_z1=-1"], r"lambda_z1: expected a number > 0"),
         (["lambda_z1=nan"], r"lambda_z1: expected a number > 0"),
         (["fused_weight=-1"], r"fused_weight: expected a number >= 0"),
+        (["profile=nope"], r"profile=nope: .*profile/nope"),
     ],
 )
 def test_bad_arguments_are_one_line(argv, match, capsys):

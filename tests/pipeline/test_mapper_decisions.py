@@ -570,10 +570,11 @@ def test_a_new_object_is_tentative_until_confirmed(compose_infer, sequence):
 
 
 def test_a_turned_prediction_is_caught_by_the_single_frame_estimate(compose_infer, sequence):
-    """Every object's prediction turned by 40 degrees about its up axis before frame 2: with ``nocs_restart`` the
+    """Every object's prediction turned by 70 degrees about its up axis before frame 2: with ``nocs_restart`` the
     coarse solve of an object that has moved starts from F_n + Umeyama's pose of the frame where F0 fits the
     points better there, and the poses end near those of an undisturbed run; without it, or for objects that
-    have not moved from where they were first seen, the turn stays in the poses."""
+    have not moved from where they were first seen, the turn stays in the poses (partly: the solves alone undo
+    most of it, all of a 40-degree turn with the 64³ F1 of the default profile, hence 70)."""
     import numpy as np
 
     from objmap.geometry.lie import so3_exp
@@ -588,7 +589,7 @@ def test_a_turned_prediction_is_caught_by_the_single_frame_estimate(compose_infe
             mapper.step(seq[i])
         if turn:
             R = torch.eye(4, dtype=torch.float64)
-            R[:3, :3] = so3_exp(torch.tensor([0.0, math.radians(40.0), 0.0], dtype=torch.float64))
+            R[:3, :3] = so3_exp(torch.tensor([0.0, math.radians(70.0), 0.0], dtype=torch.float64))
             for o in mapper.objects.values():
                 assert not o.static  # the restart is for moving (not yet static) objects
                 o.T_world_object = o.T_world_object @ R
@@ -969,8 +970,10 @@ def test_a_detection_showing_a_part_of_a_static_object_beside_its_model_does_not
     person walking by: demo chair 2 at min_pixels 150) and has too few pixels to be more than a part of it is
     not association's, and is not used to re-solve the object near it (on the demo it moved chair 2 0.49 m): the
     object is held where it was, with no solve, and no object is started from the detection. (Where its place
-    is seen empty instead, it may have moved, and it is fitted there: ``test_seen_empty``.)"""
-    overrides = ["mapper.static_frames=2", "mapper.min_pixels=20"]
+    is seen empty instead, it may have moved, and it is fitted there: ``test_seen_empty``.) With the 32³ F1
+    (``profile=proc32``), whose completed chair 2 lacks the legs: the default profile's 64³ model has them, so no
+    detection lies beside it on this sequence; the rule is the same whatever the F1."""
+    overrides = ["profile=proc32", "mapper.static_frames=2", "mapper.min_pixels=20"]
     mapper, seq = _mapper(compose_infer, sequence, overrides)
     obj, f, det, k, model = _static_with_detection(mapper, seq, len(seq) - 1)
     frame = seq[f]

@@ -15,7 +15,15 @@ PROFILES = sorted(p.stem for p in (ROOT / "conf" / "profile").glob("*.yaml"))
 
 
 def test_there_are_profiles():
-    assert "real64" in PROFILES
+    assert {"clean64", "proc32", "real64"} <= set(PROFILES)
+
+
+def test_the_default_profile_is_clean64(compose_infer, sequence):
+    from objmap.pipeline.run import mapper_config
+
+    default = mapper_config(compose_infer(sequence).mapper)
+    assert default == mapper_config(compose_infer(sequence, ["profile=clean64"]).mapper)
+    assert default != mapper_config(compose_infer(sequence, ["profile=proc32"]).mapper)
 
 
 @pytest.mark.parametrize("name", PROFILES)
@@ -25,8 +33,8 @@ def test_a_profile_builds_a_mapper_with_its_networks(compose_infer, sequence, na
 
     monkeypatch.chdir(tmp_path)  # the profile's weights are found from any folder
     cfg = mapper_config(compose_infer(sequence, [f"profile={name}"]).mapper)
-    default = mapper_config(compose_infer(sequence).mapper)
-    assert cfg != default  # the profile changes something
+    bare = mapper_config(compose_infer(sequence, ["~profile"]).mapper)  # infer.yaml's own values
+    assert (cfg != bare) == (name != "proc32")  # every profile but proc32 (infer.yaml's own) changes something
     for net, path in (cfg.weights or {}).items():
         if path is not None:
             assert resolve_weights(path, net).is_file(), f"profile {name}: {net} weights {path} not found"
