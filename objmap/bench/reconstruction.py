@@ -15,9 +15,9 @@ the pool. The cache is built once (progress bar, resumable) under ``<root>/bench
 ``.off`` / ``.ply`` files or ShapeNet's ``<id>/models/model_normalized.obj``, :mod:`objmap.data.mesh_folders`: y
 up unless ``shapes_up`` says otherwise, turned about the up axis into the canonical frame by the backrest rule,
 centred, scaled to a unit diagonal, repaired where not watertight; unreadable files skipped and named), under
-``<root>/bench/reconstruction/views-<list>/shapes-<hash of the folders>``; the volumes are fused at the
-completion network's resolution (``completion_weights`` at 64³: ``views-<list>_res64``). Methods, each on the
-same observation:
+``<root>/bench/reconstruction/views-<list>/shapes-<hash of the folders>``; every method's volumes are fused
+at the resolution of the profile's completion network, whether ``ours`` runs or not (64³ for the default
+``clean64``: ``views-<list>_res64``). Methods, each on the same observation:
 
 - ``tsdf``: the fused volume (occupied where observed and ``tsdf < 0``; its mesh the observed zero level);
 - ``deepsdf``: the prior :math:`F_0` alone, its code fitted to the observation (the paper's DeepSDF baseline):
@@ -337,8 +337,10 @@ def main(argv: list[str] | None = None) -> int:
         from objmap.data.prepare import ensure_cache
         from objmap.eval.completion import evaluate_completion
 
-        f1 = load_weights(completion_weights, "completion") if "ours" in methods else None
-        resolution = int(f1.resolution) if f1 is not None else 32  # the volumes F1 was trained on (64: real64)
+        # every method's volumes at the resolution of the profile's F1 (64: clean64), whether or not ours runs
+        profile_f1 = load_weights(completion_weights, "completion")
+        resolution = int(profile_f1.resolution)
+        f1 = profile_f1 if "ours" in methods else None
         croot = cache_root(root, shapes, views, resolution)
         n_shapes = limit if limit is not None else (None if shapes else 50)
         ensure_cache(

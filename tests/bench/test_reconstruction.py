@@ -58,14 +58,20 @@ def test_ours_is_the_mappers_f1_with_its_estimator_settings(run):
         mapper.weights.completion,
     )
     out = run / "default"
-    argv = [f"root={run / 'cache'}", f"out={out}", "limit=1", "views=1", "n_iou=2000", "methods=ours"]
+    argv = [f"root={run / 'cache'}", f"out={out}", "limit=1", "views=1", "n_iou=2000", "methods=tsdf,ours"]
     assert main(argv) == 0
-    n, default = json.loads((out / "results.json").read_text())["n"], compose_infer([]).mapper
+    doc = json.loads((out / "results.json").read_text())
+    n, default, default_row = doc["n"], compose_infer([]).mapper, doc["results"]["per_shape"][0]
     assert (n["lambda_z1"], n["completion_weights"]) == (default.estimator.lambda_z1, default.weights.completion)
     res = load_weights(default.weights.completion, "completion").resolution
     assert res != 32 and (run / f"cache/bench/reconstruction/views-1_res{res}").is_dir()
     assert main(argv + ["lambda_z1=2.5", f"out={run / 'given'}"]) == 0
     assert json.loads((run / "given/results.json").read_text())["n"]["lambda_z1"] == 2.5
+    # without ours the volumes are still the profile's F1's: the TSDF of the 64³ cache, not of the 32³ one
+    tsdf = [f"root={run / 'cache'}", "limit=1", "views=1", "n_iou=2000", "methods=tsdf"]
+    assert main(tsdf + [f"out={run / 't64'}"]) == 0 and main(tsdf + [f"out={run / 't32'}", "profile=proc32"]) == 0
+    t64, t32 = (json.loads((run / f"{d}/results.json").read_text())["results"]["per_shape"][0] for d in ("t64", "t32"))
+    assert t64["views_1"]["tsdf"] == default_row["views_1"]["tsdf"] != t32["views_1"]["tsdf"]
 
 
 def test_a_tiny_run_writes_every_method(run):
