@@ -293,12 +293,13 @@ def _weights_id(path: str | None, name: str) -> str:
 def _profile_estimator(profile: str | None):
     """The object estimator's settings and the completion weights of ``infer.py``'s ``profile`` (``None``: its
     default profile), as the mapper would run them."""
+    from objmap.cli import error_message, one_line
     from objmap.pipeline.run import compose_infer, mapper_config
 
     try:
         cfg = mapper_config(compose_infer([f"profile={profile}"] if profile else []).mapper)
     except Exception as e:  # Hydra's "Could not find 'profile/...'", with the options
-        raise ValueError(f"profile={profile}: {str(e).splitlines()[0]}") from e
+        raise ValueError(f"profile={profile}: {error_message(e) or one_line(str(e))}") from e
     return cfg.estimator, (cfg.weights or {}).get("completion")
 
 

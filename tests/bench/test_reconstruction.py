@@ -159,7 +159,7 @@ def test_a_stopped_run_resumes_from_its_rows(run, capsys):
         (["lambda_z1=-1"], r"lambda_z1: expected a number > 0"),
         (["lambda_z1=nan"], r"lambda_z1: expected a number > 0"),
         (["fused_weight=-1"], r"fused_weight: expected a number >= 0"),
-        (["profile=nope"], r"profile=nope: .*profile/nope"),
+        (["profile=nope"], r"profile=nope: .*profile/nope.*Available options in 'profile': .*clean64"),
     ],
 )
 def test_bad_arguments_are_one_line(argv, match, capsys):
