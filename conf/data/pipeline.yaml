@@ -14,3 +14,4 @@ val_cache_shapes: 10
 cache_settings: {}       # prepare settings beyond PipelineConfig's defaults (frames, trans_per_frame, ...)
 build_missing: true
 overwrite_cache: false
+replay: null             # or a completion data module's settings ({root, cache_shapes, cache_settings, n_points, batch_size, ...}): offline F1 items beside every batch (model.lambda_replay)

@@ -37,6 +37,7 @@ lr_nocs: 1.0e-4
 lambda_occ: 1.0
 lambda_render: 1.0
 lambda_nocs: 0.1
+lambda_replay: 1.0        # the offline occupancy loss on data.replay's batches (unused without it)
 render_rays: 128
 render_band: 0.05
 corr_beta: 0.02

@@ -25,7 +25,11 @@ Then :math:`F_1` completes the volume, and the losses are
   :class:`~objmap.rendering.raymarch.RayMarcher` renders from :math:`F_1`'s occupancy along sampled rays of
   the mask, against the observed depth (each frame's rays through that frame's estimated pose);
 - ``nocs``: :math:`F_n`'s correspondence loss (smooth L1 against the true canonical coordinates) and its Sim(3)
-  pose loss (rotation angle, translation over the true scale, log scale), as in :mod:`objmap.training.nocs`.
+  pose loss (rotation angle, translation over the true scale, log scale), as in :mod:`objmap.training.nocs`;
+- ``replay`` (with ``data.replay``, weight ``lambda_replay``): the offline occupancy loss of :math:`F_1`
+  (code 0) on a batch of its own offline training set (volumes fused once with the true poses, the
+  ``completion`` cache of :mod:`objmap.training.completion`), drawn beside every batch of snippets, so that
+  fine-tuning for the mapper's volumes does not forget the offline ones (rehearsal).
 
 Gradients reach :math:`F_1` and, through fusion and Umeyama, :math:`F_n`; :math:`F_0` is frozen. The stages are
 those of the mapper, built from the same settings (:class:`~objmap.tracking.objects.ObjectEstimatorConfig`, the
@@ -42,9 +46,10 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import torch
 import torch.nn.functional as F
+from lightning.pytorch.utilities import CombinedLoader
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
-from torch.utils.data import DataLoader
+from torch.utils.data import DataLoader, RandomSampler
 
 from objmap.data.training_sets import PipelineDataset
 from objmap.fusion import TSDFFusion, tsdf_sample
@@ -57,7 +62,7 @@ from objmap.rendering.rays import RayBundle, rays_from_pixels
 from objmap.tracking.objects import ObjectEstimator, ObjectEstimatorConfig, observe, sim3_to_pose
 from objmap.training.base import NetModule, make_grid_image
 from objmap.training.caches import CachedDataModule, CacheSpec
-from objmap.training.completion import occupancy_bce
+from objmap.training.completion import CompletionDataModule, occupancy_bce
 
 __all__ = ["PipelineDataModule", "PipelineModule"]
 
@@ -74,6 +79,11 @@ class PipelineDataModule(CachedDataModule):
         cache_shapes, val_cache_shapes: shapes of the caches (``None``: as they are, never built).
         cache_settings: prepare settings beyond the defaults (:class:`~objmap.data.prepare.PipelineConfig`).
         build_missing, overwrite_cache: see :class:`~objmap.training.caches.CachedDataModule`.
+        replay: ``None``, or the settings of a :class:`~objmap.training.completion.CompletionDataModule` (its
+            ``root``, ``cache_shapes``, ``cache_settings``, ``n_points``, ``batch_size``, ``mirror_prob``,
+            ``pose_jitter``, ...; no validation) whose training items come beside every batch of snippets:
+            a training batch is then ``{"snippets": ..., "replay": ...}``, the replay items drawn at random
+            (with replacement), as many batches as the snippets have. Its caches are built like the snippets'.
     """
 
     def __init__(
@@ -89,6 +99,7 @@ class PipelineDataModule(CachedDataModule):
         cache_settings: Mapping[str, Any] | None = None,
         build_missing: bool = True,
         overwrite_cache: bool = False,
+        replay: Mapping[str, Any] | None = None,
     ) -> None:
         super().__init__(build_missing, overwrite_cache)
         if n_points < 1 or batch_size < 1 or num_workers < 0:
@@ -105,21 +116,44 @@ class PipelineDataModule(CachedDataModule):
             )
         self.train_set: PipelineDataset | None = None
         self.val_set: PipelineDataset | None = None
+        self.replay: CompletionDataModule | None = None
+        if replay is not None:
+            if isinstance(replay, DictConfig):
+                replay = OmegaConf.to_container(replay, resolve=True)
+            if not isinstance(replay, Mapping) or "root" not in replay:
+                raise ValueError(
+                    f"replay: expected null or the settings of a completion data module with its root, got {replay!r}"
+                )
+            args = {"build_missing": build_missing, "overwrite_cache": overwrite_cache, **replay, "val_split": None}
+            try:
+                self.replay = CompletionDataModule(**args)
+            except TypeError as e:
+                raise ValueError(f"replay: {e}") from None
 
     def caches(self) -> list[CacheSpec]:
-        return [self.train_cache] + ([self.val_cache] if self.val_cache is not None else [])
+        own = [self.train_cache] + ([self.val_cache] if self.val_cache is not None else [])
+        return own + (self.replay.caches() if self.replay is not None else [])
 
     def setup(self, stage: str | None = None) -> None:
+        if self.replay is not None:
+            self.replay.setup(stage)
         if self.train_set is None:
             self.train_set = PipelineDataset(self.root, self.split, self.n_points, **self.train_cache.dataset_args())
         if self.val_set is None and self.val_cache is not None:
             self.val_set = PipelineDataset(self.root, self.val_split, None, **self.val_cache.dataset_args())
 
-    def train_dataloader(self) -> DataLoader:
-        return DataLoader(
+    def train_dataloader(self) -> DataLoader | CombinedLoader:
+        snippets = DataLoader(
             self.train_set, batch_size=self.batch_size, shuffle=True, drop_last=True, num_workers=self.num_workers,
             persistent_workers=self.num_workers > 0,
         )  # fmt: skip
+        if self.replay is None:
+            return snippets
+        rp = self.replay
+        sampler = RandomSampler(rp.train_set, replacement=True, num_samples=len(snippets) * rp.batch_size)
+        replay = DataLoader(rp.train_set, batch_size=rp.batch_size, sampler=sampler, drop_last=True,
+                            num_workers=rp.num_workers, persistent_workers=rp.num_workers > 0)  # fmt: skip
+        return CombinedLoader({"snippets": snippets, "replay": replay}, mode="min_size")
 
     def val_dataloader(self) -> DataLoader:
         if self.val_set is None:
@@ -143,6 +177,8 @@ class PipelineModule(NetModule):
         train_nocs: train :math:`F_n` too (else it is frozen like :math:`F_0`).
         lr_net, lr_nocs: learning rates of :math:`F_1` and :math:`F_n`.
         lambda_occ, lambda_render, lambda_nocs: weights of the three losses.
+        lambda_replay: weight of the offline occupancy loss on the replay batch (``data.replay``; unused
+            without it).
         render_rays, render_band: rays per frame of the rendering loss, and their half interval around the
             measured depth (metres).
         corr_beta: smooth-L1 transition of :math:`F_n`'s correspondence loss (canonical units).
@@ -167,6 +203,7 @@ class PipelineModule(NetModule):
         lambda_occ: float = 1.0,
         lambda_render: float = 1.0,
         lambda_nocs: float = 0.1,
+        lambda_replay: float = 1.0,
         render_rays: int = 128,
         render_band: float = 0.05,
         corr_beta: float = 0.02,
@@ -314,9 +351,33 @@ class PipelineModule(NetModule):
             return [], sum(p.sum() for p in self.parameters() if p.requires_grad) * 0.0
         return outs, torch.stack([self._total(o) for o in outs]).mean()
 
+    def setup(self, stage: str | None = None) -> None:
+        dm = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        replay = getattr(dm, "replay", None)
+        if replay is not None and replay.train_parts:  # the data module's setup runs first
+            cfg = replay.train_parts[0].manifest["config"]
+            R, size = int(cfg["resolution"]), float(cfg["volume_size"])
+            if R != int(self.net.resolution) or not np.isclose(size, float(self.net.volume_size)):
+                raise ValueError(
+                    f"data.replay: its volumes are {R}^3 over a cube of {size} but F1 reads {self.net.resolution}^3 "
+                    f"over {self.net.volume_size}; give a replay cache of F1's resolution and cube"
+                )
+
+    def replay_loss(self, batch: dict) -> torch.Tensor:
+        """The offline occupancy loss of :math:`F_1` (code 0, as in the snippets) on a replay batch."""
+        logits = self.net(batch["tsdf"], batch["weight"], batch["points"])
+        return occupancy_bce(logits, batch["occ"])
+
     def training_step(self, batch, batch_idx):
+        replay = None
+        if "snippets" in batch:  # data.replay: a batch of snippets and one of offline items
+            batch, replay = batch["snippets"], batch["replay"]
         outs, loss = self._batch(batch, self.global_step)
         bs = len(batch["n_frames"])
+        if replay is not None:
+            r = self.replay_loss(replay)
+            self.log("train/replay", r.detach(), batch_size=len(replay["occ"]))
+            loss = loss + self.hparams.lambda_replay * r
         self.log("train/loss", loss, prog_bar=True, batch_size=bs)
         for key in ("occ", "render", "nocs"):
             if outs:

@@ -118,3 +118,75 @@ def test_ddp_on_cpu_with_two_processes(cache, tmp_path):
     assert r.returncode == 0, out[-3000:]
     assert "GLOBAL_RANK: 1, MEMBER: 2/2" in out
     assert (tmp_path / "checkpoints" / "epoch=0-step=1.ckpt").is_file()
+
+
+REPLAY_TINY = {"width": 64, "height": 48, "samples_per_shape": 1, "n_query": 500, "view_pool": 4, "max_views": 2,
+               "cloud_points": 256}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def replay_cache(tmp_path_factory) -> Path:
+    """A tiny offline completion cache at F1's resolution (32^3), the replay items."""
+    root = tmp_path_factory.mktemp("replay")
+    prepare(make_config("completion", split="train", limit=2, **REPLAY_TINY), root)
+    return root
+
+
+def replay_overrides(replay_cache: Path, batch: int = 2) -> list[str]:
+    settings = ",".join(f"{k}:{v}" for k, v in REPLAY_TINY.items())
+    return [
+        f"+data.replay={{root:'{replay_cache}',cache_shapes:2,cache_settings:{{{settings}}},n_points:128,"
+        f"batch_size:{batch}}}"
+    ]
+
+
+def test_replay_items_come_beside_every_batch_of_snippets(cache, replay_cache, tmp_path):
+    """With data.replay every training batch holds the snippets and a batch of offline items of the completion
+    cache, as many batches as the snippets alone would give."""
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=overrides(cache, tmp_path) + replay_overrides(replay_cache, 3))
+    dm = instantiate(cfg.data)
+    dm.setup("fit")
+    batches = [b for b, _, _ in dm.train_dataloader()]  # a CombinedLoader yields (batch, index, loader index)
+    assert len(batches) == 2  # two snippets, batch 1
+    for b in batches:
+        assert set(b) == {"snippets", "replay"}
+        assert len(b["snippets"]["n_frames"]) == 1
+        assert b["replay"]["tsdf"].shape == (3, 32, 32, 32) and b["replay"]["points"].shape == (3, 128, 3)
+    plain = instantiate(cfg.data, replay=None)
+    plain.setup("fit")
+    assert "n_frames" in next(iter(plain.train_dataloader()))
+
+
+def test_replay_alone_trains_f1_and_is_logged(cache, replay_cache, tmp_path):
+    """With every snippet loss weighted 0 and F_n frozen, the replay loss alone moves F1; its value is logged."""
+    sys.path.insert(0, str(ROOT))
+    import train
+
+    run = tmp_path / "run"
+    extra = ["trainer.limit_train_batches=1", "trainer.max_epochs=1", "init_weights=shipped", "model.lambda_occ=0",
+             "model.lambda_render=0", "model.lambda_nocs=0", "model.train_nocs=false"]  # fmt: skip
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=overrides(cache, run) + replay_overrides(replay_cache) + extra)
+    metrics = train.train(cfg)
+    assert np.isfinite(metrics["train/replay"]) and metrics["train/replay"] > 0
+    assert np.isclose(metrics["train/loss"], metrics["train/replay"], rtol=1e-5)
+    f1 = load_weights(run / "checkpoints" / "last.ckpt", "completion")
+    shipped = load_weights(None, "completion")
+    moved = sum(float((a - b).abs().sum()) for a, b in zip(f1.state_dict().values(), shipped.state_dict().values()))
+    assert moved > 0
+
+
+def test_replay_of_another_resolution_is_refused(cache, replay_cache, tmp_path):
+    """A replay cache whose volumes F1 cannot read (16^3 against 32^3) is one error naming data.replay."""
+    sys.path.insert(0, str(ROOT))
+    import train
+
+    root16 = tmp_path / "replay16"
+    prepare(make_config("completion", split="train", limit=1, **{**REPLAY_TINY, "resolution": 16}), root16)
+    settings = ",".join(f"{k}:{v}" for k, v in {**REPLAY_TINY, "resolution": 16}.items())
+    bad = [f"+data.replay={{root:'{root16}',cache_shapes:1,cache_settings:{{{settings}}},n_points:64,batch_size:1}}"]
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=overrides(cache, tmp_path / "run") + bad + ["trainer.max_epochs=1"])
+    with pytest.raises(ValueError, match=r"data.replay: its volumes are 16\^3"):
+        train.train(cfg)
