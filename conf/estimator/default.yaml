@@ -19,5 +19,7 @@ init_points: 1024   # points fed to F_n
 min_points: 50      # fewer valid mask points: the object is not observed in this frame
 coarse_iters: 5
 dense_iters: 3
+dense_max_rotation_deg: 20.0   # a dense refinement that turns the object further has diverged: its start (the coarse pose) stands (null: no bound)
+dense_max_translation: 0.1     # ... or moves it further, in units of its size (canonical units)
 rel_tol: 1.0e-8     # stop a solve once a step lowers the cost by at most this fraction
 f0_autocast: auto   # F0 under bf16 autocast in coarse estimation: auto = where the device runs bf16 natively (bf16 | none force it)

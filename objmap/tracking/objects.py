@@ -82,6 +82,13 @@ class ObjectEstimatorConfig:
             so its residual is bounded by :math:`b`; free-space rays span the object's box.
         box_pad: the rays' near/far come from the canonical cube padded by this factor.
         coarse_iters, dense_iters: Gauss–Newton (Levenberg–Marquardt) iterations, at most.
+        dense_max_rotation_deg, dense_max_translation: the dense refinement is a local correction of the
+            coarse pose; one that turns the object by more than ``dense_max_rotation_deg`` degrees or moves it
+            by more than ``dense_max_translation`` of its size (canonical units) has diverged, and
+            :meth:`ObjectEstimator.refine` returns its start (pose and code) instead. Measured on 100 frames of
+            two tracking-preset chairs at frame gap 4 (2026-12-25): the dense steps' 99th percentile 3.9 degrees
+            and 0.02 of the size, largest 5.0 degrees and 0.03, and one divergence of 178 degrees and 0.33 (a
+            thin metal chair, its coarse pose 40 degrees off). ``None`` turns a bound off.
         rel_tol: a solve stops early once a step lowers the cost by at most this fraction of it (an object
             whose predicted pose already fits converges in fewer iterations).
         init_points: points fed to :math:`F_n`.
@@ -111,6 +118,8 @@ class ObjectEstimatorConfig:
     render_band: float = 0.1
     coarse_iters: int = 5
     dense_iters: int = 3
+    dense_max_rotation_deg: float | None = 20.0
+    dense_max_translation: float | None = 0.1
     rel_tol: float = 1e-8
     init_points: int = 1024
     f0_autocast: str = "auto"
@@ -119,6 +128,10 @@ class ObjectEstimatorConfig:
     def __post_init__(self) -> None:
         if self.f0_autocast not in AUTOCAST_CHOICES:
             raise ValueError(f"f0_autocast: expected one of {', '.join(AUTOCAST_CHOICES)}, got {self.f0_autocast!r}")
+        for name in ("dense_max_rotation_deg", "dense_max_translation"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, float)) and value > 0):
+                raise ValueError(f"{name}: expected a number > 0 or null (no bound), got {value!r}")
 
 
 class ObjectObservation(NamedTuple):
@@ -370,9 +383,28 @@ class ObjectEstimator(nn.Module):
     def refine(
         self, P: torch.Tensor, z1: torch.Tensor, features, obs: ObjectObservation, iters: int | None = None
     ) -> tuple[torch.Tensor, torch.Tensor, SolverInfo]:
-        """Dense refinement (eq. fine loss) with :math:`F_1` features of the object's TSDF (fixed scale)."""
+        """Dense refinement (eq. fine loss) with :math:`F_1` features of the object's TSDF (fixed scale): the
+        refined pose, code and the solver's info; a refinement beyond the dense bounds
+        (``cfg.dense_max_rotation_deg``, ``cfg.dense_max_translation``; :meth:`local_step`) has diverged and
+        returns the start ``P`` and ``z1`` (the info is the solve's)."""
         params = SolverParams(max_iters=iters or self.cfg.dense_iters, rel_tol=self.cfg.rel_tol)
-        return solve(self.refine_blocks(P, features, obs), P, z1.double(), pose_dof=6, params=params)
+        P_d, z1_d, info = solve(self.refine_blocks(P, features, obs), P, z1.double(), pose_dof=6, params=params)
+        if not bool(info.failed) and not self.local_step(P, P_d):
+            return P.clone(), z1.double().clone(), info  # diverged: the start stands (dense_max_*)
+        return P_d, z1_d, info
+
+    def local_step(self, P_a: torch.Tensor, P_b: torch.Tensor) -> bool:
+        """Whether the object poses of camera-to-canonical ``P_a`` and ``P_b`` differ by at most the dense
+        bounds (``dense_max_rotation_deg``, ``dense_max_translation`` of the object's size)."""
+        cfg = self.cfg
+        (T_a, s), (T_b, _) = sim3_to_pose(P_a.double()), sim3_to_pose(P_b.double())
+        if not bool(torch.isfinite(T_b).all()):
+            return False
+        R = T_a[:3, :3].T @ T_b[:3, :3]
+        angle = torch.rad2deg(torch.arccos(((torch.trace(R) - 1) / 2).clamp(-1.0, 1.0)))
+        shift = (T_a[:3, 3] - T_b[:3, 3]).norm() / s
+        rot_ok = cfg.dense_max_rotation_deg is None or float(angle) <= cfg.dense_max_rotation_deg
+        return rot_ok and (cfg.dense_max_translation is None or float(shift) <= cfg.dense_max_translation)
 
     def refine_blocks(self, P: torch.Tensor, features, obs: ObjectObservation) -> list[ResidualBlock]:
         """The residual blocks of eq. fine loss (``occupancy``, ``render``, ``z1_prior``) for the solver."""

@@ -86,8 +86,12 @@ def _caches(run_cfg: dict, net: str) -> list[dict]:
     roots = [(get("root"), splits)] + [(r, {get("train_split") or "train"}) for r in extra]
     if get("val_root") and get("val_split"):
         roots.append((get("val_root"), {get("val_split")}))
+    roots = [(root, wanted, task) for root, wanted in roots]
+    replay = get("replay")  # task=pipeline's offline items (data.replay): a completion cache
+    if replay is not None and replay.get("root"):
+        roots.append((replay.get("root"), {replay.get("split") or "train"}, "completion"))
     out, seen = [], set()
-    for root, wanted in roots:
+    for root, wanted, task in roots:
         if not root:
             continue
         for manifest in sorted(Path(str(root)).glob(f"{task}/*/manifest.json")):

@@ -107,6 +107,53 @@ def test_dense_refinement_recovers_a_perturbed_pose(scene):
     assert (sim3_to_pose(P)[0][:3, 3] - sim3_to_pose(P_true)[0][:3, 3]).norm() < 0.01
 
 
+def test_local_step_bounds_against_known_transforms(scene):
+    """local_step measures the object's turn and shift between two Sim(3)s: a known turn about a random axis
+    and a known shift (in units of the object's size) either side of the bounds."""
+    _, _, _, P_true, s = scene
+    est = ObjectEstimator(None, BoxSDF(), BoxOccupancy(), ObjectEstimatorConfig())
+    axis = torch.tensor([0.3, -0.8, 0.5], dtype=torch.float64)
+    axis = axis / axis.norm()
+    T, _ = sim3_to_pose(P_true)
+
+    def moved(angle_deg=0.0, shift=0.0):
+        M = se3_exp(torch.cat([torch.zeros(3, dtype=torch.float64), axis * math.radians(angle_deg)]))
+        T2 = T.clone()
+        T2[:3, :3] = T[:3, :3] @ M[:3, :3]
+        T2[:3, 3] = T[:3, 3] + shift * s * axis
+        return pose_to_sim3(T2, s)
+
+    assert est.local_step(P_true, moved(19.0)) and not est.local_step(P_true, moved(21.0))
+    assert est.local_step(P_true, moved(shift=0.09)) and not est.local_step(P_true, moved(shift=0.11))
+    assert not est.local_step(P_true, torch.full((4, 4), float("nan"), dtype=torch.float64))
+    free = ObjectEstimator(None, BoxSDF(), BoxOccupancy(), ObjectEstimatorConfig(dense_max_rotation_deg=None))
+    assert free.local_step(P_true, moved(90.0)) and not free.local_step(P_true, moved(shift=0.2))
+
+
+def test_dense_refinement_beyond_the_bound_returns_its_start(scene):
+    """From 30 degrees off, the unbounded refinement turns the box back by more than 20 degrees; with the
+    default bound (20 degrees) that step counts as a divergence and the start pose and code stand."""
+    depth, K, mask, P_true, s = scene
+    P0 = se3_exp(torch.tensor([0.0, 0.0, 0.0, 0.0, 0.0, math.radians(30.0)], dtype=torch.float64)) @ P_true
+    z = torch.full((3,), 0.25, dtype=torch.float64)
+    free = ObjectEstimator(
+        None, BoxSDF(), BoxOccupancy(), ObjectEstimatorConfig(dense_iters=30, dense_max_rotation_deg=None)
+    )
+    obs = observe(depth, K, mask, free.cfg, P0)
+    P_free, _, _ = free.refine(P0, z, None, obs)
+    assert _rot_err_deg(P_free, P0) > 20.0 and _rot_err_deg(P_free, P_true) < 10.0
+    bounded = ObjectEstimator(None, BoxSDF(), BoxOccupancy(), ObjectEstimatorConfig(dense_iters=30))
+    P_b, z_b, info = bounded.refine(P0, z, None, obs)
+    assert torch.equal(P_b, P0) and torch.equal(z_b, z) and not bool(info.failed)
+
+
+def test_estimator_bounds_must_be_positive():
+    with pytest.raises(ValueError, match="dense_max_rotation_deg: expected a number > 0 or null"):
+        ObjectEstimatorConfig(dense_max_rotation_deg=0)
+    with pytest.raises(ValueError, match="dense_max_translation"):
+        ObjectEstimatorConfig(dense_max_translation="far")
+
+
 def test_observe_needs_enough_pixels(scene):
     depth, K, mask, _, _ = scene
     tiny = torch.zeros_like(mask)

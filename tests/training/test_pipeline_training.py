@@ -175,6 +175,12 @@ def test_replay_alone_trains_f1_and_is_logged(cache, replay_cache, tmp_path):
     shipped = load_weights(None, "completion")
     moved = sum(float((a - b).abs().sum()) for a, b in zip(f1.state_dict().values(), shipped.state_dict().values()))
     assert moved > 0
+    # the model card names the data the weights saw: the snippets and the replayed offline cache
+    from objmap.training.export import export_checkpoint
+
+    card = export_checkpoint(run / "checkpoints" / "last.ckpt", "completion", tmp_path / "f1.pt")
+    text = card.with_suffix(".md").read_text()
+    assert "`pipeline/train` cache" in text and "`completion/train` cache (replay" in text
 
 
 def test_replay_of_another_resolution_is_refused(cache, replay_cache, tmp_path):
