@@ -6,7 +6,7 @@ defaults:
   - segmentation: gt
   - _self_
   - estimator@mapper.estimator: default   # conf/estimator/default.yaml: the object estimator's stages (shared with train.py task=pipeline)
-  - profile: clean64   # conf/profile/: clean64 (the default since session 32): 64^3 volumes and a 64^3 F1 of procedural chairs only; proc32: 32^3 and the 32^3 F1 (the default before; = ~profile, this file's own values); e2e64: clean64 with its F1 fine-tuned end to end (better in the mapper, worse offline); real64: the F1 trained on real chairs (research-only weights)
+  - profile: e2e64_replay   # conf/profile/: e2e64_replay (the default since session 33): 64^3 volumes and clean64's F1 fine-tuned end to end through the mapper's stages with its offline data replayed; clean64 (the default of session 32): 64^3 and the 64^3 F1 of procedural chairs only; proc32: 32^3 and the 32^3 F1 (= ~profile, this file's own values); e2e64: clean64's F1 fine-tuned end to end without the replay (better in the mapper, worse offline); real64: the F1 trained on real chairs (research-only weights)
 
 data:
   root: null            # a TUM-layout folder (rgb.txt, depth.txt, camera.json or a fr1/fr2/fr3 folder name)

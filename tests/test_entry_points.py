@@ -81,7 +81,7 @@ class TestConfigs:
                 assert getattr(built, f.name) == f.default, f.name
         proc32 = mapper_config(compose_infer(["profile=proc32"]).mapper)
         assert proc32 == built, "profile=proc32 must be infer.yaml's own values"
-        assert mapper_config(compose_infer([]).mapper).volume_resolution == 64  # the default profile, clean64
+        assert mapper_config(compose_infer([]).mapper).volume_resolution == 64  # the default profile, e2e64_replay
         over = compose_infer(["mapper.estimator.n_samples=8", "mapper.volume_resolution=32"])
         assert mapper_config(over.mapper).estimator.n_samples == 8
 

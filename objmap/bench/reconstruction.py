@@ -17,7 +17,7 @@ up unless ``shapes_up`` says otherwise, turned about the up axis into the canoni
 centred, scaled to a unit diagonal, repaired where not watertight; unreadable files skipped and named), under
 ``<root>/bench/reconstruction/views-<list>/shapes-<hash of the folders>``; every method's volumes are fused
 at the resolution of the profile's completion network, whether ``ours`` runs or not (64³ for the default
-``clean64``: ``views-<list>_res64``). Methods, each on the same observation:
+``e2e64_replay``: ``views-<list>_res64``). Methods, each on the same observation:
 
 - ``tsdf``: the fused volume (occupied where observed and ``tsdf < 0``; its mesh the observed zero level);
 - ``deepsdf``: the prior :math:`F_0` alone, its code fitted to the observation (the paper's DeepSDF baseline):
@@ -29,12 +29,13 @@ at the resolution of the profile's completion network, whether ``ours`` runs or 
   dense refinement does (the pose known here, so the code alone: Gauss–Newton on the occupancy residuals of eq.
   fine loss — observed surface points at 0.5, free points at 0 — with the :math:`z_1` prior, the estimator's
   weights and iterations, :mod:`objmap.tracking.objects`; ``lambda_z1`` the weight of its prior, the
-  estimator's ``lambda_z1``, as ``mapper.estimator.lambda_z1``). F1 and the estimator's settings are the
-  mapper's: those of ``infer.py``'s ``profile=NAME`` (``conf/profile/``; by default ``infer.py``'s own default,
-  ``clean64``: the 64³ F1 with ``lambda_z1=300``; ``profile=proc32``: the 32³ F1 with ``lambda_z1=1``), and
-  ``completion_weights`` / ``lambda_z1`` given here override them; ``fused_weight > 0``: its occupancy made to
-  keep the fused surface where the views saw it that many times, as ``mapper.mesh_fused_weight`` makes the
-  mapper's final meshes: :func:`~objmap.fusion.sampling.fused_logits`); ``ours_z0`` is the same network with
+  estimator's ``lambda_z1``, as ``mapper.estimator.lambda_z1``). F1 and the estimator's settings are the mapper's:
+  those of ``infer.py``'s ``profile=NAME`` (``conf/profile/``; by default ``infer.py``'s own default,
+  ``e2e64_replay``: the 64³ F1 fine-tuned end to end, with ``lambda_z1=300``; ``profile=proc32``: the 32³ F1 with
+  ``lambda_z1=1``), and ``completion_weights`` / ``lambda_z1`` given here override them; ``fused_weight > 0``: its
+  occupancy made to keep the fused surface where the views saw it that many times, as ``mapper.mesh_fused_weight``
+  makes the mapper's final meshes: :func:`~objmap.fusion.sampling.fused_logits`); ``ours_z0`` is the same network
+  with
   :math:`z_1 = 0` (the offline evaluation's setting), reported beside it.
 
 Metrics (:func:`objmap.eval.completion.evaluate_completion`, as the paper defines them): IoU from 100k uniform
@@ -338,7 +339,7 @@ def main(argv: list[str] | None = None) -> int:
         from objmap.data.prepare import ensure_cache
         from objmap.eval.completion import evaluate_completion
 
-        # every method's volumes at the resolution of the profile's F1 (64: clean64), whether or not ours runs
+        # every method's volumes at the resolution of the profile's F1 (64: the default's), whether or not ours runs
         profile_f1 = load_weights(completion_weights, "completion")
         resolution = int(profile_f1.resolution)
         f1 = profile_f1 if "ours" in methods else None

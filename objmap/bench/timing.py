@@ -8,10 +8,11 @@ r"""The mapper's time per component and per frame at 320x240, beside the paper's
 Runs ``python infer.py`` (one process, as a user runs it; output summary and TensorBoard off) on the demo sequence
 of the synthetic world (``data=demo``: 60 frames at 320x240, three chairs, a person) or on a folder in the TUM
 layout (``data=DIR``, ground-truth masks), the first ``frames`` frames (all; ``quick=true``: 20), and reads its
-``timing.json``; ``profile=NAME`` maps with ``infer.py``'s profile (``conf/profile/``: ``clean64``, the default;
-``proc32``; ``real64``). Per component — segmentation, camera tracking, association, initialisation, coarse
-estimation, completion (F1's encoding of the volume), dense refinement, integration (TSDF fusion), verification,
-meshing — the median and the 90th percentile over the frames the component ran in, and how many; per frame the total
+``timing.json``; ``profile=NAME`` maps with ``infer.py``'s profile (``conf/profile/``: ``e2e64_replay``, the
+default; ``clean64``; ``e2e64``; ``proc32``; ``real64``). Per component — segmentation, camera tracking,
+association, initialisation, coarse estimation, completion (F1's encoding of the volume), dense refinement,
+integration (TSDF fusion), verification, meshing — the median and the 90th percentile over the frames the component
+ran in, and how many; per frame the total
 (mean, median, p90), over the frames after the first (the first only starts the objects). ``results.json``
 (:mod:`objmap.bench.results`): ``results[component] = {"median_ms", "p90_ms", "frames"}`` and ``results["total"] =
 {"mean_ms", "median_ms", "p90_ms", "frames"}``, plus ``results["runtime"]``: the device, CPU, threads and precision

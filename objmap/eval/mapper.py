@@ -10,9 +10,9 @@ the synthetic ``preset`` for every seed of ``seeds`` (``0-9``, ``0,3,5``; built 
 ``$OBJMAP_CACHE/sequences/<preset>_seed<k>`` by ``infer.py``), or the TUM-layout folders of ``roots`` (with
 ``objects/`` ground truth). ``resume=true`` keeps the runs already finished in ``out`` (their ``metrics.json``) and
 maps only the others, so an interrupted evaluation goes on where it stopped. ``stop=N`` maps the first N frames;
-``mapper.KEY=VALUE``, ``profile=NAME`` (``conf/profile/``: ``clean64``, the default; ``proc32``; ``real64``) and
-``segmentation=...`` are passed to ``infer.py``. Reads each run's ``metrics.json`` and ``timing.json`` and reports,
-per sequence and per ground-truth chair:
+``mapper.KEY=VALUE``, ``profile=NAME`` (``conf/profile/``: ``e2e64_replay``, the default; ``clean64``; ``e2e64``;
+``proc32``; ``real64``) and ``segmentation=...`` are passed to ``infer.py``. Reads each run's ``metrics.json`` and
+``timing.json`` and reports, per sequence and per ground-truth chair:
 
 - ``mapped`` (a map object follows it) and ``duplicates`` (other map objects following it);
 - ``ATE_cm`` (the paper's object ATE, first-frame aligned, :func:`~objmap.metrics.trajectory.object_metrics`) and

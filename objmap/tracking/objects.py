@@ -85,10 +85,11 @@ class ObjectEstimatorConfig:
         dense_max_rotation_deg, dense_max_translation: the dense refinement is a local correction of the
             coarse pose; one that turns the object by more than ``dense_max_rotation_deg`` degrees or moves it
             by more than ``dense_max_translation`` of its size (canonical units) has diverged, and
-            :meth:`ObjectEstimator.refine` returns its start (pose and code) instead. Measured on 100 frames of
-            two tracking-preset chairs at frame gap 4 (2026-12-25): the dense steps' 99th percentile 3.9 degrees
-            and 0.02 of the size, largest 5.0 degrees and 0.03, and one divergence of 178 degrees and 0.33 (a
-            thin metal chair, its coarse pose 40 degrees off). ``None`` turns a bound off.
+            :meth:`ObjectEstimator.refine` returns its start (pose and code) instead. Measured (2026-12-25, the
+            64^3 default) on 100 frames of two tracking-preset chairs at frame gap 4 and on demo seed 0 (88
+            refinements): the dense steps' largest 5.0 degrees and 0.03 of the size (99th percentiles 3.9 and
+            3.1 degrees), and one divergence of 178 degrees and 0.33 (a thin metal chair, its coarse pose 40
+            degrees off). ``None`` turns a bound off.
         rel_tol: a solve stops early once a step lowers the cost by at most this fraction of it (an object
             whose predicted pose already fits converges in fewer iterations).
         init_points: points fed to :math:`F_n`.

@@ -15,14 +15,15 @@ PROFILES = sorted(p.stem for p in (ROOT / "conf" / "profile").glob("*.yaml"))
 
 
 def test_there_are_profiles():
-    assert {"clean64", "proc32", "real64"} <= set(PROFILES)
+    assert {"clean64", "e2e64_replay", "proc32", "real64"} <= set(PROFILES)
 
 
-def test_the_default_profile_is_clean64(compose_infer, sequence):
+def test_the_default_profile_is_e2e64_replay(compose_infer, sequence):
     from objmap.pipeline.run import mapper_config
 
     default = mapper_config(compose_infer(sequence).mapper)
-    assert default == mapper_config(compose_infer(sequence, ["profile=clean64"]).mapper)
+    assert default == mapper_config(compose_infer(sequence, ["profile=e2e64_replay"]).mapper)
+    assert default.weights["completion"] == "completion_e2e64_replay.pt"
     assert default != mapper_config(compose_infer(sequence, ["profile=proc32"]).mapper)
 
 
