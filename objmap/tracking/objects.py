@@ -39,7 +39,7 @@ from torch import nn
 
 from objmap.geometry.aabb import ray_aabb
 from objmap.geometry.camera import backproject_depth
-from objmap.networks.nocs import NocsInit
+from objmap.networks.nocs import NocsInit, rotation_angle
 from objmap.optim.problem import ResidualBlock
 from objmap.optim.solver import SolverInfo, SolverParams, solve
 from objmap.rendering.loss import RenderLoss
@@ -401,8 +401,7 @@ class ObjectEstimator(nn.Module):
         (T_a, s), (T_b, _) = sim3_to_pose(P_a.double()), sim3_to_pose(P_b.double())
         if not bool(torch.isfinite(T_b).all()):
             return False
-        R = T_a[:3, :3].T @ T_b[:3, :3]
-        angle = torch.rad2deg(torch.arccos(((torch.trace(R) - 1) / 2).clamp(-1.0, 1.0)))
+        angle = torch.rad2deg(rotation_angle(T_a[:3, :3], T_b[:3, :3], eps=0.0))
         shift = (T_a[:3, 3] - T_b[:3, 3]).norm() / s
         rot_ok = cfg.dense_max_rotation_deg is None or float(angle) <= cfg.dense_max_rotation_deg
         return rot_ok and (cfg.dense_max_translation is None or float(shift) <= cfg.dense_max_translation)
