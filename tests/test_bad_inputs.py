@@ -338,6 +338,11 @@ SETTING_CASES = [
         r"mapper\.motion_solve_weight_rotation: expected a number in \[0, 1\], got -0\.5",
     ),
     (
+        "wide-reach-not-beyond-the-reach",
+        ["mapper.motion_wide_reach=1"],
+        r"mapper\.motion_wide_reach: expected a factor > 1 or null, got 1",
+    ),
+    (
         "reference-overlap-beyond-1",
         ["mapper.reference_overlap=2"],
         r"mapper\.reference_overlap: expected a fraction in \[0, 1\], got 2",

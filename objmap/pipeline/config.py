@@ -75,6 +75,12 @@ class MapperConfig:
             evidence does not pin down (a partial view, a shape prior that fits the object poorly) does not
             random-walk from frame to frame, while an object that moves, even slowly, moves once its motion
             since the reference shows. 0: every solve is taken.
+        motion_wide_reach: the motion evidence test's alignment also runs coarse to fine, first with
+            correspondences within this multiple of ``static_translation``, then within it
+            (:func:`~objmap.pipeline.objects.motion_evidence`), from both starts: a chair that turned by 35
+            degrees and moved 7 cm between two frames (object tracking at gap 4) while the solve lagged it
+            fits neither hypothesis within ``static_translation`` and was held; ``None``: within
+            ``static_translation`` only.
         motion_solve_weight: where the motion evidence test says that the object moved, its pose is the
             alignment's (the reference view's pose moved by the points' rigid motion: millimetres off per step,
             but chained from reference to reference) pulled this fraction of the way towards the solve's
@@ -216,6 +222,7 @@ class MapperConfig:
     static_average: int = 10
     motion_confirm: int = 2
     motion_evidence: float = 0.3
+    motion_wide_reach: float | None = 3.0
     motion_solve_weight: float = 0.1
     motion_solve_weight_rotation: float | None = 0.3
     reference_overlap: float = 0.0
@@ -289,6 +296,9 @@ class MapperConfig:
             v = getattr(self, name)
             if isinstance(v, bool) or not (isinstance(v, (int, float)) and v >= 0):
                 raise ValueError(f"mapper.{name}: expected a number >= 0, got {v!r}")
+        v = self.motion_wide_reach
+        if v is not None and (isinstance(v, bool) or not (isinstance(v, (int, float)) and v > 1)):
+            raise ValueError(f"mapper.motion_wide_reach: expected a factor > 1 or null, got {v!r}")
         v = self.reorient_margin
         if v is not None and not (isinstance(v, (int, float)) and not isinstance(v, bool) and 0 <= v < 1):
             raise ValueError(f"mapper.reorient_margin: expected a fraction in [0, 1) or null, got {v!r}")

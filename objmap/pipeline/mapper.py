@@ -58,7 +58,8 @@ For each frame :meth:`ObjectMapper.step`:
    beyond them moves it only when the next solve (``motion_confirm``) agrees, so one bad solve does not;
 9. with ``motion_evidence`` > 0, moves any object only where the frames say that it moved: the frame's object
    points are aligned rigidly to the object's reference view (its masked depth in the world at the frame its
-   pose was last set by a solve); unless they fit it better after that motion than where they are, by that
+   pose was last set by a solve; also coarse to fine from ``motion_wide_reach`` times the reach, so that a
+   large motion between two frames is found); unless they fit it better after that motion than where they are, by that
    fraction, and the motion exceeds half of ``static_translation``, the object stays where it was
    (:func:`~objmap.pipeline.objects.no_motion_evidence`). Where they do, the object's pose is the reference
    pose moved by that alignment, pulled ``motion_solve_weight`` of the way towards the solve's (the
@@ -536,7 +537,8 @@ class ObjectMapper:
                 ref = self._surface_reference(obj)
             x = obs.points @ T_wc[:3, :3].T + T_wc[:3, 3]
             reach = self.cfg.static_translation
-            ev = motion_evidence(ref, T_wo, x, reach)
+            wide = None if self.cfg.motion_wide_reach is None else self.cfg.motion_wide_reach * reach
+            ev = motion_evidence(ref, T_wo, x, reach, wide)
             held = motion_verdict(ev, tol, min_motion=reach / 2)
         if held:
             log.debug("frame %d: object %d: its points show no motion since its reference view: pose kept",

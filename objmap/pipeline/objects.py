@@ -320,14 +320,22 @@ class MotionEvidence(NamedTuple):
 
 
 def motion_evidence(
-    ref: ReferenceView, T_moved: torch.Tensor, points_world: torch.Tensor, reach: float
-) -> MotionEvidence:
+    ref: ReferenceView, T_moved: torch.Tensor, points_world: torch.Tensor, reach: float,
+    wide_reach: float | None = None,
+) -> MotionEvidence:  # fmt: skip
     r"""The frame's object points ``points_world`` (world, :math:`(N, 3)`) against the object's reference view:
     each point's distance to the nearest reference point, capped at ``reach``, where it is (the object still)
     and after the rigid motion :math:`A` that fits the points best to the reference (:func:`align_to_reference`,
     started from the object still and from where the solve put it, :math:`A_0 = T_{ref} T_{moved}^{-1}`; the
-    better fit counts). Only the points within ``reach`` of the reference under either hypothesis enter the
-    ratio (the parts both views saw)."""
+    best fit counts). Only the points within ``reach`` of the reference under either hypothesis enter the
+    ratio (the parts both views saw).
+
+    ``wide_reach`` (metres, > ``reach``): the alignment from both starts also runs coarse to fine, first
+    with correspondences within ``wide_reach``, then within ``reach``: a motion that takes most points
+    beyond ``reach`` (a chair turned by 35 degrees and moved 7 cm between two frames, while the solve lagged
+    it) is found, where the alignment within ``reach`` alone stays near its start and the points, fitting
+    neither, read as no evidence of motion. A still object's fit is already the best near the identity, so
+    the wider search leaves its verdict."""
     x = points_world.double()
 
     def capped(A: torch.Tensor) -> torch.Tensor:
@@ -341,7 +349,10 @@ def motion_evidence(
     A_solve = ref.T_world_object.to(x) @ torch.linalg.inv(T_moved.to(x))
     # one start where the solve did not move it (a static object tested between its solves): the same ICP twice
     starts = eye[None] if torch.allclose(A_solve, eye, rtol=0.0, atol=1e-12) else torch.stack([eye, A_solve])
-    for A1 in align_to_reference(ref, x, starts, reach):
+    ends = align_to_reference(ref, x, starts, reach)
+    if wide_reach is not None and wide_reach > reach:
+        ends = torch.cat([ends, align_to_reference(ref, x, align_to_reference(ref, x, starts, wide_reach), reach)])
+    for A1 in ends:
         d = capped(A1)
         if d.mean() < d_moved.mean():
             A, d_moved = A1, d
@@ -353,7 +364,7 @@ def motion_evidence(
 
 def no_motion_evidence(
     ref: ReferenceView, T_moved: torch.Tensor, points_world: torch.Tensor, tol: float, reach: float,
-    min_motion: float = 0.0,
+    min_motion: float = 0.0, wide_reach: float | None = None,
 ) -> bool | None:  # fmt: skip
     r"""Whether a frame's object points show no motion of the object since its reference view (the motion
     evidence test, on :func:`motion_evidence`). The object moved when the points fit the reference more than
@@ -371,12 +382,13 @@ def no_motion_evidence(
         tol: the fraction by which the moved object must fit better to be evidence of motion (> 0).
         reach: metres; beyond it a point is not in the reference's view.
         min_motion: metres; a smaller mean motion of the points is no evidence (what sensor noise fits).
+        wide_reach: metres; the alignment also coarse to fine from this reach (:func:`motion_evidence`).
 
     Returns:
         ``True``: no evidence of motion; ``False``: motion; ``None``: too little overlap to judge (under a
         quarter of the points within ``reach``).
     """
-    return motion_verdict(motion_evidence(ref, T_moved, points_world, reach), tol, min_motion)
+    return motion_verdict(motion_evidence(ref, T_moved, points_world, reach, wide_reach), tol, min_motion)
 
 
 def motion_verdict(ev: MotionEvidence, tol: float, min_motion: float = 0.0) -> bool | None:

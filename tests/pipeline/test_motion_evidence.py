@@ -163,6 +163,43 @@ def test_the_alignment_recovers_a_known_motion():
     assert float(err.norm(dim=-1).mean()) < 5e-4
 
 
+def _moved_box(t, yaw_deg: float) -> tuple[torch.Tensor, float]:
+    """Other samples of the box moved by ``t`` and turned by ``yaw_deg`` about its centre (world), and the mean
+    distance that motion moves them (the truth the evidence's ``motion`` measures)."""
+    c = _box_points().mean(0)
+    M = _pose(t, yaw_deg=yaw_deg)
+    M[:3, 3] = M[:3, 3] + c - M[:3, :3] @ c
+    x = _box_points(1500, seed=1) @ M[:3, :3].T + M[:3, 3]
+    return x, float((x - (x - M[:3, 3]) @ M[:3, :3]).norm(dim=-1).mean())
+
+
+def test_a_motion_beyond_the_reach_is_found_coarse_to_fine():
+    """The box slid 7 cm (more than twice the 3 cm reach), also turned by 20 degrees, while the solve stayed
+    where it was: within the reach alone the alignment stays near the identity and the points, fitting
+    neither hypothesis, read as no evidence of motion (the object held, wrongly); coarse to fine from a 9 cm
+    reach the alignment finds the motion, within 2 mm of the true mean displacement of the points."""
+    ref = ReferenceView(torch.eye(4, dtype=torch.float64), cKDTree(_box_points().numpy()))
+    still = torch.eye(4, dtype=torch.float64)  # the lagging solve: where the reference saw it
+    for t, yaw in (((0.07, 0.0, 0.0), 0.0), ((0.07, 0.0, 0.0), 20.0)):
+        x, true = _moved_box(t, yaw)
+        if yaw == 0.0:
+            assert no_motion_evidence(ref, still, x, tol=0.3, reach=0.03, min_motion=0.015) is True
+        assert no_motion_evidence(ref, still, x, tol=0.3, reach=0.03, min_motion=0.015, wide_reach=0.09) is False
+        ev = motion_evidence(ref, still, x, reach=0.03, wide_reach=0.09)
+        assert abs(ev.motion - true) < 0.002, (t, yaw, ev.motion, true)
+
+
+def test_the_wide_search_leaves_a_still_object_held():
+    """The box stayed (other samples of its surface) and the solve put it 2 cm off: coarse to fine from a 9 cm
+    reach the alignment still finds no motion (under a millimetre), and the object is held."""
+    ref = ReferenceView(torch.eye(4, dtype=torch.float64), cKDTree(_box_points().numpy()))
+    x, _ = _moved_box((0.0, 0.0, 0.0), 0.0)
+    for off in ((0.02, 0.0, 0.0), (0.0, 0.0, -0.02)):
+        wandered = _pose(off)
+        assert no_motion_evidence(ref, wandered, x, tol=0.3, reach=0.03, min_motion=0.015, wide_reach=0.09) is True
+        assert motion_evidence(ref, wandered, x, reach=0.03, wide_reach=0.09).motion < 1e-3
+
+
 def test_padded_point_sets_align_as_each_alone():
     """Point sets of different sizes aligned at once (padded, with a mask) give each set's own alignment: two
     known motions of the box, 2000 and 1200 points; the padding, far from the surface, is ignored."""
