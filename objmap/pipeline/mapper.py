@@ -58,10 +58,11 @@ For each frame :meth:`ObjectMapper.step`:
    beyond them moves it only when the next solve (``motion_confirm``) agrees, so one bad solve does not;
 9. with ``motion_evidence`` > 0, moves any object only where the frames say that it moved: the frame's object
    points are aligned rigidly to the object's reference view (its masked depth in the world at the frame its
-   pose was last set by a solve; also coarse to fine from ``motion_wide_reach`` times the reach, so that a
-   large motion between two frames is found); unless they fit it better after that motion than where they are, by that
-   fraction, and the motion exceeds half of ``static_translation``, the object stays where it was
-   (:func:`~objmap.pipeline.objects.no_motion_evidence`). Where they do, the object's pose is the reference
+   pose was last set by a solve; where that finds no motion, a second look aligns coarse to fine from
+   ``motion_wide_reach`` times the reach, so that a large motion between two frames is found); unless they
+   fit it better after that motion than where they are, by that fraction, and the motion exceeds half of
+   ``static_translation``, the object stays where it was
+   (:func:`~objmap.pipeline.objects.motion_evidence_test`). Where they do, the object's pose is the reference
    pose moved by that alignment, pulled ``motion_solve_weight`` of the way towards the solve's (the
    alignment follows each step within millimetres, the solve is centimetres off), and no static object's
    hold of step 8 applies. Held frames count towards the static test (the object's points moved by under half
@@ -121,8 +122,7 @@ from objmap.pipeline.objects import (
     blend_poses,
     frame_motion,
     mostly_hidden,
-    motion_evidence,
-    motion_verdict,
+    motion_evidence_test,
     reference_view,
     refine_trajectory,
     shows_small_part,
@@ -538,8 +538,7 @@ class ObjectMapper:
             x = obs.points @ T_wc[:3, :3].T + T_wc[:3, 3]
             reach = self.cfg.static_translation
             wide = None if self.cfg.motion_wide_reach is None else self.cfg.motion_wide_reach * reach
-            ev = motion_evidence(ref, T_wo, x, reach, wide)
-            held = motion_verdict(ev, tol, min_motion=reach / 2)
+            held, ev = motion_evidence_test(ref, T_wo, x, tol, reach, min_motion=reach / 2, wide_reach=wide)
         if held:
             log.debug("frame %d: object %d: its points show no motion since its reference view: pose kept",
                       self.frame_count, obj.id)  # fmt: skip

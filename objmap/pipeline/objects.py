@@ -33,6 +33,7 @@ __all__ = [
     "mostly_hidden",
     "shows_small_part",
     "motion_evidence",
+    "motion_evidence_test",
     "motion_verdict",
     "no_motion_evidence",
     "pose_change",
@@ -330,12 +331,9 @@ def motion_evidence(
     best fit counts). Only the points within ``reach`` of the reference under either hypothesis enter the
     ratio (the parts both views saw).
 
-    ``wide_reach`` (metres, > ``reach``): the alignment from both starts also runs coarse to fine, first
-    with correspondences within ``wide_reach``, then within ``reach``: a motion that takes most points
-    beyond ``reach`` (a chair turned by 35 degrees and moved 7 cm between two frames, while the solve lagged
-    it) is found, where the alignment within ``reach`` alone stays near its start and the points, fitting
-    neither, read as no evidence of motion. A still object's fit is already the best near the identity, so
-    the wider search leaves its verdict."""
+    ``wide_reach`` (metres, > ``reach``): the alignment from both starts runs coarse to fine instead, first
+    with correspondences within ``wide_reach``, then within ``reach`` (the second look of
+    :func:`motion_evidence_test`)."""
     x = points_world.double()
 
     def capped(A: torch.Tensor) -> torch.Tensor:
@@ -349,10 +347,9 @@ def motion_evidence(
     A_solve = ref.T_world_object.to(x) @ torch.linalg.inv(T_moved.to(x))
     # one start where the solve did not move it (a static object tested between its solves): the same ICP twice
     starts = eye[None] if torch.allclose(A_solve, eye, rtol=0.0, atol=1e-12) else torch.stack([eye, A_solve])
-    ends = align_to_reference(ref, x, starts, reach)
     if wide_reach is not None and wide_reach > reach:
-        ends = torch.cat([ends, align_to_reference(ref, x, align_to_reference(ref, x, starts, wide_reach), reach)])
-    for A1 in ends:
+        starts = align_to_reference(ref, x, starts, wide_reach)
+    for A1 in align_to_reference(ref, x, starts, reach):
         d = capped(A1)
         if d.mean() < d_moved.mean():
             A, d_moved = A1, d
@@ -382,13 +379,34 @@ def no_motion_evidence(
         tol: the fraction by which the moved object must fit better to be evidence of motion (> 0).
         reach: metres; beyond it a point is not in the reference's view.
         min_motion: metres; a smaller mean motion of the points is no evidence (what sensor noise fits).
-        wide_reach: metres; the alignment also coarse to fine from this reach (:func:`motion_evidence`).
+        wide_reach: metres; where the alignment within ``reach`` finds no motion, a second look aligns
+            coarse to fine from this reach (:func:`motion_evidence_test`).
 
     Returns:
         ``True``: no evidence of motion; ``False``: motion; ``None``: too little overlap to judge (under a
         quarter of the points within ``reach``).
     """
-    return motion_verdict(motion_evidence(ref, T_moved, points_world, reach, wide_reach), tol, min_motion)
+    return motion_evidence_test(ref, T_moved, points_world, tol, reach, min_motion, wide_reach)[0]
+
+
+def motion_evidence_test(
+    ref: ReferenceView, T_moved: torch.Tensor, points_world: torch.Tensor, tol: float, reach: float,
+    min_motion: float = 0.0, wide_reach: float | None = None,
+) -> tuple[bool | None, MotionEvidence]:  # fmt: skip
+    r"""The motion evidence test (:func:`no_motion_evidence`, same arguments): its verdict and the evidence it
+    rests on. Where the alignment within ``reach`` finds no motion and ``wide_reach`` is given, a second
+    look aligns coarse to fine from ``wide_reach`` (:func:`motion_evidence`); its evidence stands only where
+    it finds motion. A motion that takes most points beyond ``reach`` (a chair that turned 37 degrees and
+    moved 7 cm between two frames while the solve lagged it) leaves the alignment within ``reach`` near its
+    start and the points fitting neither hypothesis, which reads as no evidence of motion; the wider search
+    finds it. Where the first look finds motion, its evidence is the test's, as without the second."""
+    ev = motion_evidence(ref, T_moved, points_world, reach)
+    verdict = motion_verdict(ev, tol, min_motion)
+    if verdict is not False and wide_reach is not None and wide_reach > reach:
+        wide = motion_evidence(ref, T_moved, points_world, reach, wide_reach)
+        if motion_verdict(wide, tol, min_motion) is False:
+            return False, wide
+    return verdict, ev
 
 
 def motion_verdict(ev: MotionEvidence, tol: float, min_motion: float = 0.0) -> bool | None:

@@ -20,6 +20,7 @@ from objmap.pipeline.objects import (
     blend_poses,
     frame_motion,
     motion_evidence,
+    motion_evidence_test,
     no_motion_evidence,
     reference_view,
 )
@@ -198,6 +199,25 @@ def test_the_wide_search_leaves_a_still_object_held():
         wandered = _pose(off)
         assert no_motion_evidence(ref, wandered, x, tol=0.3, reach=0.03, min_motion=0.015, wide_reach=0.09) is True
         assert motion_evidence(ref, wandered, x, reach=0.03, wide_reach=0.09).motion < 1e-3
+
+
+def test_the_second_look_leaves_a_motion_the_first_found():
+    """Where the alignment within the reach finds the motion (the sphere moved 3 cm, the solve stayed), the
+    test's evidence is that alignment's, exactly as without the second look; where it finds none (the box slid
+    7 cm), the evidence is the coarse-to-fine alignment's."""
+    ref = _reference()
+    c = CENTRE + torch.tensor([0.0, 0.0, -0.03], dtype=torch.float64)
+    z, m = _depth(CAM1, c)
+    x = _world_points(CAM1, z, m)
+    verdict, ev = motion_evidence_test(ref, _object_pose(CENTRE), x, 0.2, 0.03, 0.015, wide_reach=0.09)
+    first = motion_evidence(ref, _object_pose(CENTRE), x, reach=0.03)
+    assert verdict is False and torch.equal(ev.A, first.A) and ev.ratio == first.ratio
+    box = ReferenceView(torch.eye(4, dtype=torch.float64), cKDTree(_box_points().numpy()))
+    still = torch.eye(4, dtype=torch.float64)
+    x, true = _moved_box((0.07, 0.0, 0.0), 0.0)
+    verdict, ev = motion_evidence_test(box, still, x, 0.3, 0.03, 0.015, wide_reach=0.09)
+    assert verdict is False and torch.equal(ev.A, motion_evidence(box, still, x, 0.03, wide_reach=0.09).A)
+    assert motion_evidence_test(box, still, x, 0.3, 0.03, 0.015)[0] is True  # without it: held
 
 
 def test_padded_point_sets_align_as_each_alone():
