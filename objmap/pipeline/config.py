@@ -75,12 +75,13 @@ class MapperConfig:
             evidence does not pin down (a partial view, a shape prior that fits the object poorly) does not
             random-walk from frame to frame, while an object that moves, even slowly, moves once its motion
             since the reference shows. 0: every solve is taken.
-        motion_wide_reach: where the motion evidence test's alignment within ``static_translation`` finds no
-            motion, a second look aligns coarse to fine, first with correspondences within this multiple of
-            ``static_translation``, then within it, from both starts; its evidence stands where it finds motion
-            (:func:`~objmap.pipeline.objects.motion_evidence_test`): a chair that turned by 37 degrees and moved
-            7 cm between two frames (object tracking at gap 4) while the solve lagged it fitted neither
-            hypothesis within ``static_translation`` and was held. ``None``: no second look.
+        motion_wide_reach: where the motion evidence test's alignment within ``static_translation`` fits no
+            better than the object still, a second look aligns coarse to fine, first with correspondences
+            within this multiple of ``static_translation``, then within it, from both starts; its evidence
+            stands where it finds motion (:func:`~objmap.pipeline.objects.motion_evidence_test`): a chair that
+            turned by 37 degrees and moved 7 cm between two frames (object tracking at gap 4) while the solve
+            lagged it fitted neither hypothesis within ``static_translation`` and was held. ``None``: no second
+            look.
         motion_solve_weight: where the motion evidence test says that the object moved, its pose is the
             alignment's (the reference view's pose moved by the points' rigid motion: millimetres off per step,
             but chained from reference to reference) pulled this fraction of the way towards the solve's

@@ -394,15 +394,17 @@ def motion_evidence_test(
     min_motion: float = 0.0, wide_reach: float | None = None,
 ) -> tuple[bool | None, MotionEvidence]:  # fmt: skip
     r"""The motion evidence test (:func:`no_motion_evidence`, same arguments): its verdict and the evidence it
-    rests on. Where the alignment within ``reach`` finds no motion and ``wide_reach`` is given, a second
-    look aligns coarse to fine from ``wide_reach`` (:func:`motion_evidence`); its evidence stands only where
-    it finds motion. A motion that takes most points beyond ``reach`` (a chair that turned 37 degrees and
-    moved 7 cm between two frames while the solve lagged it) leaves the alignment within ``reach`` near its
-    start and the points fitting neither hypothesis, which reads as no evidence of motion; the wider search
-    finds it. Where the first look finds motion, its evidence is the test's, as without the second."""
+    rests on. Where the alignment within ``reach`` fits the points no better than the object still (by under
+    ``1 + tol``: no motion found) and ``wide_reach`` is given, a second look aligns coarse to fine from
+    ``wide_reach`` (:func:`motion_evidence`); its evidence stands only where it finds motion. A motion that
+    takes most points beyond ``reach`` (a chair that turned 37 degrees and moved 7 cm between two frames while
+    the solve lagged it) leaves the alignment within ``reach`` near its start and the points fitting neither
+    hypothesis, which reads as no evidence of motion; the wider search finds it. Where the first look finds
+    motion, or a better fit by a motion under ``min_motion`` (a small motion it measured, not one it missed),
+    or too little overlap to judge, its evidence is the test's, as without the second."""
     ev = motion_evidence(ref, T_moved, points_world, reach)
     verdict = motion_verdict(ev, tol, min_motion)
-    if verdict is not False and wide_reach is not None and wide_reach > reach:
+    if verdict is True and ev.ratio <= 1.0 + tol and wide_reach is not None and wide_reach > reach:
         wide = motion_evidence(ref, T_moved, points_world, reach, wide_reach)
         if motion_verdict(wide, tol, min_motion) is False:
             return False, wide

@@ -220,6 +220,20 @@ def test_the_second_look_leaves_a_motion_the_first_found():
     assert motion_evidence_test(box, still, x, 0.3, 0.03, 0.015)[0] is True  # without it: held
 
 
+def test_a_small_motion_the_first_look_measured_is_not_looked_at_again():
+    """The sphere moved 1 cm: the first look fits it better moved (ratio above ``1 + tol``) by a motion under
+    ``min_motion``, so it is held: a motion measured, not missed; the second look is not taken (the evidence is
+    the first look's, exactly)."""
+    ref = _reference()
+    c = CENTRE + torch.tensor([0.0, 0.0, 0.01], dtype=torch.float64)
+    z, m = _depth(CAM0, c)
+    x = _world_points(CAM0, z, m)
+    first = motion_evidence(ref, _object_pose(c), x, reach=0.03)
+    assert first.ratio > 1.1
+    verdict, ev = motion_evidence_test(ref, _object_pose(c), x, 0.1, 0.03, first.motion * 1.01, wide_reach=0.09)
+    assert verdict is True and torch.equal(ev.A, first.A)
+
+
 def test_padded_point_sets_align_as_each_alone():
     """Point sets of different sizes aligned at once (padded, with a mask) give each set's own alignment: two
     known motions of the box, 2000 and 1200 points; the padding, far from the surface, is ignored."""
