@@ -46,7 +46,7 @@ mapper:                 # objmap.pipeline.mapper.MapperConfig (the paper's defau
   static_average: 10      # a static object's pose: the mean of its last N solves within the static thresholds (motion test)
   motion_confirm: 2       # solves in a row beyond the static thresholds (agreeing) that move a static object (1: one solve does)
   motion_evidence: 0.3    # a solve moves an object only if its points, aligned rigidly to its reference view, fit it this fraction better moved than still (0: always)
-  motion_wide_reach: 3.0   # ... where it finds no motion, a second look aligns coarse to fine from this multiple of static_translation (a large motion between frames; null: none)
+  motion_wide_reach: 3.0   # ... where its alignment fits no better than still, a second look aligns coarse to fine from this multiple of static_translation (a large motion between frames; null: none)
   motion_solve_weight: 0.1  # where the points show motion: the pose is the alignment's, pulled this fraction towards the solve's (1: the solve's)
   motion_solve_weight_rotation: 0.3  # the same for the rotation (null: motion_solve_weight's)
   reference_overlap: 0.0  # > 0: a static object held still, seen whole with under this fraction of its points near its reference view's, takes this view as its reference (off: README)

@@ -58,8 +58,8 @@ For each frame :meth:`ObjectMapper.step`:
    beyond them moves it only when the next solve (``motion_confirm``) agrees, so one bad solve does not;
 9. with ``motion_evidence`` > 0, moves any object only where the frames say that it moved: the frame's object
    points are aligned rigidly to the object's reference view (its masked depth in the world at the frame its
-   pose was last set by a solve; where that finds no motion, a second look aligns coarse to fine from
-   ``motion_wide_reach`` times the reach, so that a large motion between two frames is found); unless they
+   pose was last set by a solve; where that fits no better than the object still, a second look aligns coarse
+   to fine from ``motion_wide_reach`` times the reach, so that a large motion between two frames is found); unless they
    fit it better after that motion than where they are, by that fraction, and the motion exceeds half of
    ``static_translation``, the object stays where it was
    (:func:`~objmap.pipeline.objects.motion_evidence_test`). Where they do, the object's pose is the reference

@@ -379,8 +379,8 @@ def no_motion_evidence(
         tol: the fraction by which the moved object must fit better to be evidence of motion (> 0).
         reach: metres; beyond it a point is not in the reference's view.
         min_motion: metres; a smaller mean motion of the points is no evidence (what sensor noise fits).
-        wide_reach: metres; where the alignment within ``reach`` finds no motion, a second look aligns
-            coarse to fine from this reach (:func:`motion_evidence_test`).
+        wide_reach: metres; where the alignment within ``reach`` fits no better than the object still, a
+            second look aligns coarse to fine from this reach (:func:`motion_evidence_test`).
 
     Returns:
         ``True``: no evidence of motion; ``False``: motion; ``None``: too little overlap to judge (under a
