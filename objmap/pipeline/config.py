@@ -80,8 +80,9 @@ class MapperConfig:
             within this multiple of ``static_translation``, then within it, from both starts; its evidence
             stands where it finds motion (:func:`~objmap.pipeline.objects.motion_evidence_test`): a chair that
             turned by 37 degrees and moved 7 cm between two frames (object tracking at gap 4) while the solve
-            lagged it fitted neither hypothesis within ``static_translation`` and was held. ``None``: no second
-            look.
+            lagged it fitted neither hypothesis within ``static_translation`` and was held. Not for a static
+            object (it starts to move from rest, which the first look sees build up; tested in every frame, its
+            second look cost 30 ms a frame on the demo). ``None``: no second look.
         motion_solve_weight: where the motion evidence test says that the object moved, its pose is the
             alignment's (the reference view's pose moved by the points' rigid motion: millimetres off per step,
             but chained from reference to reference) pulled this fraction of the way towards the solve's

@@ -59,7 +59,8 @@ For each frame :meth:`ObjectMapper.step`:
 9. with ``motion_evidence`` > 0, moves any object only where the frames say that it moved: the frame's object
    points are aligned rigidly to the object's reference view (its masked depth in the world at the frame its
    pose was last set by a solve; where that fits no better than the object still, a second look aligns coarse
-   to fine from ``motion_wide_reach`` times the reach, so that a large motion between two frames is found); unless they
+   to fine from ``motion_wide_reach`` times the reach, so that a large motion between two frames is found,
+   unless the object is static); unless they
    fit it better after that motion than where they are, by that fraction, and the motion exceeds half of
    ``static_translation``, the object stays where it was
    (:func:`~objmap.pipeline.objects.motion_evidence_test`). Where they do, the object's pose is the reference
@@ -537,7 +538,9 @@ class ObjectMapper:
                 ref = self._surface_reference(obj)
             x = obs.points @ T_wc[:3, :3].T + T_wc[:3, 3]
             reach = self.cfg.static_translation
-            wide = None if self.cfg.motion_wide_reach is None else self.cfg.motion_wide_reach * reach
+            # a static object is not looked at again: it starts to move from rest, which the first look sees
+            # build up, and it is tested in every frame, where the second look cost 30 ms a frame (demo)
+            wide = None if self.cfg.motion_wide_reach is None or obj.static else self.cfg.motion_wide_reach * reach
             held, ev = motion_evidence_test(ref, T_wo, x, tol, reach, min_motion=reach / 2, wide_reach=wide)
         if held:
             log.debug("frame %d: object %d: its points show no motion since its reference view: pose kept",
