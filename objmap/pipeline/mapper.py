@@ -60,9 +60,8 @@ For each frame :meth:`ObjectMapper.step`:
    points are aligned rigidly to the object's reference view (its masked depth in the world at the frame its
    pose was last set by a solve; where that fits no better than the object still, a second look aligns coarse
    to fine from ``motion_wide_reach`` times the reach, so that a large motion between two frames is found,
-   unless the object is static); unless they
-   fit it better after that motion than where they are, by that fraction, and the motion exceeds half of
-   ``static_translation``, the object stays where it was
+   unless the object is static); unless they fit it better after that motion than where they are, by that
+   fraction, and the motion exceeds half of ``static_translation``, the object stays where it was
    (:func:`~objmap.pipeline.objects.motion_evidence_test`). Where they do, the object's pose is the reference
    pose moved by that alignment, pulled ``motion_solve_weight`` of the way towards the solve's (the
    alignment follows each step within millimetres, the solve is centimetres off), and no static object's
